@@ -1,0 +1,35 @@
+"""Frame accounting shared by the nodes: sent, received, rejected by reason, lost."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+
+@dataclass
+class FrameStats:
+    sent: int = 0
+    received: int = 0
+    lost: int = 0
+    late: int = 0
+    send_errors: int = 0
+    rejected_by_reason: Counter = field(default_factory=Counter)
+
+    def reject(self, reason: str) -> None:
+        self.rejected_by_reason[reason] += 1
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejected_by_reason.values())
+
+    def as_dict(self) -> dict:
+        return {"sent": self.sent, "received": self.received, "rejected": self.rejected,
+                "lost": self.lost, "late": self.late, "send_errors": self.send_errors,
+                "rejected_by_reason": dict(sorted(self.rejected_by_reason.items()))}
+
+
+def counter_gap(previous: int | None, current: int, modulo: int = 15) -> int:
+    """Frames missing between two alive-counter values (0 when consecutive)."""
+    if previous is None:
+        return 0
+    return (current - previous - 1) % modulo

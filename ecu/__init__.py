@@ -1,0 +1,1 @@
+"""The regenerative ABS ECU (device under test). Talks only CAN; never imports the plant."""

@@ -1,0 +1,1 @@
+"""The bench: quarter-car physics, actuators, sensors, faults, and the scenario harness."""

@@ -1,0 +1,47 @@
+"""Scenario faults, applied in the plant where the physical fault is.
+
+``bias``: a constant offset ``value`` from ``start_s`` (until ``end_s`` if given).
+``drift``: an offset growing at ``value`` per second from ``start_s`` (a slowly failing
+sensor; PAPER-NOTES: it looks like a model error to the observers).
+Units are the target's: N m for actuators, m/s for the vehicle-speed sensor, rad/s for the
+wheel-speed sensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+FAULT_TARGETS = ("hydraulic_actuator", "motor_actuator", "vehicle_speed_sensor", "wheel_speed_sensor")
+FAULT_KINDS = ("bias", "drift")
+
+
+@dataclass(frozen=True)
+class Fault:
+    target: str
+    kind: str
+    start_s: float
+    end_s: float | None
+    value: float
+
+    def offset(self, t_s: float) -> float:
+        if t_s < self.start_s or (self.end_s is not None and t_s >= self.end_s):
+            return 0.0
+        if self.kind == "drift":
+            return self.value * (t_s - self.start_s)
+        return self.value
+
+
+@dataclass(frozen=True)
+class FaultVector:
+    """The faults' combined offsets at one instant."""
+    hydraulic_actuator: float = 0.0
+    motor_actuator: float = 0.0
+    vehicle_speed_sensor: float = 0.0
+    wheel_speed_sensor: float = 0.0
+
+
+def active(faults: tuple[Fault, ...], t_s: float) -> FaultVector:
+    sums = dict.fromkeys(FAULT_TARGETS, 0.0)
+    for fault in faults:
+        sums[fault.target] += fault.offset(t_s)
+    return FaultVector(**sums)

@@ -1,0 +1,224 @@
+"""The plant node: physics and sensors behind the DBC, in lockstep with the ECU.
+
+Lockstep protocol (no extra frames: it rides on the E2E counters). At step k the plant
+sends VehicleSpeed, BrakeFeedback and, last, WheelSpeed with counter c_k = k mod 15, then
+waits for the TorqueCommand whose SyncCounter is c_k. Other TorqueCommands are stale
+answers (counted ``late``, dropped). No answer within ``lockstep_timeout_s`` counts as
+``lost``: the actuators hold the last accepted request and the plant advances, so a lost
+or late frame never hangs or shifts the run. ``max_consecutive_lost`` silent cycles in a
+row mean the ECU is gone and end the run with an error.
+
+Every frame the plant sends or hears is written to the bus log, stamped with simulation
+time, so the log of a lockstep run reads as the bus of a real-time one would.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from abs_common.codec import Codec
+from abs_common.errors import FrameError, NodeError
+from abs_common.stats import FrameStats
+
+from . import physics
+from .faults import active
+from .scenario import Scenario
+from .sensors import measure
+
+log = logging.getLogger(__name__)
+
+TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm",
+                 "V_meas_mps", "omega_meas_radps", "T_mf_cmd_nm", "T_hf_cmd_nm", "cmd_ok",
+                 "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
+                 "fault_ah_nm", "fault_sv_mps")
+
+
+@dataclass
+class Command:
+    T_mf_nm: float = 0.0
+    T_hf_nm: float = 0.0
+
+
+class BusLog:
+    """Every frame to an ASC file (CANoe and cantools read it); nothing is dropped."""
+
+    def __init__(self, path: Path | None) -> None:
+        self.writer = can.ASCWriter(str(path)) if path else None
+
+    def record(self, msg: can.Message, t_s: float, is_rx: bool) -> None:
+        if self.writer is None:
+            return
+        copy = can.Message(timestamp=t_s, arbitration_id=msg.arbitration_id,
+                           is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data,
+                           is_rx=is_rx, channel=0, is_error_frame=msg.is_error_frame,
+                           is_remote_frame=msg.is_remote_frame, check=False)
+        self.writer.on_message_received(copy)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.stop()
+
+
+class PlantNode:
+    def __init__(self, bus: can.BusABC, codec: Codec, scenario: Scenario,
+                 out_dir: Path | None = None, lockstep_timeout_s: float = 0.25,
+                 startup_timeout_s: float = 30.0, max_consecutive_lost: int = 50) -> None:
+        self.bus, self.codec, self.scenario = bus, codec, scenario
+        self.params = scenario.plant_params()
+        self.Ts = codec.cycle_s("WheelSpeed")
+        self.out_dir = out_dir
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.startup_timeout_s = startup_timeout_s
+        self.max_consecutive_lost = max_consecutive_lost
+        self.stats = FrameStats()
+        self.ecu_status: dict = {}
+        self.ecu_mode_seen: int | None = None
+        self.buslog = BusLog(out_dir / "bus.asc" if out_dir else None)
+        self._t_s = 0.0
+        self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
+
+    # --- bus helpers -----------------------------------------------------------
+    def _send(self, name: str, values: dict, counter: int) -> can.Message:
+        msg = self.codec.encode(name, values, counter, timestamp=self._t_s)
+        self.bus.send(msg)
+        self.stats.sent += 1
+        return msg
+
+    def _receive(self, timeout_s: float):
+        """One decoded frame, or None on timeout; bad frames are counted and skipped."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            try:
+                msg = self.bus.recv(timeout=remaining)
+            except can.CanError as error:
+                self.stats.reject("recv_error")
+                log.warning("plant: receive failed: %s", error)
+                continue
+            if msg is None:
+                return None
+            self._heard.append((msg, self._t_s))
+            try:
+                decoded = self.codec.decode(msg)
+            except FrameError as error:
+                self.stats.reject(error.reason)
+                continue
+            if decoded.name == "EcuStatus":
+                self.stats.received += 1
+                self.ecu_status = decoded.values
+                if self.ecu_mode_seen is None and decoded.values["EcuMode"]:
+                    self.ecu_mode_seen = int(decoded.values["EcuMode"])
+                continue
+            if decoded.name != "TorqueCommand":
+                self.stats.reject("not_for_us")
+                continue
+            self.stats.received += 1
+            return decoded
+
+    def _flush_heard(self) -> None:
+        for msg, t_s in self._heard:
+            self.buslog.record(msg, t_s, is_rx=True)
+        self._heard.clear()
+
+    def wait_for_ecu(self, should_stop) -> None:
+        deadline = time.monotonic() + self.startup_timeout_s
+        while not should_stop():
+            if time.monotonic() > deadline:
+                raise NodeError(f"no ECU heard on {self.bus.channel_info} within "
+                                f"{self.startup_timeout_s:g} s (is abs-ecu running on the "
+                                "same interface and channel?)")
+            self._receive(0.05)
+            if self.ecu_status:
+                return
+
+    # --- the run ---------------------------------------------------------------
+    def _await_command(self, sync: int) -> dict | None:
+        deadline = time.monotonic() + self.lockstep_timeout_s
+        while True:
+            decoded = self._receive(max(0.0, deadline - time.monotonic()))
+            if decoded is None:
+                return None
+            if decoded.values["SyncCounter"] == sync:
+                return decoded.values
+            self.stats.late += 1
+
+    def run(self, should_stop=lambda: False) -> dict:
+        """Wait for the ECU, run the scenario, return the trace columns."""
+        sc, p, Ts = self.scenario, self.params, self.Ts
+        self.wait_for_ecu(should_stop)
+        self.stats = FrameStats()          # count the run itself, not the handshake
+        state = physics.PlantState.rolling(sc.initial_speed_mps, p)
+        cmd = Command()
+        rows: list[tuple] = []
+        trace_file = open(self.out_dir / "trace.csv", "w", newline="") if self.out_dir else None
+        writer = csv.writer(trace_file) if trace_file else None
+        if writer:
+            writer.writerow(TRACE_COLUMNS)
+        n_steps = int(round(sc.duration_s / Ts))
+        consecutive_lost = 0
+        pending_row = None
+        wall0 = time.perf_counter()
+        try:
+            for k in range(n_steps + 1):
+                self._t_s = t = k * Ts
+                f = active(sc.faults, t)
+                m = measure(state, f, p)
+                lam = physics.slip(state.V_mps, state.omega_radps, p)
+                done = state.V_mps <= sc.end_speed_mps or k == n_steps or should_stop()
+                cmd_ok = 0
+                if not done:
+                    c = k % 15
+                    sent = (self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, c),
+                            self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm,
+                                                         "MotorTorque": m.T_m_nm,
+                                                         "StateOfCharge": m.soc}, c),
+                            self._send("WheelSpeed", {"WheelOmega": m.omega_radps}, c))
+                    self._flush_heard()  # book-keeping while the ECU computes
+                    for msg in sent:
+                        self.buslog.record(msg, t, is_rx=False)
+                    if pending_row is not None and writer:
+                        writer.writerow([repr(v) for v in pending_row])
+                        pending_row = None
+                    values = self._await_command(c)
+                    if values is None:
+                        self.stats.lost += 1
+                        consecutive_lost += 1
+                        if consecutive_lost >= self.max_consecutive_lost:
+                            raise NodeError(f"ECU silent: no TorqueCommand for {consecutive_lost} "
+                                            f"cycles in a row at t = {t:.3f} s")
+                    else:
+                        consecutive_lost = 0
+                        cmd_ok = 1
+                        cmd = Command(values["MotorTorqueRequest"], values["HydraulicTorqueRequest"])
+                st = self.ecu_status
+                row = (t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
+                       state.T_h_nm, m.V_mps, m.omega_radps, cmd.T_mf_nm, cmd.T_hf_nm, cmd_ok,
+                       st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
+                       st.get("HydraulicFaultEstimate", 0.0), st.get("SpeedSensorFaultEstimate", 0.0),
+                       f.hydraulic_actuator, f.vehicle_speed_sensor)
+                rows.append(row)
+                if pending_row is not None and writer:
+                    writer.writerow([repr(v) for v in pending_row])
+                pending_row = row
+                if done:
+                    break
+                state = physics.step(state, cmd.T_mf_nm, cmd.T_hf_nm, p, Ts,
+                                     f_am_nm=f.motor_actuator, f_ah_nm=f.hydraulic_actuator)
+        finally:
+            self.wall_time_s = time.perf_counter() - wall0
+            if pending_row is not None and writer:
+                writer.writerow([repr(v) for v in pending_row])
+            self._flush_heard()
+            if trace_file:
+                trace_file.close()
+            self.buslog.close()
+        self.final_state = state
+        return {name: [r[i] for r in rows] for i, name in enumerate(TRACE_COLUMNS)}

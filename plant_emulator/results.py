@@ -1,0 +1,68 @@
+"""result.json: what a run achieved, computed from the trace the plant recorded."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from .physics import PlantState
+from .scenario import Scenario
+
+WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor")
+CONTROLLER_BY_MODE = {1: "smc", 2: "aftsmc"}
+
+
+def summarise(scenario: Scenario, trace: dict, final: PlantState, controller: str | None,
+              Ts_s: float, wall_time_s: float, nodes: dict) -> dict:
+    t = np.asarray(trace["t_s"])
+    v = np.asarray(trace["V_mps"])
+    x = np.asarray(trace["x_m"])
+    lam = np.asarray(trace["slip"])
+    sp = scenario.slip_setpoint
+    distance, stop_time = metrics.stopping(t, v, x)
+    limit = metrics.limit_distance_m(scenario.initial_speed_mps, scenario.plant_params())
+    mae = metrics.slip_mae(t, v, lam, sp)
+    sim_time = float(t[-1]) if t.size else 0.0
+    return {
+        "scenario": scenario.name,
+        "controller": controller,
+        "stopping_distance_m": distance,
+        "stopping_time_s": stop_time,
+        "limit_distance_m": limit,
+        "distance_ratio": None if distance is None else distance / limit,
+        "slip_mae": mae,
+        "recovery_time_s": [metrics.recovery_time(t, v, lam, sp, f.start_s) for f in scenario.faults],
+        "faults": [asdict(f) for f in scenario.faults],
+        "regen_energy_j": final.E_regen_j,
+        "hydraulic_energy_j": final.E_hyd_j,
+        "slip_setpoint": sp,
+        "Ts_s": Ts_s,
+        "nodes": nodes,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_time_s,
+        "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
+    }
+
+
+def write(path: Path, result: dict) -> None:
+    path.write_text(json.dumps(result, indent=2) + "\n")
+
+
+def deterministic_part(result: dict) -> dict:
+    """result.json without the wall-clock figures: equal across repeated runs."""
+    return {k: v for k, v in result.items() if k not in WALL_CLOCK_KEYS}
+
+
+def one_line(result: dict) -> str:
+    def f(value, fmt):
+        return "n/a" if value is None else format(value, fmt)
+    rec = ", ".join("never" if r is None else f"{r * 1e3:.0f} ms" for r in result["recovery_time_s"])
+    return (f"{result['scenario']} [{result['controller']}]: stop {f(result['stopping_distance_m'], '.2f')} m "
+            f"in {f(result['stopping_time_s'], '.3f')} s ({f(result['distance_ratio'], '.3f')} x limit "
+            f"{result['limit_distance_m']:.2f} m), slip MAE {f(result['slip_mae'], '.4f')}, "
+            f"recovery [{rec}], regen {result['regen_energy_j'] / 1e3:.1f} kJ, "
+            f"{f(result['realtime_factor'], '.1f')}x real time")

@@ -1,0 +1,23 @@
+import subprocess
+import sys
+
+import pytest
+
+from abs_common.loopback import fresh_channel
+
+
+def run_cli(*args, timeout=120, **kwargs):
+    """Run one of our commands as a real process; returns CompletedProcess (text)."""
+    module = {"abs-sim": "plant_emulator.harness", "abs-plant": "plant_emulator",
+              "abs-ecu": "ecu"}[args[0]]
+    code = "import sys; from plant_emulator.harness import main; sys.exit(main())" \
+        if args[0] == "abs-sim" else None
+    argv = [sys.executable, "-c", code] if code else [sys.executable, "-m", module]
+    return subprocess.run(argv + list(args[1:]), capture_output=True, text=True,
+                          timeout=timeout, **kwargs)
+
+
+@pytest.fixture
+def channel():
+    """A udp_loopback channel of this test's own."""
+    return fresh_channel()

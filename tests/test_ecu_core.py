@@ -1,0 +1,80 @@
+"""The control core: equivalent control (eq 17 corrected), SMC direction, distribution."""
+
+import pytest
+
+from abs_common.regen import available_regen_torque_nm
+from ecu import core
+from ecu.distribution import distribute
+from ecu.params import EcuParams, SmcParams, VehicleModel
+from ecu.smc import smc_torque_nm
+from plant_emulator.physics import PlantParams, mu, slip
+
+P = PlantParams()
+
+
+def hold_slip_with_equivalent_control(inertia_sign, seconds=0.5, lam0=0.2, dt=1e-4):
+    """Exact model, torque applied directly: T_b = T_beq with the true F_x, m (eq 17)."""
+    model = VehicleModel(m_min_kg=P.m_kg, m_max_kg=P.m_kg)   # exact mass
+    V = 16.7
+    omega = V * (1 - lam0) / P.R_m
+
+    def f(V, omega):
+        lam = slip(V, omega, P)
+        F_x = mu(lam, V, P.tyre) * P.m_kg * P.g_mps2
+        F_a = P.c_a * V * V
+        T_b, _, _ = smc_torque_nm(omega, V, F_x, model, SmcParams(eps=0.0, k=0.0, v_floor_mps=0.0),
+                                  inertia_sign=inertia_sign)
+        return -(F_a + F_x) / P.m_kg, (F_x * P.R_m - T_b) / P.J_kgm2
+
+    for _ in range(int(seconds / dt)):      # RK4
+        a1, b1 = f(V, omega)
+        a2, b2 = f(V + dt / 2 * a1, omega + dt / 2 * b1)
+        a3, b3 = f(V + dt / 2 * a2, omega + dt / 2 * b2)
+        a4, b4 = f(V + dt * a3, omega + dt * b3)
+        V += dt / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+        omega += dt / 6 * (b1 + 2 * b2 + 2 * b3 + b4)
+    return slip(V, omega, P)
+
+
+def test_corrected_equivalent_control_holds_slip():
+    # PAPER-NOTES item 2: with the plus sign slip 0.2 stays 0.2000 over 0.5 s
+    assert hold_slip_with_equivalent_control(+1.0) == pytest.approx(0.2, abs=1e-4)
+
+
+def test_printed_equivalent_control_loses_slip():
+    # the printed minus drives slip towards zero: this is why we depart from (17)
+    assert hold_slip_with_equivalent_control(-1.0) < 0.15
+
+
+def test_hitting_term_pushes_slip_towards_setpoint():
+    model, p = VehicleModel(), SmcParams()
+    V = 15.0
+    low, _, _ = smc_torque_nm(V * 0.9 / model.R_m, V, 2800.0, model, p)    # slip 0.1 < 0.2
+    high, _, _ = smc_torque_nm(V * 0.7 / model.R_m, V, 2800.0, model, p)   # slip 0.3 > 0.2
+    at, S, lam = smc_torque_nm(V * 0.8 / model.R_m, V, 2800.0, model, p)
+    assert low > at > high
+    assert lam == pytest.approx(0.2) and abs(S) < 1e-12
+
+
+@pytest.mark.parametrize("T_breq, T_mavail, expected", [
+    (300.0, 647.0, (300.0, 0.0)),        # regen alone suffices
+    (647.0, 647.0, (647.0, 0.0)),        # boundary: still regen alone
+    (1000.0, 647.0, (647.0, 353.0)),     # motor full, hydraulic the rest
+    (1000.0, 0.0, (0.0, 1000.0)),        # no regen (low speed / full battery)
+    (-50.0, 647.0, (0.0, 0.0)),          # never a driving torque
+    (9999.0, 647.0, (647.0, 3000.0)),    # capped at what the brakes can do
+])
+def test_distribution_fig2(T_breq, T_mavail, expected):
+    assert distribute(T_breq, T_mavail, 3000.0) == pytest.approx(expected)
+
+
+def test_core_step_is_pure_and_respects_limits():
+    params = EcuParams()
+    u = core.EcuInputs(omega_meas_radps=40.0, V_meas_mps=16.0, T_h_meas_nm=0.0,
+                       T_m_meas_nm=0.0, soc=0.5)
+    s0 = core.initial_state(u, params)
+    s1, out1 = core.step(s0, u, params)
+    s1b, out1b = core.step(s0, u, params)
+    assert out1 == out1b and s1 == s1b and s0.k == 0 and s1.k == 1
+    assert 0 <= out1.T_mf_nm <= available_regen_torque_nm(40.0, 0.5, params.motor)
+    assert out1.T_hf_nm >= 0 and out1.mode == core.MODE_SMC

@@ -1,0 +1,213 @@
+"""Whole runs over the bus: separate processes, determinism, two terminals, failures."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from abs_common.codec import Codec
+from abs_common.loopback import UdpLoopbackBus
+from dbc import DBC_PATH
+from ecu.node import EcuNode
+from ecu.params import EcuParams
+from plant_emulator.results import deterministic_part
+from conftest import run_cli
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load(out: Path) -> dict:
+    return json.loads((out / "result.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def fig8_runs(tmp_path_factory):
+    """Two `abs-sim run` of paper-fig8, the default scenario, from a fresh directory."""
+    base = tmp_path_factory.mktemp("fig8")
+    first = run_cli("abs-sim", "run", cwd=base)            # no argument: the Fig. 8 case
+    second = run_cli("abs-sim", "run", "paper-fig8", "--out", str(base / "again"))
+    return base, first, second
+
+
+def test_run_writes_results_trace_and_bus_log(fig8_runs):
+    base, first, _ = fig8_runs
+    assert first.returncode == 0, first.stderr
+    out = base / "abs-sim-out" / "paper-fig8"
+    result = load(out)
+    for key in ("scenario", "controller", "stopping_distance_m", "stopping_time_s", "slip_mae",
+                "recovery_time_s", "regen_energy_j", "sim_time_s", "wall_time_s",
+                "realtime_factor", "limit_distance_m", "distance_ratio"):
+        assert key in result, key
+    assert result["scenario"] == "paper-fig8" and result["controller"] == "smc"
+    assert len(result["recovery_time_s"]) == 2
+    assert 16.9 < result["stopping_distance_m"] < 40 and result["regen_energy_j"] > 0
+    assert result["limit_distance_m"] == pytest.approx(16.92, abs=0.01)
+    for node in ("plant", "ecu"):
+        counts = result["nodes"][node]
+        assert counts["sent"] > 1000 and counts["received"] > 1000
+        assert counts["rejected"] == 0 and counts["lost"] == 0
+    # each cycle: three sensor frames out, one command back, one status every fifth
+    steps = round(result["sim_time_s"] / result["Ts_s"])
+    assert result["nodes"]["plant"]["sent"] == 3 * steps
+    assert result["nodes"]["ecu"]["received"] == 3 * steps
+    assert "paper-fig8 [smc]: stop" in first.stdout
+
+    with open(out / "trace.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == steps + 1
+    assert float(rows[0]["V_mps"]) == 16.7 and float(rows[-1]["V_mps"]) <= 0.3
+
+    db = cantools.database.load_file(str(DBC_PATH))
+    frames = list(can.ASCReader(str(out / "bus.asc")))
+    names = [db.get_message_by_frame_id(m.arbitration_id).name for m in frames]
+    plant = result["nodes"]["plant"]
+    assert names.count("WheelSpeed") == steps
+    assert names.count("TorqueCommand") == steps
+    assert len(frames) >= plant["sent"] + plant["received"]
+    decoded = db.decode_message("TorqueCommand", bytes(frames[names.index("TorqueCommand")].data))
+    assert decoded["HydraulicTorqueRequest"] >= 0
+
+
+def test_runs_are_deterministic(fig8_runs):
+    base, first, second = fig8_runs
+    assert second.returncode == 0, second.stderr
+    a = load(base / "abs-sim-out" / "paper-fig8")
+    b = load(base / "again")
+    assert deterministic_part(a) == deterministic_part(b)
+    assert (base / "abs-sim-out" / "paper-fig8" / "trace.csv").read_bytes() == \
+        (base / "again" / "trace.csv").read_bytes()
+
+
+@pytest.mark.parametrize("plant_first", [False, True])
+def test_two_terminals_give_the_same_run(fig8_runs, tmp_path, channel, plant_first):
+    base, _, _ = fig8_runs
+    ecu_cmd = [sys.executable, "-m", "ecu", "--channel", channel]
+    plant_cmd = [sys.executable, "-m", "plant_emulator", "--channel", channel,
+                 "--scenario", "paper-fig8", "--out", str(tmp_path)]
+    first, then = (plant_cmd, ecu_cmd) if plant_first else (ecu_cmd, plant_cmd)
+    a = subprocess.Popen(first, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    b = subprocess.Popen(then, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    plant, ecu = (a, b) if plant_first else (b, a)
+    try:
+        out, err = plant.communicate(timeout=60)
+        assert plant.returncode == 0, err
+        assert "paper-fig8 [smc]: stop" in out
+    finally:
+        ecu.send_signal(signal.SIGINT)
+        _, ecu_err = ecu.communicate(timeout=10)
+    assert ecu.returncode == 0 and "abs-ecu: stopped" in ecu_err
+    assert (tmp_path / "trace.csv").read_bytes() == \
+        (base / "abs-sim-out" / "paper-fig8" / "trace.csv").read_bytes()
+
+
+def _children(pid):
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def _cmdline(pid):
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except FileNotFoundError:
+        return ""
+
+
+def test_a_dead_node_is_named_and_nothing_is_left_behind(tmp_path):
+    long = tmp_path / "long.toml"
+    long.write_text('name = "long"\nduration_s = 30.0\n[vehicle]\ninitial_speed_mps = 55.0\n'
+                    '[road]\npreset = "snow"\n[controller]\nslip_setpoint = 0.06\n')
+    harness = subprocess.Popen([sys.executable, "-c", "import sys; from plant_emulator.harness "
+                                "import main; sys.exit(main())", "run", str(long), "--out",
+                                str(tmp_path / "out")], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 20
+    kids = []
+    while time.monotonic() < deadline and len(kids) < 2:
+        kids = _children(harness.pid)
+        time.sleep(0.05)
+    assert len(kids) == 2
+    ecu = next(k for k in kids if " -m ecu " in _cmdline(k))
+    time.sleep(1.0)                                  # mid-run
+    os.kill(ecu, signal.SIGKILL)
+    _, err = harness.communicate(timeout=30)
+    assert harness.returncode != 0
+    assert "abs-ecu died" in err
+    for kid in kids:
+        assert not Path(f"/proc/{kid}").exists() or "zombie" in Path(f"/proc/{kid}/status").read_text()
+
+
+class FlakyBus:
+    """The ECU's bus, with every ``every``-th TorqueCommand held back ``delay_s``."""
+
+    def __init__(self, bus, every, delay_s):
+        self.bus, self.every, self.delay_s, self.n = bus, every, delay_s, 0
+        self.channel_info = bus.channel_info
+
+    def recv(self, timeout=None):
+        return self.bus.recv(timeout)
+
+    def send(self, msg):
+        if msg.arbitration_id == 0x100:
+            self.n += 1
+            if self.n % self.every == 0:
+                if self.delay_s is None:
+                    return                       # dropped
+                time.sleep(self.delay_s)         # late
+        self.bus.send(msg)
+
+
+# late: held back 1.5 lockstep timeouts, so it misses its own step but not the next one
+@pytest.mark.parametrize("delay_s", [None, 0.075])
+def test_lost_or_late_commands_are_counted_and_the_run_recovers(tmp_path, channel, delay_s):
+    bus = UdpLoopbackBus(channel=channel)
+    stop = threading.Event()
+    node = EcuNode(FlakyBus(bus, every=100, delay_s=delay_s), Codec(), EcuParams())
+    thread = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
+    thread.start()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+                               "--scenario", "nominal", "--out", str(tmp_path),
+                               "--lockstep-timeout", "0.05"], capture_output=True, text=True,
+                              timeout=120)
+    finally:
+        stop.set()
+        thread.join(5)
+        bus.shutdown()
+    assert proc.returncode == 0, proc.stderr
+    result = load(tmp_path)
+    steps = round(result["sim_time_s"] / result["Ts_s"])
+    plant = result["nodes"]["plant"]
+    assert plant["lost"] == steps // 100
+    assert plant["late"] == (0 if delay_s is None else steps // 100)
+    with open(tmp_path / "trace.csv") as f:
+        ok = [int(r["cmd_ok"]) for r in csv.DictReader(f)][:-1]
+    assert ok.count(0) == plant["lost"]          # each loss is one held step, no drift after
+    assert all(ok[i] for i in range(len(ok)) if (i + 1) % 100)
+    assert result["stopping_distance_m"] < 20.0
+
+
+@pytest.mark.parametrize("argv", [
+    ("abs-ecu", "--interface", "socketcan", "--channel", "vcan7"),
+    ("abs-plant", "--interface", "nosuchbus"),
+    ("abs-sim", "run", "--interface", "socketcan", "--channel", "vcan7"),
+])
+def test_an_interface_that_cannot_open_is_one_line_and_exit_2(argv, tmp_path):
+    proc = run_cli(*argv, cwd=tmp_path, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "cannot open CAN interface" in lines[0]
+
+
+def test_aftsmc_is_not_available_yet():
+    proc = run_cli("abs-sim", "run", "--controller", "aftsmc")
+    assert proc.returncode == 2 and "aftsmc" in proc.stderr

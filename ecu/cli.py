@@ -17,7 +17,7 @@ from .core import MODE_NAMES
 from .node import EcuNode
 from .params import EcuParams, SmcParams
 
-AVAILABLE_CONTROLLERS = ("smc",)
+AVAILABLE_CONTROLLERS = ("smc", "aftsmc")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,6 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(parser)
     parser.add_argument("--controller", default="smc", choices=("smc", "aftsmc"))
     parser.add_argument("--slip-setpoint", type=float, default=0.2)
+    parser.add_argument("--smc-k", type=float, default=SmcParams.k, help="error gain k, eq (14)")
+    parser.add_argument("--smc-epsilon", type=float, default=SmcParams.eps,
+                        help="sliding gain epsilon, eq (14)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--stats", help="write frame counts and timing as JSON here on exit")
     parser.add_argument("--quiet", action="store_true", help="no status lines")
@@ -37,11 +40,14 @@ def params_from_args(ns: argparse.Namespace, codec: Codec) -> EcuParams:
         raise ConfigError(f"--controller {ns.controller}: not available yet")
     if not 0.0 < ns.slip_setpoint < 0.9:
         raise ConfigError(f"--slip-setpoint {ns.slip_setpoint}: must be in (0, 0.9)")
+    if not ns.smc_k > 0.0 or not ns.smc_epsilon >= 0.0:
+        raise ConfigError(f"--smc-k {ns.smc_k} / --smc-epsilon {ns.smc_epsilon}: need k > 0, epsilon >= 0")
     Ts = codec.cycle_s("TorqueCommand")
     if abs(codec.cycle_s("WheelSpeed") - Ts) > 1e-12:
         raise ConfigError(f"{codec.path}: WheelSpeed and TorqueCommand cycle times differ")
     return EcuParams(Ts_s=Ts, kind=ns.controller,
-                     smc=replace(SmcParams(), slip_setpoint=ns.slip_setpoint))
+                     smc=replace(SmcParams(), slip_setpoint=ns.slip_setpoint, k=ns.smc_k,
+                                 eps=ns.smc_epsilon))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,7 +23,7 @@ from abs_common.codec import Codec
 from abs_common.errors import FrameError
 from abs_common.stats import FrameStats, counter_gap
 
-from . import core
+from . import core, observers
 from .params import EcuParams
 
 log = logging.getLogger(__name__)
@@ -39,6 +39,7 @@ class EcuNode:
         self.reset_gap_s = reset_gap_s
         self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
+        self.gains = observers.design(params.Ts_s, params.model)
         self.latest: dict[str, dict] = {}
         self.state: core.EcuState | None = None
         self.last_out: core.EcuOutputs | None = None
@@ -88,7 +89,7 @@ class EcuNode:
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
-        self.state, out = core.step(self.state, inputs, self.params)
+        self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._send("TorqueCommand", {"SyncCounter": counter, "MotorTorqueRequest": out.T_mf_nm,
                                      "HydraulicTorqueRequest": out.T_hf_nm,
@@ -115,6 +116,7 @@ class EcuNode:
         values = {"EcuMode": core.MODE_STANDBY}
         if out is not None:
             values = {"EcuMode": out.mode, "SlipEstimate": out.lam,
+                      "WarningLamp": int(out.mode == core.MODE_FAILSAFE),
                       "HydraulicFaultEstimate": out.f_ah_hat_nm,
                       "SpeedSensorFaultEstimate": out.f_sv_hat_mps,
                       "SensorFault": int(abs(out.f_sv_hat_mps) > 0.5),

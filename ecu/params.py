@@ -37,8 +37,8 @@ class VehicleModel:
 @dataclass(frozen=True)
 class SmcParams:
     slip_setpoint: float = 0.2
-    eps: float = 0.1              # sliding gain, eq (14)
-    k: float = 20.0               # error gain, eq (14)
+    eps: float = 0.1              # sliding gain, eq (14), the paper's
+    k: float = 60.0               # error gain, eq (14); the paper's 20 reaches too slowly (README)
     v_floor_mps: float = 0.5      # slip denominator floor for the controller
 
 

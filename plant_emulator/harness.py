@@ -27,7 +27,6 @@ from abs_common.loopback import fresh_channel
 
 from . import results, scenario as scenario_mod
 
-AVAILABLE = ("smc",)
 
 
 def _child_setup(cpu: int | None):
@@ -84,7 +83,12 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
     ecu_stats = out / "ecu_stats.json"
     ecu_stats.unlink(missing_ok=True)
     ecu_cpu, plant_cpu = node_cpus(pin)
-    ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args,
+    gains = []
+    if sc.smc_k is not None:
+        gains += ["--smc-k", repr(sc.smc_k)]
+    if sc.smc_epsilon is not None:
+        gains += ["--smc-epsilon", repr(sc.smc_epsilon)]
+    ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *gains,
                             "--controller", controller, "--slip-setpoint", repr(sc.slip_setpoint),
                             "--stats", str(ecu_stats)], out / "ecu.log", ecu_cpu)
     plant = None
@@ -121,18 +125,10 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
     return result
 
 
-def cmd_run(ns: argparse.Namespace) -> int:
-    sc_path = str(scenario_mod.resolve_path(ns.scenario))
-    sc = scenario_mod.load(sc_path)
-    kinds = {"both": ["smc", "aftsmc"], None: [sc.controller]}.get(ns.controller, [ns.controller])
-    for kind in kinds:
-        if kind not in AVAILABLE:
-            raise ConfigError(f"--controller {kind}: not available yet (only {', '.join(AVAILABLE)})")
-    spec = spec_from_args(ns)
-    if resolve(spec)["interface"] == "udp_loopback" and not spec.channel:
-        spec = BusSpec("udp_loopback", fresh_channel(), spec.bitrate)
-    open_bus(spec).shutdown()          # fail here, with one line and exit 2, not in a child
-    out = Path(ns.out) if ns.out else Path("abs-sim-out") / sc.name
+def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path, spec: BusSpec,
+            ns: argparse.Namespace) -> dict[str, dict]:
+    """Run one scenario for each controller kind; one subdirectory each when there are two."""
+    done = {}
     for kind in kinds:
         target = out / kind if len(kinds) > 1 else out
         try:
@@ -140,8 +136,60 @@ def cmd_run(ns: argparse.Namespace) -> int:
                              pin=not ns.no_pin)
         except OSError as error:
             raise ConfigError(f"--out {target}: {error.strerror or error}") from None
-        print(results.one_line(result))
-        print(f"  wrote {target}/result.json, trace.csv, bus.asc")
+        print(results.one_line(result), flush=True)
+        done[kind] = result
+    return done
+
+
+def write_figures(out: Path, sc: scenario_mod.Scenario, done: dict[str, dict], spec: BusSpec,
+                  ns: argparse.Namespace) -> list[Path]:
+    """The paper's Figs. 6-10 for the Fig. 8 case (running Figs. 6 and 7's scenarios too);
+    slip, speed and torque comparisons for any other scenario."""
+    from . import figures
+    from .physics import PlantParams
+
+    def traces(folder: Path) -> dict[str, dict]:
+        return {kind: figures.read_trace(folder / kind / "trace.csv") for kind in ("smc", "aftsmc")}
+
+    faults = done["aftsmc"]["faults"]
+    R_m = PlantParams().R_m
+    made = []
+    if sc.name == "paper-fig8":
+        for number, name in ((6, "paper-fig6"), (7, "paper-fig7")):
+            path = str(scenario_mod.resolve_path(name))
+            other = run_set(path, scenario_mod.load(path), ["smc", "aftsmc"], out / name, spec, ns)
+            made.append(figures.slip_figure(traces(out / name), other["aftsmc"]["faults"],
+                                            sc.slip_setpoint, f"Fig. {number}: slip ratio, {name}",
+                                            out / f"fig{number}_slip.png"))
+        names = ("fig8_slip.png", "fig9_speeds.png", "fig10_torque.png")
+        titles = ("Fig. 8: slip ratio, actuator and sensor faults",
+                  "Fig. 9: wheel and vehicle speed", "Fig. 10: braking torque")
+    else:
+        names = ("slip.png", "speeds.png", "torque.png")
+        titles = (f"slip ratio, {sc.name}", f"wheel and vehicle speed, {sc.name}",
+                  f"braking torque, {sc.name}")
+    tr = traces(out)
+    made.append(figures.slip_figure(tr, faults, sc.slip_setpoint, titles[0], out / names[0]))
+    made.append(figures.speed_figure(tr, faults, R_m, titles[1], out / names[1]))
+    made.append(figures.torque_figure(tr, faults, titles[2], out / names[2]))
+    return made
+
+
+def cmd_run(ns: argparse.Namespace) -> int:
+    sc_path = str(scenario_mod.resolve_path(ns.scenario or "paper-fig8"))
+    sc = scenario_mod.load(sc_path)
+    controller = ns.controller or ("both" if ns.scenario is None else sc.controller)
+    kinds = ["smc", "aftsmc"] if controller == "both" else [controller]
+    spec = spec_from_args(ns)
+    if resolve(spec)["interface"] == "udp_loopback" and not spec.channel:
+        spec = BusSpec("udp_loopback", fresh_channel(), spec.bitrate)
+    open_bus(spec).shutdown()          # fail here, with one line and exit 2, not in a child
+    out = Path(ns.out) if ns.out else Path("abs-sim-out") / sc.name
+    done = run_set(sc_path, sc, kinds, out, spec, ns)
+    if len(kinds) == 2:
+        made = write_figures(out, sc, done, spec, ns)
+        print(f"  figures: {', '.join(str(p) for p in made)}")
+    print(f"  results in {out}/ (result.json, trace.csv, bus.asc per run)")
     return 0
 
 
@@ -150,10 +198,11 @@ def build_parser() -> argparse.ArgumentParser:
                                      "emulator and the ECU as two processes on a CAN bus.")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one scenario (default: paper-fig8)")
-    run.add_argument("scenario", nargs="?", default="paper-fig8",
-                     help=f"bundled name ({', '.join(scenario_mod.bundled_names())}) or a TOML path")
+    run.add_argument("scenario", nargs="?",
+                     help=f"bundled name ({', '.join(scenario_mod.bundled_names())}) or a TOML "
+                     "path (default: paper-fig8, both controllers, with the paper's figures)")
     run.add_argument("--controller", choices=("smc", "aftsmc", "both"),
-                     help="default: the scenario's [controller] kind")
+                     help="default: the scenario's [controller] kind; both with no SCENARIO")
     run.add_argument("--out", help="output directory (default: abs-sim-out/<scenario>)")
     run.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     run.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",

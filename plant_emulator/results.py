@@ -37,6 +37,8 @@ def summarise(scenario: Scenario, trace: dict, final: PlantState, controller: st
         "slip_mae": mae,
         "recovery_time_s": [metrics.recovery_time(t, v, lam, sp, f.start_s) for f in scenario.faults],
         "faults": [asdict(f) for f in scenario.faults],
+        "final_estimates": {"f_ah_hat_nm": trace["f_ah_hat_nm"][-1] if trace["t_s"] else None,
+                            "f_sv_hat_mps": trace["f_sv_hat_mps"][-1] if trace["t_s"] else None},
         "regen_energy_j": final.E_regen_j,
         "hydraulic_energy_j": final.E_hyd_j,
         "slip_setpoint": sp,

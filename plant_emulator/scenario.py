@@ -34,6 +34,8 @@ class Scenario:
     tyre: TyreParams = field(default_factory=TyreParams)
     controller: str = "smc"
     slip_setpoint: float = 0.2
+    smc_k: float | None = None          # None: the ECU's default
+    smc_epsilon: float | None = None
     faults: tuple[Fault, ...] = ()
 
     def plant_params(self) -> PlantParams:
@@ -142,6 +144,8 @@ def load(name_or_path: str) -> Scenario:
     ctrl = top.table("controller")
     kind = ctrl.string("kind", "smc", CONTROLLERS)
     setpoint = ctrl.number("slip_setpoint", 0.2, 0.0, 0.9, low_open=True)
+    smc_k = ctrl.number("k", None, 0.0, 1000.0, low_open=True)
+    smc_eps = ctrl.number("epsilon", None, 0.0, 10.0)
     ctrl.done()
 
     top.used.add("fault")
@@ -162,4 +166,5 @@ def load(name_or_path: str) -> Scenario:
     return Scenario(name=name, source=source, duration_s=duration, end_speed_mps=end_speed,
                     description=description, initial_speed_mps=v0, mass_kg=mass,
                     state_of_charge=soc, road_preset=preset, tyre=tyre, controller=kind,
-                    slip_setpoint=setpoint, faults=tuple(faults))
+                    slip_setpoint=setpoint, smc_k=smc_k, smc_epsilon=smc_eps,
+                    faults=tuple(faults))

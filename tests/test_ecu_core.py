@@ -3,7 +3,7 @@
 import pytest
 
 from abs_common.regen import available_regen_torque_nm
-from ecu import core
+from ecu import core, observers
 from ecu.distribution import distribute
 from ecu.params import EcuParams, SmcParams, VehicleModel
 from ecu.smc import smc_torque_nm
@@ -72,9 +72,10 @@ def test_core_step_is_pure_and_respects_limits():
     params = EcuParams()
     u = core.EcuInputs(omega_meas_radps=40.0, V_meas_mps=16.0, T_h_meas_nm=0.0,
                        T_m_meas_nm=0.0, soc=0.5)
+    gains = observers.design(params.Ts_s, params.model)
     s0 = core.initial_state(u, params)
-    s1, out1 = core.step(s0, u, params)
-    s1b, out1b = core.step(s0, u, params)
+    s1, out1 = core.step(s0, u, params, gains)
+    s1b, out1b = core.step(s0, u, params, gains)
     assert out1 == out1b and s1 == s1b and s0.k == 0 and s1.k == 1
     assert 0 <= out1.T_mf_nm <= available_regen_torque_nm(40.0, 0.5, params.motor)
     assert out1.T_hf_nm >= 0 and out1.mode == core.MODE_SMC

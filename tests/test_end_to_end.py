@@ -33,8 +33,9 @@ def load(out: Path) -> dict:
 def fig8_runs(tmp_path_factory):
     """Two `abs-sim run` of paper-fig8, the default scenario, from a fresh directory."""
     base = tmp_path_factory.mktemp("fig8")
-    first = run_cli("abs-sim", "run", cwd=base)            # no argument: the Fig. 8 case
-    second = run_cli("abs-sim", "run", "paper-fig8", "--out", str(base / "again"))
+    first = run_cli("abs-sim", "run", "paper-fig8", "--controller", "aftsmc", cwd=base)
+    second = run_cli("abs-sim", "run", "paper-fig8", "--controller", "aftsmc", "--out",
+                     str(base / "again"))
     return base, first, second
 
 
@@ -47,7 +48,7 @@ def test_run_writes_results_trace_and_bus_log(fig8_runs):
                 "recovery_time_s", "regen_energy_j", "sim_time_s", "wall_time_s",
                 "realtime_factor", "limit_distance_m", "distance_ratio"):
         assert key in result, key
-    assert result["scenario"] == "paper-fig8" and result["controller"] == "smc"
+    assert result["scenario"] == "paper-fig8" and result["controller"] == "aftsmc"
     assert len(result["recovery_time_s"]) == 2
     assert 16.9 < result["stopping_distance_m"] < 40 and result["regen_energy_j"] > 0
     assert result["limit_distance_m"] == pytest.approx(16.92, abs=0.01)
@@ -59,7 +60,7 @@ def test_run_writes_results_trace_and_bus_log(fig8_runs):
     steps = round(result["sim_time_s"] / result["Ts_s"])
     assert result["nodes"]["plant"]["sent"] == 3 * steps
     assert result["nodes"]["ecu"]["received"] == 3 * steps
-    assert "paper-fig8 [smc]: stop" in first.stdout
+    assert "paper-fig8 [aftsmc]: stop" in first.stdout
 
     with open(out / "trace.csv") as f:
         rows = list(csv.DictReader(f))
@@ -90,7 +91,7 @@ def test_runs_are_deterministic(fig8_runs):
 @pytest.mark.parametrize("plant_first", [False, True])
 def test_two_terminals_give_the_same_run(fig8_runs, tmp_path, channel, plant_first):
     base, _, _ = fig8_runs
-    ecu_cmd = [sys.executable, "-m", "ecu", "--channel", channel]
+    ecu_cmd = [sys.executable, "-m", "ecu", "--channel", channel, "--controller", "aftsmc"]
     plant_cmd = [sys.executable, "-m", "plant_emulator", "--channel", channel,
                  "--scenario", "paper-fig8", "--out", str(tmp_path)]
     first, then = (plant_cmd, ecu_cmd) if plant_first else (ecu_cmd, plant_cmd)
@@ -101,7 +102,7 @@ def test_two_terminals_give_the_same_run(fig8_runs, tmp_path, channel, plant_fir
     try:
         out, err = plant.communicate(timeout=60)
         assert plant.returncode == 0, err
-        assert "paper-fig8 [smc]: stop" in out
+        assert "paper-fig8 [aftsmc]: stop" in out
     finally:
         ecu.send_signal(signal.SIGINT)
         _, ecu_err = ecu.communicate(timeout=10)
@@ -208,6 +209,32 @@ def test_an_interface_that_cannot_open_is_one_line_and_exit_2(argv, tmp_path):
     assert len(lines) == 1 and "cannot open CAN interface" in lines[0]
 
 
-def test_aftsmc_is_not_available_yet():
-    proc = run_cli("abs-sim", "run", "--controller", "aftsmc")
-    assert proc.returncode == 2 and "aftsmc" in proc.stderr
+@pytest.fixture(scope="module")
+def both_fig8(tmp_path_factory):
+    """Plain `abs-sim run`: the Fig. 8 case with both controllers and the paper's figures."""
+    base = tmp_path_factory.mktemp("both")
+    proc = run_cli("abs-sim", "run", cwd=base, timeout=300)
+    return base / "abs-sim-out" / "paper-fig8", proc
+
+
+def test_aftsmc_beats_smc_over_the_bus_and_estimates_the_faults(both_fig8):
+    out, proc = both_fig8
+    assert proc.returncode == 0, proc.stderr
+    smc, aft = load(out / "smc"), load(out / "aftsmc")
+    assert smc["controller"] == "smc" and aft["controller"] == "aftsmc"
+    assert aft["slip_mae"] < smc["slip_mae"] / 10
+    assert aft["stopping_distance_m"] is not None and aft["distance_ratio"] < 1.05
+    est = aft["final_estimates"]          # what the ECU said on the bus (EcuStatus)
+    assert est["f_ah_hat_nm"] == pytest.approx(-200.0, rel=0.10)
+    assert est["f_sv_hat_mps"] == pytest.approx(2.0, rel=0.10)
+    assert all(r is not None and r <= 0.1 for r in aft["recovery_time_s"])
+
+
+def test_figures_are_written(both_fig8):
+    out, proc = both_fig8
+    assert proc.returncode == 0, proc.stderr
+    for name in ("fig6_slip", "fig7_slip", "fig8_slip", "fig9_speeds", "fig10_torque"):
+        png = out / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, name
+    for name in ("paper-fig6", "paper-fig7"):
+        assert load(out / name / "aftsmc")["scenario"] == name

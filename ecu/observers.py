@@ -1,0 +1,241 @@
+"""Fixed-step discrete PI observers, eqs (21)-(27), designed for the ECU's sample time.
+
+Each observer is a current estimator: predict with the model over one Ts from the previous
+estimate and input, then correct with this step's measurement,
+    x_bar = f(x_hat[k-1], u[k-1]);   x_hat[k] = x_bar + L_c (y[k] - C x_bar),
+and its estimation error obeys e[k] = (I - L_c C) A_d e[k-1]. The gains are placed in discrete
+time: we choose the poles of the predictor form A_d - L C and take L_c = A_d^-1 L (same poles).
+``error_matrix`` returns (I - L_c C) A_d for the shipped gains; a test checks its eigenvalues.
+
+Discretisation, per observer:
+* wheel (21)-(22): the wheel is an integrator chain under a torque held over Ts, so forward
+  Euler is exact: omega+ = omega + Ts (R F_x - T_b) / J, F_x+ = F_x.
+* vehicle (23)-(25): forward Euler, as printed, drag linearised at the current speed for the
+  design (its pole is the only speed-dependent one).
+* hydraulic (26)-(27) with the first-order lag of (12) restored (PAPER-NOTES item 3): exact
+  zero-order-hold discretisation, phi = exp(-Ts/tau_h); Euler would err by 2 % per step at
+  Ts/tau_h = 0.2 and bias f_ah_hat in every transient.
+
+Poles: each observer's poles are exp(-Ts/tau) for a design time constant tau (so the same
+method serves any Ts). Wheel and hydraulic: a double pole at tau = 4 ms: fast against the
+slip dynamics and the 10 ms hydraulic lag, so a -200 N m actuator fault is estimated within
+about 25 ms. Vehicle: a double pole at tau = 8 ms for the pair (z, f_sv), and the split
+rho = K_pv / (m K_iv + K_pv) = 2 %: a step in the measured speed goes 98 % to f_sv_hat and 2 %
+to V_hat (PAPER-NOTES: V and f_sv separate only through the model). The third vehicle pole is
+the V / f_sv ambiguity itself: only drag moves it off 1 (modulus 1 - O(Ts c_a V / m)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import VehicleModel
+
+
+# --- wheel observer, eqs (21)-(22) -----------------------------------------------------------
+@dataclass(frozen=True)
+class WheelGains:
+    l_omega: float       # correction of omega_hat per rad/s of innovation
+    l_F: float           # correction of F_x_hat (N) per rad/s of innovation
+
+
+@dataclass(frozen=True)
+class WheelState:
+    omega_hat: float
+    F_x_hat: float
+
+
+def wheel_predictor_gains(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> tuple[float, float]:
+    """Predictor gains (l1, l2) placing a double pole at exp(-Ts/tau)."""
+    z = math.exp(-Ts_s / tau_s)
+    b = Ts_s * model.R_m / model.J_kgm2
+    l1 = 2.0 - 2.0 * z                  # trace(A_d - L C) = 2 - l1 = 2 z
+    l2 = (z * z - 1.0 + l1) / b         # det = 1 - l1 + l2 b = z^2
+    return l1, l2
+
+
+def wheel_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> WheelGains:
+    l1, l2 = wheel_predictor_gains(Ts_s, model, tau_s)
+    b = Ts_s * model.R_m / model.J_kgm2
+    # L_c = A_d^-1 L with A_d = [[1, b], [0, 1]]
+    return WheelGains(l1 - b * l2, l2)
+
+
+def wheel_step(s: WheelState, omega_meas: float, T_b_prev: float, g: WheelGains,
+               model: VehicleModel, Ts_s: float) -> WheelState:
+    # prediction, eq (21) without correction, and F_x constant (22)
+    omega_bar = s.omega_hat + Ts_s * (model.R_m * s.F_x_hat - T_b_prev) / model.J_kgm2
+    # correction: the PI observer's K_pw and K_iw terms
+    e = omega_meas - omega_bar
+    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e)
+
+
+def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.ndarray:
+    A = np.array([[1.0, Ts_s * model.R_m / model.J_kgm2], [0.0, 1.0]])
+    L = np.array([[g.l_omega], [g.l_F]])
+    C = np.array([[1.0, 0.0]])
+    return (np.eye(2) - L @ C) @ A
+
+
+# --- vehicle-speed observer on the augmented state, eqs (23)-(25) ---------------------------
+@dataclass(frozen=True)
+class VehicleGains:
+    alpha: float         # Ts A_z: the augmented state's filter gain per step
+    l_V: float           # Ts K_pv / m
+    l_f: float           # Ts K_iv
+    gamma_theta: float = 0.0   # inverse-mass estimator gain per step (our extension; 0 = paper)
+    gate_mps2: float = 2.0     # deceleration residual beyond which a sample is not used
+    F_min_n: float = 1000.0    # below this tyre force the mass is not estimated
+    holdoff_steps: int = 0     # after a rejected sample, this many more are not used either
+    align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    z: float             # augmented state, dz/dt = A_z (V_meas - z), computed from the sensor
+    V_hat: float
+    f_sv_hat: float
+    z_hat: float
+    theta_hat: float     # 1 / m_hat in 1/kg, used by (23)
+    F_filt: float        # F_x_hat + F_a_hat through the same filter as z
+    holdoff: int         # steps until the mass estimator listens again
+    age: int = 0         # steps since brake onset
+
+
+def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: float = 0.002,
+                   tau_theta_s: float | None = 0.03, align_s: float = 0.1) -> VehicleGains:
+    """Place the (z, f_sv) pair at a double pole exp(-Ts/tau), with the fraction rho of a
+    step in V_meas going to V_hat instead of f_sv_hat. In mu = lambda - 1 the error dynamics
+    of (e_V, e_f, e_z), drag neglected, have the polynomial
+    mu [mu^2 + l_f mu + alpha (l_f + l_V)]; the factor mu is the V / f_sv ambiguity that only
+    drag moves off the unit circle.
+
+    Mass (our extension, ``tau_theta_s``; None gives the paper's observer): V_hat integrates
+    the model, so a mass error makes it drift (2 % error: 0.4 m/s by the end of a 60 km/h stop,
+    PAPER-NOTES). The augmented state already differentiates the sensor:
+    A_z (V_meas - z) is the deceleration through a first-order filter. Compared with the
+    tyre force through the same filter it gives 1/m; theta_hat follows it with time constant
+    tau_theta. A sensor step makes that deceleration spike far beyond anything a tyre can do,
+    and samples whose residual exceeds ``gate_mps2`` are ignored, with the 5 filter time
+    constants after them (the spike's tail), so steps stay with f_sv_hat.
+    A slowly growing sensor error passes the gate and looks like a mass error: see README.
+
+    Alignment: for ``align_s`` after brake onset V_hat follows the sensor. The wheel
+    observer's F_x_hat lags the tyre force while it builds up (about 8 ms behind a force that
+    rises to 2.7 kN in some 50 ms); integrated by (23) that lag alone would leave V_hat
+    0.06 m/s off for the rest of the stop. The sensor is trusted at onset anyway (the observers
+    start from it); a sensor fault inside the first ``align_s`` is not told from motion.
+    """
+    m1 = math.exp(-Ts_s / tau_s) - 1.0
+    l_f = -2.0 * m1                                   # l_f = -(mu1 + mu2)
+    l_V = rho / (1.0 - rho) * l_f
+    alpha = m1 * m1 / (l_f + l_V)                     # alpha (l_f + l_V) = mu1 mu2
+    gamma = 0.0 if tau_theta_s is None else 1.0 - math.exp(-Ts_s / tau_theta_s)
+    holdoff = math.ceil(5.0 / (-math.log(1.0 - alpha)))      # 5 time constants of the z filter
+    return VehicleGains(alpha, l_V, l_f, gamma, F_min_n=0.3 * model.m_min_kg * model.g_mps2,
+                        holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s))
+
+
+def vehicle_step(s: VehicleState, V_meas: float, F_x_hat: float, g: VehicleGains,
+                 model: VehicleModel, Ts_s: float) -> VehicleState:
+    e = s.z - s.z_hat                                                    # innovation
+    F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)
+    V_hat = s.V_hat - Ts_s * s.theta_hat * (F_a_hat + F_x_hat) + g.l_V * e   # (23)
+    f_sv_hat = s.f_sv_hat + g.l_f * e                                    # (24)
+    z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z) + g.l_f * e  # (25) as printed
+    z = s.z + g.alpha * (V_meas - s.z)                                   # augmented state
+    F_filt = s.F_filt + g.alpha * (F_a_hat + F_x_hat - s.F_filt)
+    theta, holdoff = s.theta_hat, max(s.holdoff - 1, 0)
+    if g.gamma_theta:
+        decel = g.alpha / Ts_s * (s.z - V_meas)          # -dV_meas/dt, filtered like z
+        if abs(decel - theta * F_filt) > g.gate_mps2:
+            holdoff = g.holdoff_steps
+        elif holdoff == 0 and F_filt > g.F_min_n:
+            theta += g.gamma_theta * (decel / F_filt - theta)
+            theta = min(max(theta, 0.8 / model.m_max_kg), 1.25 / model.m_min_kg)
+    if s.age < g.align_steps:                            # onset alignment: V_hat[k+1] from
+        V_hat = V_meas - Ts_s * s.theta_hat * (model.c_a * V_meas * V_meas + F_x_hat)  # V_meas[k]
+        f_sv_hat, z_hat = 0.0, z
+    return VehicleState(z, max(V_hat, 0.0), f_sv_hat, z_hat, theta, F_filt, holdoff, s.age + 1)
+
+
+def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, Ts_s: float,
+                         V_mps: float) -> np.ndarray:
+    """Error dynamics of (e_V, e_f, e_z, e_theta_filter), drag linearised at V. The mass
+    estimator's own pole, 1 - gamma, is decoupled from the speed errors to first order."""
+    a = 2.0 * model.c_a * V_mps / model.m_hat_kg
+    return np.array([[1.0 - Ts_s * a, 0.0, -g.l_V, 0.0],
+                     [0.0, 1.0, -g.l_f, 0.0],
+                     [g.alpha, g.alpha, 1.0 - g.l_f, 0.0],
+                     [0.0, 0.0, 0.0, 1.0 - g.gamma_theta]])
+
+
+# --- hydraulic observer, eqs (26)-(27) with the lag of (12) restored ------------------------
+@dataclass(frozen=True)
+class HydraulicGains:
+    phi: float           # exp(-Ts / tau_h)
+    l_T: float
+    l_f: float
+
+
+@dataclass(frozen=True)
+class HydraulicState:
+    T_h_hat: float
+    f_ah_hat: float
+
+
+def hydraulic_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> HydraulicGains:
+    phi = math.exp(-Ts_s / model.tau_h_s)
+    z = math.exp(-Ts_s / tau_s)
+    # predictor: A_d = [[phi, 1 - phi], [0, 1]], C = [1, 0]
+    l1 = 1.0 + phi - 2.0 * z                        # trace = phi - l1 + 1 = 2 z
+    l2 = (z * z - phi + l1) / (1.0 - phi)           # det = phi - l1 + l2 (1 - phi) = z^2
+    # L_c = A_d^-1 L; A_d^-1 = [[1/phi, -(1 - phi)/phi], [0, 1]]
+    return HydraulicGains(phi, (l1 - (1.0 - phi) * l2) / phi, l2)
+
+
+def hydraulic_step(s: HydraulicState, T_h_meas: float, T_hf_sent_prev: float,
+                   g: HydraulicGains, T_hmax_nm: float) -> HydraulicState:
+    # prediction: the actuator follows request + fault through its lag; a brake cannot push
+    u = min(max(T_hf_sent_prev + s.f_ah_hat, 0.0), T_hmax_nm)
+    T_bar = g.phi * s.T_h_hat + (1.0 - g.phi) * u                    # (12), exact ZOH
+    e = T_h_meas - T_bar
+    return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + g.l_f * e)  # (26), (27)
+
+
+def hydraulic_error_matrix(g: HydraulicGains) -> np.ndarray:
+    A = np.array([[g.phi, 1.0 - g.phi], [0.0, 1.0]])
+    L = np.array([[g.l_T], [g.l_f]])
+    C = np.array([[1.0, 0.0]])
+    return (np.eye(2) - L @ C) @ A
+
+
+# --- all three, designed together for one Ts -------------------------------------------------
+@dataclass(frozen=True)
+class ObserverGains:
+    wheel: WheelGains
+    vehicle: VehicleGains
+    hydraulic: HydraulicGains
+
+
+@dataclass(frozen=True)
+class ObserverState:
+    wheel: WheelState
+    vehicle: VehicleState
+    hydraulic: HydraulicState
+
+
+def design(Ts_s: float, model: VehicleModel) -> ObserverGains:
+    return ObserverGains(wheel_design(Ts_s, model), vehicle_design(Ts_s, model),
+                         hydraulic_design(Ts_s, model))
+
+
+def initial(omega_meas: float, V_meas: float, T_h_meas: float, model: VehicleModel) -> ObserverState:
+    """At brake onset: the sensors are believed healthy, the tyre force not yet known, the
+    mass the mean of its range (18)."""
+    return ObserverState(WheelState(omega_meas, 0.0),
+                         VehicleState(V_meas, V_meas, 0.0, V_meas, 1.0 / model.m_hat_kg, 0.0, 0),
+                         HydraulicState(T_h_meas, 0.0))

@@ -1,0 +1,83 @@
+"""PNG figures like the paper's Figs. 6-10, from the trace.csv files of SMC and AFTSMC runs."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+STYLE = {"smc": dict(color="tab:red", ls="--", label="SMC"),
+         "aftsmc": dict(color="tab:blue", ls="-", label="AFTSMC")}
+
+
+def read_trace(path: Path) -> dict[str, list[float]]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, data = rows[0], rows[1:]
+    return {name: [float(r[i]) for r in data] for i, name in enumerate(header)}
+
+
+def _onsets(ax, faults: list[dict]) -> None:
+    for n, fault in enumerate(faults):
+        ax.axvline(fault["start_s"], color="0.4", lw=0.8, ls=":")
+        label = f"{fault['target'].replace('_', ' ')} {fault['value']:+g}"
+        ax.annotate(label, (fault["start_s"], 1.0 - 0.07 * (n + 1)), xycoords=("data", "axes fraction"),
+                    fontsize=7, color="0.3", xytext=(3, 0), textcoords="offset points")
+
+
+def slip_figure(traces: dict[str, dict], faults: list[dict], setpoint: float, title: str,
+                path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for kind, tr in traces.items():
+        ax.plot(tr["t_s"], tr["slip"], lw=1.1, **STYLE[kind])
+    ax.axhline(setpoint, color="k", lw=0.7, label=f"set-point {setpoint:g}")
+    _onsets(ax, faults)
+    ax.set(xlabel="time (s)", ylabel="slip ratio (-)", title=title, ylim=(-0.05, 1.0))
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def speed_figure(traces: dict[str, dict], faults: list[dict], R_m: float, title: str,
+                 path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for kind, tr in traces.items():
+        style = STYLE[kind]
+        ax.plot(tr["t_s"], tr["V_mps"], color=style["color"], ls="-", lw=1.1,
+                label=f"{style['label']} vehicle speed V")
+        ax.plot(tr["t_s"], [w * R_m for w in tr["omega_radps"]], color=style["color"], ls=":",
+                lw=1.1, label=f"{style['label']} wheel speed omega R")
+    _onsets(ax, faults)
+    ax.set(xlabel="time (s)", ylabel="speed (m/s)", title=title)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def torque_figure(traces: dict[str, dict], faults: list[dict], title: str, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for kind, tr in traces.items():
+        style = STYLE[kind]
+        total = [a + b for a, b in zip(tr["T_m_nm"], tr["T_h_nm"])]
+        ax.plot(tr["t_s"], total, color=style["color"], ls="-", lw=1.2,
+                label=f"{style['label']} T_b = T_m + T_h")
+        ax.plot(tr["t_s"], tr["T_m_nm"], color=style["color"], ls=":", lw=0.9,
+                label=f"{style['label']} motor T_m")
+    _onsets(ax, faults)
+    ax.set(xlabel="time (s)", ylabel="braking torque (N m)", title=title)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

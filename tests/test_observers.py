@@ -1,0 +1,136 @@
+"""The discrete PI observers: poles inside the unit circle for the shipped gains at every
+sample time we support, and each observer alone converging on a step bias."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ecu import observers as obs
+from ecu.params import EcuParams, VehicleModel
+
+MODEL = VehicleModel()
+SAMPLE_TIMES = (0.001, 0.002, 0.005, 0.010)
+
+
+def moduli(matrix):
+    return np.abs(np.linalg.eigvals(matrix))
+
+
+@pytest.mark.parametrize("Ts", SAMPLE_TIMES)
+def test_error_dynamics_poles_inside_unit_circle(Ts):
+    g = obs.design(Ts, MODEL)
+    assert moduli(obs.wheel_error_matrix(g.wheel, MODEL, Ts)).max() < 1.0
+    assert moduli(obs.hydraulic_error_matrix(g.hydraulic)).max() < 1.0
+    for V in (0.5, 5.0, 16.7, 40.0):
+        assert moduli(obs.vehicle_error_matrix(g.vehicle, MODEL, Ts, V)).max() < 1.0
+
+
+def test_shipped_poles_are_the_designed_ones():
+    Ts = EcuParams().Ts_s
+    g = obs.design(Ts, MODEL)
+    assert moduli(obs.wheel_error_matrix(g.wheel, MODEL, Ts)) == pytest.approx([math.exp(-Ts / 0.004)] * 2, rel=1e-6)
+    assert moduli(obs.hydraulic_error_matrix(g.hydraulic)) == pytest.approx([math.exp(-Ts / 0.004)] * 2, rel=1e-6)
+    v = sorted(moduli(obs.vehicle_error_matrix(g.vehicle, MODEL, Ts, 16.7)))
+    assert v[:2] == pytest.approx([math.exp(-Ts / 0.008)] * 2, rel=1e-4)
+    assert v[2] == pytest.approx(math.exp(-Ts / 0.03), rel=1e-9)     # mass estimator
+    assert 0.9999 < v[3] < 1.0          # the V / f_sv ambiguity: only drag moves it off 1
+
+
+def test_continuous_gains_sampled_by_euler_can_be_unstable():
+    # PAPER-NOTES item 5: a hydraulic observer that is fast in continuous time (double pole at
+    # -2500 rad/s) becomes unstable when simply run by forward Euler at 1 ms
+    Ts, s = 0.001, -2500.0
+    K_ph = -2 * s - 1 / MODEL.tau_h_s                 # s^2 + (1/tau + K_ph) s + K_ih / tau
+    K_ih = s * s * MODEL.tau_h_s
+    A_c = np.array([[-1 / MODEL.tau_h_s - K_ph, 1 / MODEL.tau_h_s], [-K_ih, 0.0]])
+    assert np.real(np.linalg.eigvals(A_c)).max() < 0                  # fine in continuous time
+    assert moduli(np.eye(2) + Ts * A_c).max() >= 1.0                  # unstable when sampled
+    # the discrete design for the same speed wants, and gets, exp(-Ts * 2500) < 1
+    g = obs.hydraulic_design(Ts, MODEL, tau_s=1 / 2500)
+    assert moduli(obs.hydraulic_error_matrix(g)).max() == pytest.approx(math.exp(-2.5), rel=1e-6)
+
+
+def settle_time(errors, Ts, band):
+    outside = [i for i, e in enumerate(errors) if abs(e) > band]
+    return (outside[-1] + 1) * Ts if outside else 0.0
+
+
+def test_hydraulic_observer_finds_a_step_actuator_bias_within_25_ms():
+    Ts, tau = 0.002, MODEL.tau_h_s
+    g = obs.hydraulic_design(Ts, MODEL)
+    T_h, s, fault, cmd = 300.0, obs.HydraulicState(300.0, 0.0), -200.0, 300.0
+    errors = []
+    for _ in range(100):            # the true actuator: exact first-order lag, request + bias
+        T_h = math.exp(-Ts / tau) * T_h + (1 - math.exp(-Ts / tau)) * (cmd + fault)
+        s = obs.hydraulic_step(s, T_h, cmd, g, 3000.0)
+        errors.append(s.f_ah_hat - fault)
+    assert settle_time(errors, Ts, 0.05 * 200) <= 0.025
+    assert errors[-1] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_wheel_observer_finds_the_tyre_force_within_25_ms():
+    Ts = 0.002
+    g = obs.wheel_design(Ts, MODEL)
+    F_x, T_b, omega = 2700.0, 800.0, 40.0
+    s = obs.WheelState(omega, 0.0)
+    errors = []
+    for _ in range(100):
+        omega += Ts * (MODEL.R_m * F_x - T_b) / MODEL.J_kgm2
+        s = obs.wheel_step(s, omega, T_b, g, MODEL, Ts)
+        errors.append(s.F_x_hat - F_x)
+    assert settle_time(errors, Ts, 0.05 * F_x) <= 0.025
+    assert errors[-1] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_vehicle_observer_puts_a_sensor_step_on_f_sv_within_60_ms():
+    Ts = 0.002
+    g = obs.vehicle_design(Ts, MODEL)
+    m_true = MODEL.m_hat_kg
+    F_x, V = 2800.0, 16.7
+    s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
+    f_err, V_err = [], []
+    for k in range(400):
+        V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
+        bias = 2.0 if k * Ts >= 0.3 else 0.0
+        s = obs.vehicle_step(s, V + bias, F_x, g, MODEL, Ts)
+        if k * Ts >= 0.3:
+            f_err.append(s.f_sv_hat - bias)
+            V_err.append(s.V_hat - V)
+    assert settle_time(f_err, Ts, 0.1 * 2.0) <= 0.06
+    assert abs(f_err[-1]) < 0.02 and max(abs(e) for e in V_err) < 0.02
+
+
+def test_mass_estimator_learns_the_true_mass_and_ignores_a_sensor_step():
+    Ts = 0.002
+    g = obs.vehicle_design(Ts, MODEL)
+    m_true = 300.0                                  # the ECU assumes 350
+    F_x, V = 2400.0, 20.0
+    s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
+    for k in range(750):
+        V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
+        s = obs.vehicle_step(s, V + (3.0 if k * Ts >= 0.6 else 0.0), F_x, g, MODEL, Ts)
+        if k * Ts == pytest.approx(0.598):
+            before = 1 / s.theta_hat
+    assert before == pytest.approx(m_true, rel=0.01)
+    assert 1 / s.theta_hat == pytest.approx(m_true, rel=0.01)
+    assert s.f_sv_hat == pytest.approx(3.0, abs=0.05) and s.V_hat == pytest.approx(V, abs=0.05)
+
+
+def test_paper_observer_without_mass_estimation_drifts():
+    # PAPER-NOTES: V_hat integrates the model; with a 14 % mass error it drifts, which is why
+    # we estimate the mass
+    Ts = 0.002
+    plain = obs.vehicle_design(Ts, MODEL, tau_theta_s=None)
+    ours = obs.vehicle_design(Ts, MODEL)
+    F_x, m_true = 2400.0, 300.0
+    drift = {}
+    for name, g in (("plain", plain), ("ours", ours)):
+        V = 20.0
+        s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
+        for _ in range(750):
+            V -= Ts * F_x / m_true
+            s = obs.vehicle_step(s, V, F_x, g, MODEL, Ts)
+        drift[name] = abs(s.V_hat - V)
+    assert drift["plain"] > 0.3 and drift["ours"] < 0.02

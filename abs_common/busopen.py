@@ -44,6 +44,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("-c", "--channel", help="channel, e.g. vcan0, PCAN_USBBUS1, or "
                        "239.74.163.3:43114 for udp_loopback")
     group.add_argument("-b", "--bitrate", type=int, help="nominal bitrate in bit/s (hardware)")
+    group.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                       help="udp_loopback: busy-poll this long before sleeping on receive "
+                       "(only for a node with a CPU of its own; default 0)")
 
 
 def spec_from_args(ns: argparse.Namespace) -> BusSpec:
@@ -65,8 +68,9 @@ def resolve(spec: BusSpec) -> dict:
     return {**given, "interface": DEFAULT_INTERFACE, "channel": given.get("channel")}
 
 
-def open_bus(spec: BusSpec, receive_own_messages: bool = False) -> can.BusABC:
-    """Open the bus ``spec`` names; raise BusOpenError with one readable line on failure."""
+def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 0.0) -> can.BusABC:
+    """Open the bus ``spec`` names; raise BusOpenError with one readable line on failure.
+    ``spin_s``: busy-poll before sleeping in recv (udp_loopback only; for a pinned node)."""
     config = resolve(spec)
     interface = config.pop("interface")
     channel = config.pop("channel", None)
@@ -74,7 +78,8 @@ def open_bus(spec: BusSpec, receive_own_messages: bool = False) -> can.BusABC:
         if interface == DEFAULT_INTERFACE:
             # Direct construction: works without the entry point being installed (a source tree).
             config.pop("bitrate", None)
-            return UdpLoopbackBus(channel=channel, receive_own_messages=receive_own_messages, **config)
+            return UdpLoopbackBus(channel=channel, receive_own_messages=receive_own_messages,
+                                  spin_s=spin_s, **config)
         return can.Bus(interface=interface, channel=channel,
                        receive_own_messages=receive_own_messages, **config)
     except Exception as error:

@@ -9,7 +9,10 @@ interface, so two runs on one network hear each other. This bus
 * binds the group address, so a socket hears only its own group,
 * like a CAN controller, does not hand a node its own frames unless asked
   (``receive_own_messages=True``): frames from this bus's send socket are recognised by its
-  source port and skipped.
+  source port and skipped;
+* with ``spin_s > 0``, ``recv`` busy-polls that long before it sleeps in ``select``: a node
+  on a core of its own takes a frame that is due within microseconds without paying the
+  scheduler's wake-up latency (the lockstep nodes use it; see README).
 
 The datagrams are python-can's msgpack encoding (``can.interfaces.udp_multicast.utils``), so
 the payload format is the stock one. The channel is ``"GROUP"`` or ``"GROUP:PORT"`` with GROUP
@@ -82,9 +85,11 @@ class UdpLoopbackBus(BusABC):
         port: int | None = None,
         receive_own_messages: bool = False,
         fd: bool = False,
+        spin_s: float = 0.0,
         **kwargs: Any,
     ) -> None:
         self.group, self.port = parse_channel(channel, port)
+        self.spin_s = float(spin_s)
         self.receive_own_messages = bool(receive_own_messages)
         self.malformed_datagrams = 0
         self._rx = self._tx = None
@@ -131,10 +136,13 @@ class UdpLoopbackBus(BusABC):
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         deadline = None if timeout is None else time.monotonic() + timeout
+        spin_until = time.perf_counter() + min(self.spin_s, timeout if timeout is not None else self.spin_s)
         while True:
             try:  # a datagram already queued needs no select()
                 data, sender = self._rx.recvfrom(4096)
             except BlockingIOError:
+                if time.perf_counter() < spin_until:
+                    continue  # busy-poll: a frame due within spin_s is taken without a wake-up
                 remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
                 try:
                     ready, _, _ = select.select([self._rx], [], [], remaining)

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         codec = Codec(ns.dbc)
         params = params_from_args(ns, codec)
         stop = StopFlag()
-        bus = open_bus(spec_from_args(ns))
+        bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
         node = EcuNode(bus, codec, params)
         if not ns.quiet:
             print(f"abs-ecu: {params.kind.upper()} at Ts {params.Ts_s * 1e3:g} ms on "

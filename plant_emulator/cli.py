@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
             except OSError as error:
                 raise ConfigError(f"--out {out}: {error.strerror}") from None
         stop = StopFlag()
-        bus = open_bus(spec_from_args(ns))
+        bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
         node = PlantNode(bus, codec, sc, out, lockstep_timeout_s=ns.lockstep_timeout,
                          startup_timeout_s=ns.startup_timeout)
         if not ns.quiet:

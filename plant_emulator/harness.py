@@ -29,6 +29,9 @@ from . import results, scenario as scenario_mod
 
 
 
+SPIN_US = 300  # busy-poll before sleeping, when the nodes are pinned to a CPU each
+
+
 def _child_setup(cpu: int | None):
     def setup() -> None:  # runs in the child before exec
         try:
@@ -83,6 +86,8 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
     ecu_stats = out / "ecu_stats.json"
     ecu_stats.unlink(missing_ok=True)
     ecu_cpu, plant_cpu = node_cpus(pin)
+    if ecu_cpu is not None and spec.interface == "udp_loopback":
+        bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
     gains = []
     if sc.smc_k is not None:
         gains += ["--smc-k", repr(sc.smc_k)]

@@ -37,8 +37,8 @@ def summarise(scenario: Scenario, trace: dict, final: PlantState, controller: st
         "slip_mae": mae,
         "recovery_time_s": [metrics.recovery_time(t, v, lam, sp, f.start_s) for f in scenario.faults],
         "faults": [asdict(f) for f in scenario.faults],
-        "final_estimates": {"f_ah_hat_nm": trace["f_ah_hat_nm"][-1] if trace["t_s"] else None,
-                            "f_sv_hat_mps": trace["f_sv_hat_mps"][-1] if trace["t_s"] else None},
+        "final_estimates": _estimates(trace, len(trace["t_s"]) - 1),
+        "estimates_at_window_end": _estimates(trace, int(np.searchsorted(t, metrics.slip_window(t, v)[1]))),
         "regen_energy_j": final.E_regen_j,
         "hydraulic_energy_j": final.E_hyd_j,
         "slip_setpoint": sp,
@@ -48,6 +48,15 @@ def summarise(scenario: Scenario, trace: dict, final: PlantState, controller: st
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
     }
+
+
+def _estimates(trace: dict, i: int) -> dict:
+    """What the ECU reported (EcuStatus) at trace row i."""
+    if not trace["t_s"]:
+        return {"t_s": None, "f_ah_hat_nm": None, "f_sv_hat_mps": None}
+    i = min(max(i, 0), len(trace["t_s"]) - 1)
+    return {"t_s": trace["t_s"][i], "f_ah_hat_nm": trace["f_ah_hat_nm"][i],
+            "f_sv_hat_mps": trace["f_sv_hat_mps"][i]}
 
 
 def write(path: Path, result: dict) -> None:

@@ -79,3 +79,42 @@ def test_core_step_is_pure_and_respects_limits():
     assert out1 == out1b and s1 == s1b and s0.k == 0 and s1.k == 1
     assert 0 <= out1.T_mf_nm <= available_regen_torque_nm(40.0, 0.5, params.motor)
     assert out1.T_hf_nm >= 0 and out1.mode == core.MODE_SMC
+
+
+def closed_loop(kind, k, faults=True, m_true=342.5):
+    """The pure core against the pure plant (no bus), the Fig. 8 faults; returns (ratio, mae)."""
+    import numpy as np
+    from dataclasses import replace
+    from plant_emulator import metrics, physics
+    p = replace(PlantParams(), m_kg=m_true)
+    params = EcuParams(kind=kind, smc=SmcParams(k=k))
+    gains = observers.design(params.Ts_s, params.model)
+    s = physics.PlantState.rolling(16.7, p)
+    es = None
+    t, rows = 0.0, []
+    while s.V_mps > 0.3 and t < 6.0:
+        f_sv = 2.0 if faults and t >= 0.4 else 0.0
+        f_ah = -200.0 if faults and t >= 0.3 else 0.0
+        rows.append((t, s.V_mps, s.x_m, physics.slip(s.V_mps, s.omega_radps, p)))
+        u = core.EcuInputs(s.omega_radps, s.V_mps + f_sv, s.T_h_nm, s.T_m_nm, p.soc)
+        es = es or core.initial_state(u, params)
+        es, out = core.step(es, u, params, gains)
+        s = physics.step(s, out.T_mf_nm, out.T_hf_nm, p, params.Ts_s, f_ah_nm=f_ah)
+        t += params.Ts_s
+    T, V, X, L = (np.array(c) for c in zip(*rows))
+    distance, _ = metrics.stopping(T, V, X)
+    ratio = None if distance is None else distance / metrics.limit_distance_m(16.7, p)
+    return ratio, metrics.slip_mae(T, V, L, 0.2)
+
+
+def test_paper_gain_k20_reaches_too_slowly_for_the_distance_target():
+    # README "Departures": with the paper's k = 20 the reaching phase costs > 2 % of distance
+    ratio_20, _ = closed_loop("aftsmc", 20.0)
+    ratio_60, mae_60 = closed_loop("aftsmc", 60.0)
+    assert ratio_20 > 1.02 and ratio_60 < 1.02 and mae_60 < 0.01
+
+
+def test_aftsmc_holds_slip_through_the_fig8_faults_where_smc_loses_it():
+    _, mae_smc = closed_loop("smc", 60.0)
+    ratio, mae = closed_loop("aftsmc", 60.0, m_true=300.0)   # and a mass at m_min
+    assert mae_smc > 0.1 and mae < 0.01 and ratio < 1.02

@@ -62,7 +62,8 @@ def main() -> int:
               f"Python {platform.python_version()} on {platform.machine()}, "
               f"{time.strftime('%Y-%m-%d')}")
     text = "\n".join([header, "", *table, "",
-                      f"Command: `python tools/bench_lockstep.py --runs {ns.runs} --scenario {ns.scenario}`"])
+                      f"Command: `../shared/tools/isolated python tools/bench_lockstep.py --runs {ns.runs} "
+                      f"--scenario {ns.scenario}" + (f" --controller {ns.controller}`" if ns.controller else "`")])
     print(text)
     if ns.write:
         with open(ns.write, "a") as f:

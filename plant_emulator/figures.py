@@ -29,20 +29,25 @@ def _onsets(ax, faults: list[dict]) -> None:
                     fontsize=7, color="0.3", xytext=(3, 0), textcoords="offset points")
 
 
-def slip_figure(traces: dict[str, dict], faults: list[dict], setpoint: float, title: str,
-                path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    for kind, tr in traces.items():
-        ax.plot(tr["t_s"], tr["slip"], lw=1.1, **STYLE[kind])
-    ax.axhline(setpoint, color="k", lw=0.7, label=f"set-point {setpoint:g}")
+def _finish(fig, ax, faults: list[dict], ylabel: str, title: str, path: Path, **axes) -> Path:
+    """Fault onsets, labels with units, legend, grid; write the PNG."""
     _onsets(ax, faults)
-    ax.set(xlabel="time (s)", ylabel="slip ratio (-)", title=title, ylim=(-0.05, 1.0))
+    ax.set(xlabel="time (s)", ylabel=ylabel, title=title, **axes)
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def slip_figure(traces: dict[str, dict], faults: list[dict], setpoint: float, title: str,
+                path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for kind, tr in traces.items():
+        ax.plot(tr["t_s"], tr["slip"], lw=1.1, **STYLE[kind])
+    ax.axhline(setpoint, color="k", lw=0.7, label=f"set-point {setpoint:g}")
+    return _finish(fig, ax, faults, "slip ratio (-)", title, path, ylim=(-0.05, 1.0))
 
 
 def speed_figure(traces: dict[str, dict], faults: list[dict], R_m: float, title: str,
@@ -54,14 +59,7 @@ def speed_figure(traces: dict[str, dict], faults: list[dict], R_m: float, title:
                 label=f"{style['label']} vehicle speed V")
         ax.plot(tr["t_s"], [w * R_m for w in tr["omega_radps"]], color=style["color"], ls=":",
                 lw=1.1, label=f"{style['label']} wheel speed omega R")
-    _onsets(ax, faults)
-    ax.set(xlabel="time (s)", ylabel="speed (m/s)", title=title)
-    ax.legend(loc="upper right", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, faults, "speed (m/s)", title, path)
 
 
 def torque_figure(traces: dict[str, dict], faults: list[dict], title: str, path: Path) -> Path:
@@ -73,11 +71,4 @@ def torque_figure(traces: dict[str, dict], faults: list[dict], title: str, path:
                 label=f"{style['label']} T_b = T_m + T_h")
         ax.plot(tr["t_s"], tr["T_m_nm"], color=style["color"], ls=":", lw=0.9,
                 label=f"{style['label']} motor T_m")
-    _onsets(ax, faults)
-    ax.set(xlabel="time (s)", ylabel="braking torque (N m)", title=title)
-    ax.legend(loc="upper right", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _finish(fig, ax, faults, "braking torque (N m)", title, path)

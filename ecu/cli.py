@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+
+import can
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -26,10 +28,18 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_arguments(parser)
     parser.add_argument("--controller", default="smc", choices=("smc", "aftsmc"))
     parser.add_argument("--slip-setpoint", type=float, default=0.2)
-    parser.add_argument("--smc-k", type=float, default=SmcParams.k, help="error gain k, eq (14)")
-    parser.add_argument("--smc-epsilon", type=float, default=SmcParams.eps,
+    parser.add_argument("--smc-k", type=float, default=SmcParams().k, help="error gain k, eq (14)")
+    parser.add_argument("--smc-epsilon", type=float, default=SmcParams().eps,
                         help="sliding gain epsilon, eq (14)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
+    parser.add_argument("--schedule", choices=("frame", "clock"), default="frame",
+                        help="frame: a step per WheelSpeed frame (lockstep, default); clock: a "
+                        "step every Ts on the ECU's own clock (real time)")
+    parser.add_argument("--clock-spin-us", type=float, default=1000.0, metavar="US",
+                        help="clock schedule: spin this long before each release instead of "
+                        "sleeping (exact periods; costs that much CPU per period)")
+    parser.add_argument("--log", help="record every frame the ECU sends and hears (.asc, .blf, "
+                        ".log, .csv ... as python-can's Logger writes them)")
     parser.add_argument("--stats", help="write frame counts and timing as JSON here on exit")
     parser.add_argument("--quiet", action="store_true", help="no status lines")
     return parser
@@ -59,17 +69,33 @@ def main(argv: list[str] | None = None) -> int:
         stop = StopFlag()
         bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
         node = EcuNode(bus, codec, params)
+        if ns.log:
+            try:
+                node.bus_log = can.Logger(ns.log)
+            except Exception as error:
+                bus.shutdown()
+                raise ConfigError(f"--log {ns.log}: {error}") from None
         if not ns.quiet:
-            print(f"abs-ecu: {params.kind.upper()} at Ts {params.Ts_s * 1e3:g} ms on "
-                  f"{bus.channel_info}; Ctrl-C stops", file=sys.stderr, flush=True)
+            node.status_printer = lambda line: print(line, file=sys.stderr, flush=True)
+            print(f"abs-ecu: {params.kind.upper()} at Ts {params.Ts_s * 1e3:g} ms, {ns.schedule} "
+                  f"schedule, on {bus.channel_info}; Ctrl-C stops", file=sys.stderr, flush=True)
         try:
-            node.run(stop)
+            if ns.schedule == "clock":
+                node.run_clock(stop, spin_s=ns.clock_spin_us * 1e-6)
+            else:
+                node.run(stop)
+            node.shutdown_command()
         finally:
             bus.shutdown()
+            if node.bus_log is not None:
+                node.bus_log.stop()
             if ns.stats:
                 Path(ns.stats).write_text(json.dumps(
-                    {"node": "ecu", "controller": params.kind, "drives": node.drives, "heartbeats": node.heartbeats,
-                     **node.stats.as_dict()}, indent=2) + "\n")
+                    {"node": "ecu", "controller": params.kind, "schedule": ns.schedule,
+                     "drives": node.drives, "heartbeats": node.heartbeats,
+                     **node.stats.as_dict(),
+                     "timing": node.timing() if ns.schedule == "clock" else None},
+                    indent=2) + "\n")
         if not ns.quiet:
             mode = MODE_NAMES[node.last_out.mode] if node.last_out else "Standby"
             print(f"abs-ecu: stopped ({mode}); sent {node.stats.sent}, received "

@@ -26,7 +26,7 @@ MODE_NAMES = ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe")
 KINDS = ("smc", "aftsmc")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class EcuInputs:
     omega_meas_radps: float
     V_meas_mps: float
@@ -35,7 +35,7 @@ class EcuInputs:
     soc: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class EcuOutputs:
     T_mf_nm: float             # motor request sent
     T_hf_nm: float             # hydraulic request sent (compensated under aftsmc)
@@ -49,7 +49,7 @@ class EcuOutputs:
     V_hat_mps: float = 0.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class EcuState:
     k: int                     # steps since the drive began
     observers: obs.ObserverState

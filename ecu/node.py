@@ -1,10 +1,21 @@
 """The ECU node: bus I/O around the pure control step.
 
-Execution model: the step is triggered by the arrival of a WheelSpeed frame (the plant sends
-VehicleSpeed and BrakeFeedback first in each cycle), using the latest value of every other
-frame. That makes the same ECU run in lockstep against the emulator and at the sensor's
-rate against real hardware. Each step sends one TorqueCommand whose SyncCounter echoes the
-WheelSpeed counter it answers, and every EcuStatus cycle (from the DBC) one EcuStatus.
+Two schedules, one control step:
+
+* ``frame`` (default; what lockstep needs): a step per WheelSpeed frame (the plant sends
+  VehicleSpeed and BrakeFeedback first in each cycle), with the latest value of every other
+  frame. Against a real plant this runs at the sensor's rate.
+* ``clock`` (``--schedule clock``, used by ``abs-sim run --realtime``): a time-triggered task
+  at Ts on the ECU's own clock, like an AUTOSAR OS task, with a sleep-then-spin wait, using the
+  latest data of each frame. Its period, compute time and deadlines are then its own, whatever
+  the plant's frames do, and a late or missing frame shows as data age instead of a missed
+  step. It measures compute time, period jitter, deadline misses (the command left after the
+  end of its period) and the age of the wheel-speed data it used. It steps only while that
+  data is younger than 10 Ts (at least 20 ms); older, it sends nothing (the plant's own
+  command timeout takes over).
+
+Each step sends one TorqueCommand whose SyncCounter echoes the latest WheelSpeed counter, and
+every EcuStatus cycle (from the DBC) one EcuStatus.
 
 A new drive begins when WheelSpeed frames resume after ``reset_gap_s`` of silence: the
 control state restarts, so consecutive runs against one ECU process are identical.
@@ -14,6 +25,7 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 
@@ -22,6 +34,7 @@ import can
 from abs_common.codec import Codec
 from abs_common.errors import FrameError
 from abs_common.stats import FrameStats, counter_gap
+from abs_common.timing import Recorder, wait_until
 
 from . import core, observers
 from .params import EcuParams
@@ -49,10 +62,22 @@ class EcuNode:
         self._last_ws_counter: int | None = None
         self._last_ws_wall = -1e9
         self._last_announce = -1e9
+        self.bus_log = None              # a can.Listener that sees every frame, if logging
+        self.compute_s = Recorder()      # clock schedule: release to command sent
+        self.period_s = Recorder()       # clock schedule: release to release
+        self.data_age_s = Recorder()     # clock schedule: WheelSpeed arrival to release
+        self.deadline_misses = 0
+        self.skipped_releases = 0
+        self.stale_s = max(10 * params.Ts_s, 0.02)   # clock schedule: no step on older data
+        self.status_printer = None       # called with a readable line about once a second
+        self._last_status_line = time.monotonic()
 
     # --- receive -------------------------------------------------------------------
-    def handle(self, msg: can.Message, now: float) -> None:
-        """Process one received frame. Never raises: a bad frame is counted and dropped."""
+    def handle(self, msg: can.Message, now: float, trigger: bool = True) -> None:
+        """Process one received frame. Never raises: a bad frame is counted and dropped.
+        ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
+        if self.bus_log is not None:
+            self.bus_log.on_message_received(msg)
         try:
             decoded = self.codec.decode(msg)
         except FrameError as error:
@@ -68,21 +93,27 @@ class EcuNode:
         self.stats.received += 1
         self.latest[decoded.name] = decoded.values
         if decoded.name == "WheelSpeed":
-            try:
-                self._on_trigger(decoded.counter, now)
-            except Exception:
-                log.exception("ECU: control step failed")
-                self.stats.reject("internal")
+            if now - self._last_ws_wall > self.reset_gap_s:
+                self.state = None            # a new drive
+                self._last_ws_counter = None
+            self._last_ws_wall = now
+            self.stats.lost += counter_gap(self._last_ws_counter, decoded.counter)
+            self._last_ws_counter = decoded.counter
+            if trigger:
+                self._safe_step()
 
-    def _on_trigger(self, counter: int, now: float) -> None:
-        if now - self._last_ws_wall > self.reset_gap_s:
-            self.state = None
-            self._last_ws_counter = None
-        self._last_ws_wall = now
-        self.stats.lost += counter_gap(self._last_ws_counter, counter)
-        self._last_ws_counter = counter
-        if len(self.latest) < len(SENSOR_FRAMES):
-            return  # not every sensor heard yet
+    def _safe_step(self) -> bool:
+        try:
+            return self._control_step()
+        except Exception:
+            log.exception("ECU: control step failed")
+            self.stats.reject("internal")
+            return False
+
+    def _control_step(self) -> bool:
+        """One control period on the latest data; False if there is none to act on."""
+        if len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None:
+            return False  # not every sensor heard yet
         ws, vs, bf = (self.latest[n] for n in SENSOR_FRAMES)
         inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
                                 bf["MotorTorque"], bf["StateOfCharge"])
@@ -91,11 +122,13 @@ class EcuNode:
             self.drives += 1
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
-        self._send("TorqueCommand", {"SyncCounter": counter, "MotorTorqueRequest": out.T_mf_nm,
+        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter,
+                                     "MotorTorqueRequest": out.T_mf_nm,
                                      "HydraulicTorqueRequest": out.T_hf_nm,
                                      "CommandMode": out.mode})
         if self.state.k % self.status_every == 1 or self.status_every == 1:
             self._send_status(out)
+        return True
 
     # --- transmit ------------------------------------------------------------------
     def _send(self, name: str, values: dict, heartbeat: bool = False) -> None:
@@ -103,6 +136,10 @@ class EcuNode:
         self._tx_counter[name] = (self._tx_counter[name] + 1) % 15
         try:
             self.bus.send(msg)
+            if self.bus_log is not None:
+                msg.timestamp = time.time()
+                msg.is_rx = False
+                self.bus_log.on_message_received(msg)
             if heartbeat:
                 self.heartbeats += 1
             else:
@@ -129,20 +166,100 @@ class EcuNode:
             self._last_announce = now
             self._send_status(None, heartbeat=True)
 
-    # --- loop ----------------------------------------------------------------------
+    # --- loops ---------------------------------------------------------------------
+    def _receive_one(self, timeout: float, trigger: bool) -> None:
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except can.CanError as error:      # counted, never fatal to the loop
+            self.stats.reject("recv_error")
+            log.warning("ECU: receive failed: %s", error)
+            time.sleep(min(timeout, 0.01))
+            return
+        now = time.monotonic()
+        if msg is None:
+            self.idle(now)
+        else:
+            self.handle(msg, now, trigger)
+        if self.status_printer is not None and now - self._last_status_line >= 1.0:
+            self._last_status_line = now
+            self.status_printer(self.status_line())
+
+    def status_line(self) -> str:
+        st = self.stats
+        counts = (f"rx {st.received} tx {st.sent} rejected {st.rejected} lost {st.lost}")
+        out = self.last_out
+        if out is None or self.state is None:
+            return f"abs-ecu: {self.params.kind.upper()} standby, waiting for wheel speed; {counts}"
+        return (f"abs-ecu: {core.MODE_NAMES[out.mode]} drive {self.drives}: slip {out.lam:.3f}, "
+                f"V_hat {out.V_hat_mps:.2f} m/s, T_m {out.T_mf_nm:.0f} N m, T_h {out.T_hf_nm:.0f} N m, "
+                f"f_ah_hat {out.f_ah_hat_nm:+.0f} N m, f_sv_hat {out.f_sv_hat_mps:+.2f} m/s; {counts}")
+
     def run(self, should_stop) -> None:
-        """Receive loop until ``should_stop()``; a failing receive is counted, not fatal."""
+        """Frame schedule: receive loop until ``should_stop()``."""
         self.idle(time.monotonic())
         while not should_stop():
-            try:
-                msg = self.bus.recv(timeout=0.05)
-            except can.CanError as error:
-                self.stats.reject("recv_error")
-                log.warning("ECU: receive failed: %s", error)
-                time.sleep(0.01)
-                continue
-            now = time.monotonic()
-            if msg is None:
-                self.idle(now)
-                continue
-            self.handle(msg, now)
+            self._receive_one(0.05, trigger=True)
+
+    def run_clock(self, should_stop, spin_s: float = 0.0003) -> None:
+        """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""
+        Ts = self.params.Ts_s
+        self.idle(time.monotonic())
+        # The control step makes no reference cycles; the cyclic collector's pauses are pure
+        # jitter here, so it is off while the loop runs (refcounting still frees everything).
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            self._clock_loop(should_stop, spin_s, Ts)
+        finally:
+            gc.enable()
+            gc.unfreeze()
+
+    def _clock_loop(self, should_stop, spin_s: float, Ts: float) -> None:
+        release = time.perf_counter() + Ts
+        previous = None
+        receive = lambda timeout: self._receive_one(min(timeout, 0.05), trigger=False)  # noqa: E731
+        while not should_stop():
+            wait_until(release, spin_s, receive)
+            start = time.perf_counter()
+            active = time.monotonic() - self._last_ws_wall <= self.stale_s
+            if active:
+                age = time.monotonic() - self._last_ws_wall
+                if self._safe_step():
+                    sent = time.perf_counter()
+                    self.compute_s.add(sent - start)
+                    self.data_age_s.add(age)
+                    if previous is not None:
+                        self.period_s.add(start - previous)
+                    if sent > release + Ts:
+                        self.deadline_misses += 1
+                previous = start
+            else:
+                previous = None
+            release += Ts
+            behind = time.perf_counter() - release
+            if behind > Ts:                     # overran whole periods: skip, and say so
+                missed = int(behind // Ts)
+                self.skipped_releases += missed
+                self.deadline_misses += missed if active else 0
+                release += missed * Ts
+
+    def timing(self) -> dict:
+        """Clock-schedule timing figures, in seconds."""
+        period = self.period_s.summary()
+        Ts = self.params.Ts_s
+        jitter = Recorder(max(1, min(self.period_s.count, self.period_s.capacity)))
+        for i in range(min(self.period_s.count, self.period_s.capacity)):
+            jitter.add(abs(self.period_s.values[i] - Ts))
+        return {"Ts_s": Ts, "steps": self.compute_s.count, "compute_s": self.compute_s.summary(),
+                "period_s": period, "period_jitter_s": jitter.summary(),
+                "data_age_s": self.data_age_s.summary(), "deadline_misses": self.deadline_misses,
+                "skipped_releases": self.skipped_releases}
+
+    def shutdown_command(self) -> None:
+        """On SIGINT/SIGTERM: leave the brakes to the base system: zero torque, Standby."""
+        if self._last_ws_counter is None:
+            return
+        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter, "MotorTorqueRequest": 0.0,
+                                     "HydraulicTorqueRequest": 0.0, "CommandMode": core.MODE_STANDBY})
+        self._send_status(None)

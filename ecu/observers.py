@@ -36,13 +36,13 @@ from .params import VehicleModel
 
 
 # --- wheel observer, eqs (21)-(22) -----------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class WheelGains:
     l_omega: float       # correction of omega_hat per rad/s of innovation
     l_F: float           # correction of F_x_hat (N) per rad/s of innovation
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class WheelState:
     omega_hat: float
     F_x_hat: float
@@ -81,7 +81,7 @@ def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.nd
 
 
 # --- vehicle-speed observer on the augmented state, eqs (23)-(25) ---------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class VehicleGains:
     alpha: float         # Ts A_z: the augmented state's filter gain per step
     l_V: float           # Ts K_pv / m
@@ -93,7 +93,7 @@ class VehicleGains:
     align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class VehicleState:
     z: float             # augmented state, dz/dt = A_z (V_meas - z), computed from the sensor
     V_hat: float
@@ -174,14 +174,14 @@ def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, Ts_s: float,
 
 
 # --- hydraulic observer, eqs (26)-(27) with the lag of (12) restored ------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class HydraulicGains:
     phi: float           # exp(-Ts / tau_h)
     l_T: float
     l_f: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class HydraulicState:
     T_h_hat: float
     f_ah_hat: float
@@ -214,14 +214,14 @@ def hydraulic_error_matrix(g: HydraulicGains) -> np.ndarray:
 
 
 # --- all three, designed together for one Ts -------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ObserverGains:
     wheel: WheelGains
     vehicle: VehicleGains
     hydraulic: HydraulicGains
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ObserverState:
     wheel: WheelState
     vehicle: VehicleState

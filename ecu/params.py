@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from abs_common.regen import MotorParams
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class VehicleModel:
     J_kgm2: float = 3.5
     R_m: float = 0.33
@@ -34,7 +34,7 @@ class VehicleModel:
         return 0.5 * (self.mu_max + self.mu_min)          # eq (18)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class SmcParams:
     slip_setpoint: float = 0.2
     eps: float = 0.1              # sliding gain, eq (14), the paper's
@@ -42,7 +42,7 @@ class SmcParams:
     v_floor_mps: float = 0.5      # slip denominator floor for the controller
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class EcuParams:
     Ts_s: float = 0.002
     kind: str = "smc"             # "smc" | "aftsmc"

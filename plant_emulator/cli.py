@@ -27,6 +27,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="wait this long for each TorqueCommand before counting it lost")
     parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
                         help="wait this long for the ECU to appear")
+    parser.add_argument("--realtime", action="store_true",
+                        help="tick on the wall clock at the DBC cycle and send whether or not a "
+                        "command came (default: lockstep with the ECU)")
+    parser.add_argument("--send-jitter-us", type=float, default=0.0, metavar="US",
+                        help="real time: delay each tick's frames by up to this much (uniform)")
+    parser.add_argument("--seed", type=int, default=0, help="seed for --send-jitter-us")
+    parser.add_argument("--clock-spin-us", type=float, default=1000.0, metavar="US",
+                        help="real time: spin this long before each tick instead of sleeping")
     parser.add_argument("--quiet", action="store_true")
     return parser
 
@@ -39,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
         codec = Codec(ns.dbc)
         if ns.lockstep_timeout <= 0:
             raise ConfigError(f"--lockstep-timeout {ns.lockstep_timeout}: must be > 0")
+        if ns.send_jitter_us < 0 or (ns.send_jitter_us and not ns.realtime):
+            raise ConfigError(f"--send-jitter-us {ns.send_jitter_us}: needs --realtime and >= 0")
         out = Path(ns.out) if ns.out else None
         if out:
             try:
@@ -53,13 +63,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"abs-plant: {sc.name} on {bus.channel_info}, waiting for the ECU",
                   file=sys.stderr, flush=True)
         try:
-            trace = node.run(stop)
+            trace = node.run(stop, realtime=ns.realtime, send_jitter_s=ns.send_jitter_us * 1e-6,
+                             seed=ns.seed, spin_s=ns.clock_spin_us * 1e-6)
         finally:
             bus.shutdown()
         controller = results.CONTROLLER_BY_MODE.get(node.ecu_mode_seen)
         result = results.summarise(sc, trace, node.final_state, controller, node.Ts,
                                    node.wall_time_s, {"plant": node.stats.as_dict()})
         result["bus"] = {"bitrate": codec.bitrate, "load": bus_load(codec)}
+        result["mode"] = "realtime" if ns.realtime else "lockstep"
+        if ns.realtime:
+            result["timing"] = {"plant": {"command_latency_s": node.command_latency_s.summary(),
+                                          "send_jitter_s": ns.send_jitter_us * 1e-6}}
         if out:
             results.write(out / "result.json", result)
         if not ns.quiet:

@@ -79,7 +79,8 @@ class Child:
 
 
 def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
-            spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True) -> dict:
+            spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True,
+            realtime: bool = False, plant_extra: tuple[str, ...] = ()) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     bus_args = spec.args()
     dbc_args = ["--dbc", dbc] if dbc else []
@@ -95,12 +96,14 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
         gains += ["--smc-epsilon", repr(sc.smc_epsilon)]
     ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *gains,
                             "--controller", controller, "--slip-setpoint", repr(sc.slip_setpoint),
+                            "--schedule", "clock" if realtime else "frame",
                             "--stats", str(ecu_stats)], out / "ecu.log", ecu_cpu)
     plant = None
     try:
         plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *bus_args, *dbc_args,
                                     "--scenario", sc_path, "--out", str(out), "--quiet",
-                                    "--lockstep-timeout", repr(lockstep_timeout_s)],
+                                    "--lockstep-timeout", repr(lockstep_timeout_s),
+                                    *(["--realtime"] if realtime else []), *plant_extra],
                       out / "plant.log", plant_cpu)
         while True:
             code = plant.poll()
@@ -125,6 +128,8 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
         stats = json.loads(ecu_stats.read_text())
         result["nodes"]["ecu"] = {k: stats[k] for k in ("sent", "received", "rejected", "lost",
                                                         "late", "send_errors", "rejected_by_reason")}
+        if stats.get("timing"):
+            result.setdefault("timing", {})["ecu"] = stats["timing"]
     result["controller"] = result["controller"] or controller
     results.write(result_path, result)
     return result
@@ -138,7 +143,9 @@ def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path
         target = out / kind if len(kinds) > 1 else out
         try:
             result = run_one(sc_path, sc, kind, target, spec, ns.dbc, ns.lockstep_timeout,
-                             pin=not ns.no_pin)
+                             pin=not ns.no_pin, realtime=ns.realtime,
+                             plant_extra=tuple(["--send-jitter-us", repr(ns.send_jitter_us)]
+                                               if ns.send_jitter_us else []))
         except OSError as error:
             raise ConfigError(f"--out {target}: {error.strerror or error}") from None
         print(results.one_line(result), flush=True)
@@ -212,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     run.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
                      help="wait this long for each TorqueCommand before counting it lost")
+    run.add_argument("--realtime", action="store_true",
+                     help="no lockstep: the plant ticks on the wall clock, the ECU on its own "
+                     "clock (result.json gains `timing`)")
+    run.add_argument("--send-jitter-us", type=float, default=0.0, metavar="US",
+                     help="with --realtime: the plant's frames leave up to this much late")
     run.add_argument("--no-pin", action="store_true",
                      help="do not pin the ECU and the plant to a CPU each")
     add_bus_arguments(run)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,8 @@ import can
 
 from abs_common.codec import Codec
 from abs_common.errors import FrameError, NodeError
-from abs_common.stats import FrameStats
+from abs_common.stats import FrameStats, counter_gap
+from abs_common.timing import Recorder, wait_until
 
 from . import physics
 from .faults import active
@@ -82,6 +84,7 @@ class PlantNode:
         self.buslog = BusLog(out_dir / "bus.asc" if out_dir else None)
         self._t_s = 0.0
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
+        self.command_latency_s = Recorder(1 << 16)   # real time: WheelSpeed sent -> its command
 
     # --- bus helpers -----------------------------------------------------------
     def _send(self, name: str, values: dict, counter: int) -> can.Message:
@@ -91,12 +94,11 @@ class PlantNode:
         return msg
 
     def _receive(self, timeout_s: float):
-        """One decoded frame, or None on timeout; bad frames are counted and skipped."""
+        """One decoded TorqueCommand, or None on timeout (0: only what is queued); EcuStatus
+        frames are taken on the way; bad frames are counted and skipped."""
         deadline = time.monotonic() + timeout_s
         while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
+            remaining = max(0.0, deadline - time.monotonic())
             try:
                 msg = self.bus.recv(timeout=remaining)
             except can.CanError as error:
@@ -150,9 +152,30 @@ class PlantNode:
                 return decoded.values
             self.stats.late += 1
 
-    def run(self, should_stop=lambda: False) -> dict:
-        """Wait for the ECU, run the scenario, return the trace columns."""
+    def _rt_receive(self, timeout_s: float) -> None:
+        """Real time: take every command that comes while the plant waits for its next tick."""
+        decoded = self._receive(timeout_s)
+        if decoded is None:
+            return
+        now = time.perf_counter()
+        self.stats.lost += counter_gap(self._last_cmd_counter, decoded.counter)
+        self._last_cmd_counter = decoded.counter
+        self._latest_cmd, self._new_cmd = decoded.values, True
+        sent = self._ws_sent[decoded.values["SyncCounter"]]
+        if sent is not None:
+            self.command_latency_s.add(now - sent)
+            self._ws_sent[decoded.values["SyncCounter"]] = None
+
+    def run(self, should_stop=lambda: False, realtime: bool = False, send_jitter_s: float = 0.0,
+            seed: int = 0, spin_s: float = 0.0003) -> dict:
+        """Wait for the ECU, run the scenario, return the trace columns.
+
+        Lockstep (default): step k uses the command answering step k's sensor frames.
+        Real time: a tick every Ts on the wall clock (sleep-then-spin); each tick applies the
+        latest command received before it, then sends the sensors, whatever the ECU does; with
+        ``send_jitter_s`` each tick's frames leave up to that much late (uniform, seeded)."""
         sc, p, Ts = self.scenario, self.params, self.Ts
+        rng = random.Random(seed)
         self.wait_for_ecu(should_stop)
         self.stats = FrameStats()          # count the run itself, not the handshake
         state = physics.PlantState.rolling(sc.initial_speed_mps, p)
@@ -165,6 +188,8 @@ class PlantNode:
         n_steps = int(round(sc.duration_s / Ts))
         consecutive_lost = 0
         pending_row = None
+        self._latest_cmd, self._new_cmd, self._last_cmd_counter = None, False, None
+        self._ws_sent: list[float | None] = [None] * 15
         wall0 = time.perf_counter()
         try:
             for k in range(n_steps + 1):
@@ -174,8 +199,14 @@ class PlantNode:
                 lam = physics.slip(state.V_mps, state.omega_radps, p)
                 done = state.V_mps <= sc.end_speed_mps or k == n_steps or should_stop()
                 cmd_ok = 0
+                if not done and realtime:
+                    values, self._new_cmd = (self._latest_cmd if self._new_cmd else None), False
+                    if send_jitter_s > 0.0:
+                        wait_until(time.perf_counter() + rng.uniform(0.0, send_jitter_s),
+                                   spin_s, self._rt_receive)
                 if not done:
                     c = k % 15
+                    self._ws_sent[c] = time.perf_counter()
                     sent = (self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, c),
                             self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm,
                                                          "MotorTorque": m.T_m_nm,
@@ -187,9 +218,10 @@ class PlantNode:
                     if pending_row is not None and writer:
                         writer.writerow([repr(v) for v in pending_row])
                         pending_row = None
-                    values = self._await_command(c)
+                    if not realtime:
+                        values = self._await_command(c)
                     if values is None:
-                        self.stats.lost += 1
+                        self.stats.lost += 0 if realtime else 1   # real time: counter gaps
                         consecutive_lost += 1
                         if consecutive_lost >= self.max_consecutive_lost:
                             raise NodeError(f"ECU silent: no TorqueCommand for {consecutive_lost} "
@@ -212,6 +244,8 @@ class PlantNode:
                     break
                 state = physics.step(state, cmd.T_mf_nm, cmd.T_hf_nm, p, Ts,
                                      f_am_nm=f.motor_actuator, f_ah_nm=f.hydraulic_actuator)
+                if realtime:
+                    wait_until(wall0 + (k + 1) * Ts, spin_s, self._rt_receive)
         finally:
             self.wall_time_s = time.perf_counter() - wall0
             if pending_row is not None and writer:

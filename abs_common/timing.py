@@ -1,0 +1,42 @@
+"""Real-time helpers: a sleep-then-spin wait and allocation-free timing recorders."""
+
+from __future__ import annotations
+
+import time
+from array import array
+from collections.abc import Callable
+
+import numpy as np
+
+
+def wait_until(deadline: float, spin_s: float, receive: Callable[[float], None]) -> None:
+    """Return at ``deadline`` (time.perf_counter seconds), serving ``receive(timeout)``
+    meanwhile: it may block up to ``timeout`` while the deadline is more than ``spin_s``
+    away, then it is called with 0 (poll) in a spin until the deadline. Sleeping in the
+    kernel is cheap but wakes late; the spin makes the last ``spin_s`` exact."""
+    while True:
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0.0:
+            return
+        receive(remaining - spin_s if remaining > spin_s else 0.0)
+
+
+class Recorder:
+    """Fixed-capacity ring of float samples; appending allocates nothing."""
+
+    def __init__(self, capacity: int = 1 << 19) -> None:
+        self.values = array("d", bytes(8 * capacity))
+        self.capacity = capacity
+        self.count = 0
+
+    def add(self, value: float) -> None:
+        self.values[self.count % self.capacity] = value
+        self.count += 1
+
+    def summary(self, scale: float = 1.0) -> dict:
+        n = min(self.count, self.capacity)
+        if n == 0:
+            return {"n": 0, "p50": None, "p99": None, "max": None}
+        data = np.frombuffer(self.values, dtype=float, count=n) * scale
+        return {"n": self.count, "p50": float(np.median(data)), "p99": float(np.percentile(data, 99)),
+                "max": float(data.max())}

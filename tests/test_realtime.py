@@ -1,0 +1,89 @@
+"""Real time: the plant on the wall clock, the ECU on its own; SIGTERM; jittery frames."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from dbc import DBC_PATH
+from conftest import run_cli
+
+
+def load(out: Path) -> dict:
+    return json.loads((out / "result.json").read_text())
+
+
+def check_timing(result: dict) -> None:
+    ecu, plant = result["timing"]["ecu"], result["timing"]["plant"]
+    assert ecu["Ts_s"] == 0.002 and ecu["steps"] > 500
+    for key in ("compute_s", "period_s", "period_jitter_s", "data_age_s"):
+        figures = ecu[key]
+        assert figures["n"] > 500 and 0 < figures["p50"] <= figures["p99"] <= figures["max"], key
+    assert ecu["period_s"]["p50"] == pytest.approx(0.002, abs=2e-4)
+    assert ecu["compute_s"]["p50"] < 0.002                     # the step fits its period
+    assert isinstance(ecu["deadline_misses"], int) and ecu["deadline_misses"] >= 0
+    assert ecu["deadline_misses"] <= 0.05 * ecu["steps"]
+    latency = plant["command_latency_s"]
+    assert latency["n"] > 500 and 0 < latency["p50"] < 0.01
+
+
+def test_realtime_run_reports_plausible_timing(tmp_path):
+    proc = run_cli("abs-sim", "run", "paper-fig8", "--controller", "aftsmc", "--realtime",
+                   "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    result = load(tmp_path)
+    assert result["mode"] == "realtime"
+    assert result["realtime_factor"] == pytest.approx(1.0, abs=0.05)
+    check_timing(result)
+    assert result["distance_ratio"] < 1.05 and result["slip_mae"] < 0.01
+
+
+def test_ecu_keeps_control_when_plant_frames_jitter(tmp_path):
+    # frames leave up to 0.8 ms (40 % of Ts) late, at random: the ECU's clock does not care
+    proc = run_cli("abs-sim", "run", "paper-fig8", "--controller", "aftsmc", "--realtime",
+                   "--send-jitter-us", "800", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    result = load(tmp_path)
+    check_timing(result)
+    assert result["timing"]["ecu"]["period_jitter_s"]["p50"] < 2e-4
+    assert result["distance_ratio"] < 1.05 and result["slip_mae"] < 0.01
+    assert all(r is not None and r <= 0.1 for r in result["recovery_time_s"])
+
+
+def test_sigterm_stops_the_ecu_cleanly_with_a_complete_log(tmp_path, channel):
+    log, stats = tmp_path / "ecu.asc", tmp_path / "ecu.json"
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--schedule",
+                            "clock", "--controller", "aftsmc", "--log", str(log), "--stats",
+                            str(stats)], stderr=subprocess.PIPE, text=True)
+    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel,
+                              "--realtime", "--scenario", "paper-fig8", "--quiet"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.0)                                 # mid-stop (the ECU is controlling)
+        assert ecu.poll() is None
+        t0 = time.monotonic()
+        ecu.send_signal(signal.SIGTERM)
+        _, err = ecu.communicate(timeout=5)
+        elapsed = time.monotonic() - t0
+    finally:
+        plant.kill()
+        plant.wait()
+    assert ecu.returncode == 0, err
+    assert elapsed < 1.0
+    assert "abs-ecu: stopped" in err and "drive 1" in err      # the readable status lines
+    counts = json.loads(stats.read_text())
+    frames = list(can.ASCReader(str(log)))
+    sent = [m for m in frames if not m.is_rx]
+    assert len(sent) == counts["sent"] + counts["heartbeats"]
+    assert len(frames) - len(sent) == counts["received"] + counts["rejected"]
+    db = cantools.database.load_file(str(DBC_PATH))
+    last = [m for m in sent if m.arbitration_id == 0x100][-1]
+    decoded = db.decode_message(0x100, bytes(last.data), decode_choices=False)
+    assert decoded["MotorTorqueRequest"] == 0 and decoded["HydraulicTorqueRequest"] == 0
+    assert decoded["CommandMode"] == 0                        # Standby: the base brake's turn

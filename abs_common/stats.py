@@ -13,6 +13,7 @@ class FrameStats:
     lost: int = 0
     late: int = 0
     send_errors: int = 0
+    timeouts: int = 0          # lockstep cycles that went without an answer
     rejected_by_reason: Counter = field(default_factory=Counter)
 
     def reject(self, reason: str) -> None:
@@ -24,7 +25,7 @@ class FrameStats:
 
     def as_dict(self) -> dict:
         return {"sent": self.sent, "received": self.received, "rejected": self.rejected,
-                "lost": self.lost, "late": self.late, "send_errors": self.send_errors,
+                "lost": self.lost, "late": self.late, "send_errors": self.send_errors, "timeouts": self.timeouts,
                 "rejected_by_reason": dict(sorted(self.rejected_by_reason.items()))}
 
 

@@ -33,6 +33,11 @@ class EcuInputs:
     T_h_meas_nm: float
     T_m_meas_nm: float
     soc: float
+    omega_ok: bool = True          # each measurement usable (receive gate, deadline, stuck)
+    V_ok: bool = True
+    brake_ok: bool = True
+    degraded: str = "normal"       # ecu.degrade mode: normal | bridge | failsafe
+    driver_demand_nm: float = 0.0  # the base-brake demand FAILSAFE hands the brake back to
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,22 +73,33 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     if p.kind not in KINDS:
         raise ValueError(f"controller kind {p.kind!r} is not one of {KINDS}")
     m, Ts = p.model, p.Ts_s
-    T_b_meas = u.T_h_meas_nm + u.T_m_meas_nm                     # (7), as measured
-    wheel = obs.wheel_step(s.observers.wheel, u.omega_meas_radps,
+    if u.brake_ok:
+        T_b_meas = u.T_h_meas_nm + u.T_m_meas_nm                 # (7), as measured
+    else:                                                        # (7), as predicted
+        T_b_meas = s.observers.hydraulic.T_h_hat + s.T_mf_nm
+    wheel = obs.wheel_step(s.observers.wheel, u.omega_meas_radps if u.omega_ok else None,
                            0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, Ts)
-    vehicle = obs.vehicle_step(s.observers.vehicle, u.V_meas_mps, wheel.F_x_hat,
-                               gains.vehicle, m, Ts)
-    hydraulic = obs.hydraulic_step(s.observers.hydraulic, u.T_h_meas_nm, s.T_hf_nm,
-                                   gains.hydraulic, p.T_hmax_nm)
+    vehicle = obs.vehicle_step(s.observers.vehicle, u.V_meas_mps if u.V_ok else None,
+                               wheel.F_x_hat, gains.vehicle, m, Ts)
+    hydraulic = obs.hydraulic_step(s.observers.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
+                                   s.T_hf_nm, gains.hydraulic, p.T_hmax_nm)
     V_hat_now = s.observers.vehicle.V_hat     # (23) predicted for this instant last step
-    if p.kind == "aftsmc":
-        omega, V, F_x, mode = wheel.omega_hat, V_hat_now, wheel.F_x_hat, MODE_AFTSMC
+    if u.degraded == "failsafe":              # ABS off: the driver's base brake, no regen
+        out = EcuOutputs(0.0, min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm), u.driver_demand_nm,
+                         MODE_FAILSAFE, 0.0, wheel.F_x_hat, hydraulic.f_ah_hat, vehicle.f_sv_hat,
+                         wheel.omega_hat, V_hat_now)
+        state = EcuState(s.k + 1, obs.ObserverState(wheel, vehicle, hydraulic), T_b_meas,
+                         out.T_mf_nm, out.T_hf_nm)
+        return state, out
+    if p.kind == "aftsmc" or u.degraded == "bridge":
+        mode = MODE_AFTSMC if u.degraded == "normal" else MODE_BRIDGE
+        omega, V, F_x = wheel.omega_hat, V_hat_now, wheel.F_x_hat
     else:
         omega, V, F_x, mode = u.omega_meas_radps, u.V_meas_mps, mean_friction_force_n(m), MODE_SMC
     T_breq, _, lam = smc_torque_nm(omega, V, F_x, m, p.smc)
     T_mavail = available_regen_torque_nm(omega, u.soc, p.motor)
     T_mf, T_hf = distribute(T_breq, T_mavail, p.T_hmax_nm)
-    if p.kind == "aftsmc":
+    if mode != MODE_SMC:
         T_hf = min(max(T_hf - hydraulic.f_ah_hat, 0.0), p.T_hmax_nm)   # fault compensation
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
                      wheel.omega_hat, V_hat_now)

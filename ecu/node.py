@@ -32,11 +32,11 @@ import time
 import can
 
 from abs_common.codec import Codec
-from abs_common.errors import FrameError
-from abs_common.stats import FrameStats, counter_gap
+from abs_common.gate import GateConfig, ReceiveGate
+from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
 
-from . import core, observers
+from . import core, degrade, observers
 from .params import EcuParams
 
 log = logging.getLogger(__name__)
@@ -46,13 +46,24 @@ SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback")
 
 class EcuNode:
     def __init__(self, bus: can.BusABC, codec: Codec, params: EcuParams,
-                 reset_gap_s: float = 1.0, announce_period_s: float = 0.1) -> None:
+                 reset_gap_s: float = 1.0, announce_period_s: float = 0.1,
+                 gate_config: GateConfig | None = None,
+                 degrade_params: degrade.DegradeParams | None = None) -> None:
         self.bus, self.codec, self.params = bus, codec, params
         self.stats = FrameStats()
+        self.gate_config = gate_config or GateConfig()
+        self.gate = ReceiveGate(codec, "ABS_ECU", params.Ts_s, self.stats, self.gate_config)
+        self.degrade_params = degrade_params or degrade.DegradeParams()
+        self.degrade_state = degrade.DegradeState()
+        self._stuck = {"WheelSpeed": degrade.StuckState(), "VehicleSpeed": degrade.StuckState()}
+        self._is_stuck = {"WheelSpeed": False, "VehicleSpeed": False}
+        self.mode_changes: list[tuple[int, str]] = []   # (drive step, degrade mode)
         self.reset_gap_s = reset_gap_s
         self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
         self.gains = observers.design(params.Ts_s, params.model)
+        self._sensor_ids = {codec.frames[n].frame_id for n in SENSOR_FRAMES}
+        self._last_sensor_wall = -1e9
         self.latest: dict[str, dict] = {}
         self.state: core.EcuState | None = None
         self.last_out: core.EcuOutputs | None = None
@@ -78,29 +89,35 @@ class EcuNode:
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
         if self.bus_log is not None:
             self.bus_log.on_message_received(msg)
-        try:
-            decoded = self.codec.decode(msg)
-        except FrameError as error:
-            self.stats.reject(error.reason)
+        if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self._sensor_ids:
+            self._new_drive()                # sensor frames after a silence: a new drive
+            self._last_sensor_wall = now
+        decoded = self.gate.receive(msg)     # every check; never raises
+        if decoded is None:
             return
-        except Exception:  # a bug in a decoder must not stop the receive loop
-            log.exception("ECU: unexpected error decoding a frame")
-            self.stats.reject("internal")
-            return
-        if decoded.name not in SENSOR_FRAMES:
-            self.stats.reject("not_for_us")
-            return
-        self.stats.received += 1
         self.latest[decoded.name] = decoded.values
+        self._last_sensor_wall = now
+        speed = self.last_out.V_hat_mps if self.last_out else 0.0
+        if decoded.name in self._stuck:
+            signal = "WheelOmega" if decoded.name == "WheelSpeed" else "VehicleSpeed"
+            self._stuck[decoded.name], self._is_stuck[decoded.name] = degrade.stuck_step(
+                self._stuck[decoded.name], decoded.values[signal], speed, self.degrade_params)
+            if self._is_stuck[decoded.name]:
+                self.stats.reject("stuck")
         if decoded.name == "WheelSpeed":
-            if now - self._last_ws_wall > self.reset_gap_s:
-                self.state = None            # a new drive
-                self._last_ws_counter = None
             self._last_ws_wall = now
-            self.stats.lost += counter_gap(self._last_ws_counter, decoded.counter)
             self._last_ws_counter = decoded.counter
             if trigger:
                 self._safe_step()
+
+    def _new_drive(self) -> None:
+        self.state = None
+        self._last_ws_counter = None
+        self.latest.clear()
+        self.gate = ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config)
+        self.degrade_state = degrade.DegradeState()
+        self._stuck = {n: degrade.StuckState() for n in self._stuck}
+        self._is_stuck = dict.fromkeys(self._is_stuck, False)
 
     def _safe_step(self) -> bool:
         try:
@@ -112,14 +129,26 @@ class EcuNode:
 
     def _control_step(self) -> bool:
         """One control period on the latest data; False if there is none to act on."""
-        if len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None:
-            return False  # not every sensor heard yet
+        if self.state is None and (len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None):
+            return False  # a drive starts when every sensor has been heard
+        if self.state is not None:
+            self.gate.tick()                 # deadline monitoring, in this node's cycles
+        ok = {n: self.gate.usable(n) and not self._is_stuck.get(n, False) for n in SENSOR_FRAMES}
+        health = degrade.Health(ok["WheelSpeed"], ok["VehicleSpeed"], ok["BrakeFeedback"])
+        previous = self.degrade_state.mode
+        self.degrade_state = degrade.step(self.degrade_state, health, self.params.Ts_s,
+                                          self.degrade_params)
         ws, vs, bf = (self.latest[n] for n in SENSOR_FRAMES)
         inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
-                                bf["MotorTorque"], bf["StateOfCharge"])
+                                bf["MotorTorque"], bf["StateOfCharge"], health.wheel_speed,
+                                health.vehicle_speed, health.brake_feedback,
+                                self.degrade_state.mode, bf["DriverBrakeDemand"])
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
+            self.mode_changes.append((0, self.degrade_state.mode))
+        elif self.degrade_state.mode != previous:
+            self.mode_changes.append((self.state.k, self.degrade_state.mode))
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter,
@@ -153,7 +182,7 @@ class EcuNode:
         values = {"EcuMode": core.MODE_STANDBY}
         if out is not None:
             values = {"EcuMode": out.mode, "SlipEstimate": out.lam,
-                      "WarningLamp": int(out.mode == core.MODE_FAILSAFE),
+                      "WarningLamp": int(out.mode in (core.MODE_FAILSAFE, core.MODE_BRIDGE)),
                       "HydraulicFaultEstimate": out.f_ah_hat_nm,
                       "SpeedSensorFaultEstimate": out.f_sv_hat_mps,
                       "SensorFault": int(abs(out.f_sv_hat_mps) > 0.5),

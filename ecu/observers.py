@@ -64,12 +64,13 @@ def wheel_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> Whee
     return WheelGains(l1 - b * l2, l2)
 
 
-def wheel_step(s: WheelState, omega_meas: float, T_b_prev: float, g: WheelGains,
+def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: WheelGains,
                model: VehicleModel, Ts_s: float) -> WheelState:
+    """``omega_meas`` None (no usable frame): prediction only."""
     # prediction, eq (21) without correction, and F_x constant (22)
     omega_bar = s.omega_hat + Ts_s * (model.R_m * s.F_x_hat - T_b_prev) / model.J_kgm2
     # correction: the PI observer's K_pw and K_iw terms
-    e = omega_meas - omega_bar
+    e = 0.0 if omega_meas is None else omega_meas - omega_bar
     return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e)
 
 
@@ -139,8 +140,15 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
                         holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s))
 
 
-def vehicle_step(s: VehicleState, V_meas: float, F_x_hat: float, g: VehicleGains,
+def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
                  model: VehicleModel, Ts_s: float) -> VehicleState:
+    """``V_meas`` None (no usable frame): dead reckoning, z held on z_hat so that the
+    innovation starts from zero when the sensor returns."""
+    if V_meas is None:
+        V_hat = s.V_hat - Ts_s * s.theta_hat * (model.c_a * s.V_hat * s.V_hat + F_x_hat)
+        z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z_hat)
+        return VehicleState(z_hat, max(V_hat, 0.0), s.f_sv_hat, z_hat, s.theta_hat, s.F_filt,
+                            g.holdoff_steps, s.age + 1)
     e = s.z - s.z_hat                                                    # innovation
     F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)
     V_hat = s.V_hat - Ts_s * s.theta_hat * (F_a_hat + F_x_hat) + g.l_V * e   # (23)
@@ -197,12 +205,13 @@ def hydraulic_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> 
     return HydraulicGains(phi, (l1 - (1.0 - phi) * l2) / phi, l2)
 
 
-def hydraulic_step(s: HydraulicState, T_h_meas: float, T_hf_sent_prev: float,
+def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: float,
                    g: HydraulicGains, T_hmax_nm: float) -> HydraulicState:
+    """``T_h_meas`` None (no usable frame): prediction only."""
     # prediction: the actuator follows request + fault through its lag; a brake cannot push
     u = min(max(T_hf_sent_prev + s.f_ah_hat, 0.0), T_hmax_nm)
     T_bar = g.phi * s.T_h_hat + (1.0 - g.phi) * u                    # (12), exact ZOH
-    e = T_h_meas - T_bar
+    e = 0.0 if T_h_meas is None else T_h_meas - T_bar
     return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + g.l_f * e)  # (26), (27)
 
 

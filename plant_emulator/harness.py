@@ -82,13 +82,29 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
             spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True,
             realtime: bool = False, plant_extra: tuple[str, ...] = ()) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    bus_args = spec.args()
     dbc_args = ["--dbc", dbc] if dbc else []
+    injector = None
+    plant_spec = spec
+    if sc.bus_faults:       # two segments, the fault-injecting gateway between them
+        if spec.interface != "udp_loopback":
+            raise ConfigError(f"{sc.source}: [[bus_fault]] needs two bus segments; on "
+                              f"{spec.interface} run `abs-sim inject` between two buses")
+        plant_spec = BusSpec("udp_loopback", fresh_channel())
+        injector_stats = out / "injector.json"
+        injector_stats.unlink(missing_ok=True)
+        injector = Child("abs-sim inject", [sys.executable, "-m", "plant_emulator.injector",
+                                            sc_path, *dbc_args, "--ecu-interface", "udp_loopback",
+                                            "--ecu-channel", spec.channel, "--plant-interface",
+                                            "udp_loopback", "--plant-channel", plant_spec.channel,
+                                            "--stats", str(injector_stats)], out / "injector.log")
+    bus_args = spec.args()
+    plant_bus_args = plant_spec.args()
     ecu_stats = out / "ecu_stats.json"
     ecu_stats.unlink(missing_ok=True)
     ecu_cpu, plant_cpu = node_cpus(pin)
-    if ecu_cpu is not None and spec.interface == "udp_loopback":
+    if ecu_cpu is not None and spec.interface == "udp_loopback" and injector is None:
         bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
+        plant_bus_args = plant_bus_args + ["--spin-us", str(SPIN_US)]
     gains = []
     if sc.smc_k is not None:
         gains += ["--smc-k", repr(sc.smc_k)]
@@ -100,7 +116,7 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
                             "--stats", str(ecu_stats)], out / "ecu.log", ecu_cpu)
     plant = None
     try:
-        plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *bus_args, *dbc_args,
+        plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *plant_bus_args, *dbc_args,
                                     "--scenario", sc_path, "--out", str(out), "--quiet",
                                     "--lockstep-timeout", repr(lockstep_timeout_s),
                                     *(["--realtime"] if realtime else []), *plant_extra],
@@ -114,6 +130,9 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
             code = ecu.poll()
             if code is not None:
                 raise NodeError(f"abs-ecu died (exit code {code}): {ecu.last_line()}")
+            if injector is not None and injector.poll() is not None:
+                raise NodeError(f"abs-sim inject died (exit code {injector.poll()}): "
+                                f"{injector.last_line()}")
             time.sleep(0.02)
         code = ecu.stop()
         if code not in (0, -signal.SIGTERM):
@@ -122,12 +141,17 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
         if plant is not None:
             plant.stop()
         ecu.stop()
+        if injector is not None:
+            injector.stop()
     result_path = out / "result.json"
     result = json.loads(result_path.read_text())
+    if injector is not None and (out / "injector.json").exists():
+        result["nodes"]["injector"] = json.loads((out / "injector.json").read_text())
     if ecu_stats.exists():
         stats = json.loads(ecu_stats.read_text())
         result["nodes"]["ecu"] = {k: stats[k] for k in ("sent", "received", "rejected", "lost",
-                                                        "late", "send_errors", "rejected_by_reason")}
+                                                        "late", "send_errors", "timeouts",
+                                                        "rejected_by_reason")}
         if stats.get("timing"):
             result.setdefault("timing", {})["ecu"] = stats["timing"]
     result["controller"] = result["controller"] or controller
@@ -142,7 +166,8 @@ def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path
     for kind in kinds:
         target = out / kind if len(kinds) > 1 else out
         try:
-            result = run_one(sc_path, sc, kind, target, spec, ns.dbc, ns.lockstep_timeout,
+            timeout = ns.lockstep_timeout or (0.05 if sc.bus_faults else 0.25)
+            result = run_one(sc_path, sc, kind, target, spec, ns.dbc, timeout,
                              pin=not ns.no_pin, realtime=ns.realtime,
                              plant_extra=tuple(["--send-jitter-us", repr(ns.send_jitter_us)]
                                                if ns.send_jitter_us else []))
@@ -217,8 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="default: the scenario's [controller] kind; both with no SCENARIO")
     run.add_argument("--out", help="output directory (default: abs-sim-out/<scenario>)")
     run.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
-    run.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
-                     help="wait this long for each TorqueCommand before counting it lost")
+    run.add_argument("--lockstep-timeout", type=float, metavar="S",
+                     help="wait this long for each TorqueCommand before counting a timeout "
+                     "(default 0.25 s; 0.05 s when the scenario has bus faults)")
     run.add_argument("--realtime", action="store_true",
                      help="no lockstep: the plant ticks on the wall clock, the ECU on its own "
                      "clock (result.json gains `timing`)")
@@ -228,6 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="do not pin the ECU and the plant to a CPU each")
     add_bus_arguments(run)
     run.set_defaults(func=cmd_run)
+    from .injector import add_inject_arguments, inject_main
+    inject = sub.add_parser("inject", help="a fault-injecting gateway between two real buses")
+    add_inject_arguments(inject)
+    inject.set_defaults(func=inject_main)
     return parser
 
 

@@ -24,8 +24,9 @@ from pathlib import Path
 import can
 
 from abs_common.codec import Codec
-from abs_common.errors import FrameError, NodeError
-from abs_common.stats import FrameStats, counter_gap
+from abs_common.errors import NodeError
+from abs_common.gate import ReceiveGate
+from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
 
 from . import physics
@@ -38,13 +39,15 @@ log = logging.getLogger(__name__)
 TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm",
                  "V_meas_mps", "omega_meas_radps", "T_mf_cmd_nm", "T_hf_cmd_nm", "cmd_ok",
                  "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
-                 "fault_ah_nm", "fault_sv_mps")
+                 "fault_ah_nm", "fault_sv_mps", "plant_mode")
+PLANT_NORMAL, PLANT_BASE_BRAKING = 0, 1
 
 
 @dataclass
 class Command:
     T_mf_nm: float = 0.0
     T_hf_nm: float = 0.0
+    mode: int = 1          # the ECU's CommandMode; 0 (Standby) hands the brake back
 
 
 class BusLog:
@@ -79,6 +82,7 @@ class PlantNode:
         self.startup_timeout_s = startup_timeout_s
         self.max_consecutive_lost = max_consecutive_lost
         self.stats = FrameStats()
+        self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats)
         self.ecu_status: dict = {}
         self.ecu_mode_seen: int | None = None
         self.buslog = BusLog(out_dir / "bus.asc" if out_dir else None)
@@ -108,21 +112,14 @@ class PlantNode:
             if msg is None:
                 return None
             self._heard.append((msg, self._t_s))
-            try:
-                decoded = self.codec.decode(msg)
-            except FrameError as error:
-                self.stats.reject(error.reason)
+            decoded = self.gate.receive(msg)      # every check; never raises
+            if decoded is None:
                 continue
             if decoded.name == "EcuStatus":
-                self.stats.received += 1
                 self.ecu_status = decoded.values
                 if self.ecu_mode_seen is None and decoded.values["EcuMode"]:
                     self.ecu_mode_seen = int(decoded.values["EcuMode"])
                 continue
-            if decoded.name != "TorqueCommand":
-                self.stats.reject("not_for_us")
-                continue
-            self.stats.received += 1
             return decoded
 
     def _flush_heard(self) -> None:
@@ -158,8 +155,6 @@ class PlantNode:
         if decoded is None:
             return
         now = time.perf_counter()
-        self.stats.lost += counter_gap(self._last_cmd_counter, decoded.counter)
-        self._last_cmd_counter = decoded.counter
         self._latest_cmd, self._new_cmd = decoded.values, True
         sent = self._ws_sent[decoded.values["SyncCounter"]]
         if sent is not None:
@@ -178,6 +173,8 @@ class PlantNode:
         rng = random.Random(seed)
         self.wait_for_ecu(should_stop)
         self.stats = FrameStats()          # count the run itself, not the handshake
+        self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats)
+        plant_mode = PLANT_NORMAL
         state = physics.PlantState.rolling(sc.initial_speed_mps, p)
         cmd = Command()
         rows: list[tuple] = []
@@ -188,7 +185,7 @@ class PlantNode:
         n_steps = int(round(sc.duration_s / Ts))
         consecutive_lost = 0
         pending_row = None
-        self._latest_cmd, self._new_cmd, self._last_cmd_counter = None, False, None
+        self._latest_cmd, self._new_cmd = None, False
         self._ws_sent: list[float | None] = [None] * 15
         wall0 = time.perf_counter()
         try:
@@ -210,7 +207,9 @@ class PlantNode:
                     sent = (self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, c),
                             self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm,
                                                          "MotorTorque": m.T_m_nm,
-                                                         "StateOfCharge": m.soc}, c),
+                                                         "StateOfCharge": m.soc,
+                                                         "PlantMode": plant_mode,
+                                                         "DriverBrakeDemand": sc.driver_demand_nm}, c),
                             self._send("WheelSpeed", {"WheelOmega": m.omega_radps}, c))
                     self._flush_heard()  # book-keeping while the ECU computes
                     for msg in sent:
@@ -221,7 +220,7 @@ class PlantNode:
                     if not realtime:
                         values = self._await_command(c)
                     if values is None:
-                        self.stats.lost += 0 if realtime else 1   # real time: counter gaps
+                        self.stats.timeouts += 0 if realtime else 1
                         consecutive_lost += 1
                         if consecutive_lost >= self.max_consecutive_lost:
                             raise NodeError(f"ECU silent: no TorqueCommand for {consecutive_lost} "
@@ -229,20 +228,27 @@ class PlantNode:
                     else:
                         consecutive_lost = 0
                         cmd_ok = 1
-                        cmd = Command(values["MotorTorqueRequest"], values["HydraulicTorqueRequest"])
+                        cmd = Command(values["MotorTorqueRequest"], values["HydraulicTorqueRequest"],
+                                      int(values["CommandMode"]))
+                    self.gate.tick()
+                    # actuator side: no valid command within its deadline, or the ECU handing
+                    # back (Standby): base braking without modulation
+                    usable = self.gate.usable("TorqueCommand") and cmd.mode != 0
+                    plant_mode = PLANT_NORMAL if usable else PLANT_BASE_BRAKING
+                applied = cmd if plant_mode == PLANT_NORMAL else Command(0.0, sc.driver_demand_nm, 0)
                 st = self.ecu_status
                 row = (t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
-                       state.T_h_nm, m.V_mps, m.omega_radps, cmd.T_mf_nm, cmd.T_hf_nm, cmd_ok,
+                       state.T_h_nm, m.V_mps, m.omega_radps, applied.T_mf_nm, applied.T_hf_nm, cmd_ok,
                        st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
                        st.get("HydraulicFaultEstimate", 0.0), st.get("SpeedSensorFaultEstimate", 0.0),
-                       f.hydraulic_actuator, f.vehicle_speed_sensor)
+                       f.hydraulic_actuator, f.vehicle_speed_sensor, plant_mode)
                 rows.append(row)
                 if pending_row is not None and writer:
                     writer.writerow([repr(v) for v in pending_row])
                 pending_row = row
                 if done:
                     break
-                state = physics.step(state, cmd.T_mf_nm, cmd.T_hf_nm, p, Ts,
+                state = physics.step(state, applied.T_mf_nm, applied.T_hf_nm, p, Ts,
                                      f_am_nm=f.motor_actuator, f_ah_nm=f.hydraulic_actuator)
                 if realtime:
                     wait_until(wall0 + (k + 1) * Ts, spin_s, self._rt_receive)

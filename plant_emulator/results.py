@@ -41,6 +41,7 @@ def summarise(scenario: Scenario, trace: dict, final: PlantState, controller: st
         "estimates_at_window_end": _estimates(trace, int(np.searchsorted(t, metrics.slip_window(t, v)[1]))),
         "regen_energy_j": final.E_regen_j,
         "hydraulic_energy_j": final.E_hyd_j,
+        "modes": modes_timeline(trace),
         "slip_setpoint": sp,
         "Ts_s": Ts_s,
         "nodes": nodes,
@@ -48,6 +49,22 @@ def summarise(scenario: Scenario, trace: dict, final: PlantState, controller: st
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
     }
+
+
+ECU_MODES = ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe")
+PLANT_MODES = ("Normal", "BaseBraking")
+
+
+def modes_timeline(trace: dict) -> list[dict]:
+    """(time, node, mode) at every change: the ECU's as its EcuStatus said, the plant's own."""
+    out = []
+    for column, node, names in (("ecu_mode", "ecu", ECU_MODES), ("plant_mode", "plant", PLANT_MODES)):
+        last = None
+        for t, mode in zip(trace["t_s"], trace[column]):
+            if mode != last and not (node == "ecu" and mode == 0 and last is None):
+                out.append({"t_s": t, "node": node, "mode": names[int(mode)]})
+                last = mode
+    return sorted(out, key=lambda m: (m["t_s"], m["node"]))
 
 
 def _estimates(trace: dict, i: int) -> dict:

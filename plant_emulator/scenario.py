@@ -36,7 +36,9 @@ class Scenario:
     slip_setpoint: float = 0.2
     smc_k: float | None = None          # None: the ECU's default
     smc_epsilon: float | None = None
+    driver_demand_nm: float = 1500.0    # base-brake demand from the pedal (emergency stop)
     faults: tuple[Fault, ...] = ()
+    bus_faults: tuple = ()              # plant_emulator.injector.Rule
 
     def plant_params(self) -> PlantParams:
         return replace(PlantParams(), m_kg=self.mass_kg, soc=self.state_of_charge, tyre=self.tyre)
@@ -111,6 +113,12 @@ class _Table:
             raise self._fail(extra[0], "unknown key")
 
 
+def _bus_faults(data: dict, source: str, top: "_Table") -> tuple:
+    from .injector import parse_rules    # the rules' own schema lives with the injector
+    top.used.add("bus_fault")
+    return parse_rules(data.get("bus_fault", []), source)
+
+
 def load(name_or_path: str) -> Scenario:
     path = resolve_path(name_or_path)
     source = str(path)
@@ -148,6 +156,10 @@ def load(name_or_path: str) -> Scenario:
     smc_eps = ctrl.number("epsilon", None, 0.0, 10.0)
     ctrl.done()
 
+    driver = top.table("driver")
+    demand = driver.number("brake_demand_nm", 1500.0, 0.0, 3000.0)
+    driver.done()
+
     top.used.add("fault")
     raw_faults = data.get("fault", [])
     if not isinstance(raw_faults, list):
@@ -162,9 +174,11 @@ def load(name_or_path: str) -> Scenario:
         value = t.number("value", None, -1e4, 1e4, required=True)
         t.done()
         faults.append(Fault(target, kind_, start, end, value))
+    bus_faults = _bus_faults(data, source, top)
     top.done()
     return Scenario(name=name, source=source, duration_s=duration, end_speed_mps=end_speed,
                     description=description, initial_speed_mps=v0, mass_kg=mass,
                     state_of_charge=soc, road_preset=preset, tyre=tyre, controller=kind,
                     slip_setpoint=setpoint, smc_k=smc_k, smc_epsilon=smc_eps,
-                    faults=tuple(faults))
+                    driver_demand_nm=demand, faults=tuple(faults),
+                    bus_faults=bus_faults)

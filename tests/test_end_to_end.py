@@ -188,11 +188,13 @@ def test_lost_or_late_commands_are_counted_and_the_run_recovers(tmp_path, channe
     result = load(tmp_path)
     steps = round(result["sim_time_s"] / result["Ts_s"])
     plant = result["nodes"]["plant"]
-    assert plant["lost"] == steps // 100
-    assert plant["late"] == (0 if delay_s is None else steps // 100)
+    events = steps // 100
+    assert plant["timeouts"] == events
+    assert plant["lost"] == (events if delay_s is None else 0)   # alive-counter gaps
+    assert plant["late"] == (0 if delay_s is None else events)
     with open(tmp_path / "trace.csv") as f:
         ok = [int(r["cmd_ok"]) for r in csv.DictReader(f)][:-1]
-    assert ok.count(0) == plant["lost"]          # each loss is one held step, no drift after
+    assert ok.count(0) == events                  # each loss is one held step, no drift after
     assert all(ok[i] for i in range(len(ok)) if (i + 1) % 100)
     assert result["stopping_distance_m"] < 20.0
 

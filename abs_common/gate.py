@@ -59,8 +59,8 @@ class FrameMonitor:
         self.lost = 0
 
     def classify(self, counter: int) -> str:
-        if self.last_counter is None:
-            return OK
+        if self.last_counter is None or self.cycles_since_new > self.timeout_cycles:
+            return OK         # first data, or after a timeout: a new sequence starts here
         delta = (counter - self.last_counter) % COUNTER_MODULO
         if delta == 0:
             return REPEATED
@@ -118,13 +118,16 @@ class ReceiveGate:
         self.config = config or GateConfig()
         names = [m.name for m in codec.db.messages if node in m.receivers]
         self.accepts = {codec.frames[n].frame_id: n for n in names}
+        self.last_checked: tuple[str, int] | None = None
         self.monitors = {n: FrameMonitor(n, max(1, math.ceil(
             self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9)), self.config)
             for n in names}
 
     def receive(self, msg: can.Message) -> Decoded | None:
         """The decoded frame if it passed every check and its state machine is VALID; else
-        None, with the reason counted. Never raises."""
+        None, with the reason counted. Never raises. ``last_checked`` is then (name, counter)
+        if the frame was at least intact (CRC and range), else None."""
+        self.last_checked = None
         try:
             return self._receive(msg)
         except Exception:  # a bug must not stop a receive loop: count it, drop the frame
@@ -147,6 +150,7 @@ class ReceiveGate:
         lost_before = monitor.lost
         status = monitor.classify(decoded.counter)
         self.stats.lost += monitor.lost - lost_before
+        self.last_checked = (name, decoded.counter)   # passed CRC and range, used or not
         if status != OK:
             self.stats.reject(status.lower())
             monitor.update(status)

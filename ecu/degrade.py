@@ -80,6 +80,7 @@ class StuckState:
 
 
 def stuck_step(s: StuckState, value: float, speed_mps: float, p: DegradeParams) -> tuple[StuckState, bool]:
-    """A new frame's value: (state, is the signal stuck?)."""
-    repeats = s.repeats + 1 if value == s.last else 0
+    """A new frame's value: (state, is the signal stuck?). Zero is not 'stuck': a locked
+    wheel reads 0 rad/s, honestly."""
+    repeats = s.repeats + 1 if value == s.last and value > 0.0 else 0
     return StuckState(value, repeats), repeats >= p.stuck_frames and speed_mps > p.stuck_min_speed_mps

@@ -94,6 +94,14 @@ class EcuNode:
             self._last_sensor_wall = now
         decoded = self.gate.receive(msg)     # every check; never raises
         if decoded is None:
+            # an intact WheelSpeed frame the state machine will not let us use (repeated,
+            # out of sequence, not yet recovered) still marks the plant's cycle: step without it
+            checked = self.gate.last_checked
+            if checked is not None and checked[0] == "WheelSpeed" and self.state is not None:
+                self._last_ws_wall = now
+                self._last_ws_counter = checked[1]
+                if trigger:
+                    self._safe_step()
             return
         self.latest[decoded.name] = decoded.values
         self._last_sensor_wall = now

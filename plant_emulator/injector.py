@@ -231,7 +231,10 @@ class Injector:
             back = rule.delay_cycles or 50
             history = self.history[name]
             old = history[-back] if len(history) >= back else None
-            return [msg] + ([self._copy(old)] if old is not None else [])
+            if old is None:
+                return [msg]
+            self.stats.injected += 1
+            return [msg, self._copy(old)]
         if action == "spoof":
             values = self._decode(msg)
             values[rule.signal] = rule.value

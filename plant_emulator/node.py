@@ -3,10 +3,11 @@
 Lockstep protocol (no extra frames: it rides on the E2E counters). At step k the plant
 sends VehicleSpeed, BrakeFeedback and, last, WheelSpeed with counter c_k = k mod 15, then
 waits for the TorqueCommand whose SyncCounter is c_k. Other TorqueCommands are stale
-answers (counted ``late``, dropped). No answer within ``lockstep_timeout_s`` counts as
-``lost``: the actuators hold the last accepted request and the plant advances, so a lost
-or late frame never hangs or shifts the run. ``max_consecutive_lost`` silent cycles in a
-row mean the ECU is gone and end the run with an error.
+answers (counted ``late``, dropped). No answer within ``lockstep_timeout_s`` counts as a
+``timeout``: the actuators hold the last accepted request and the plant advances, so a lost
+or late frame never hangs or shifts the run. Past the TorqueCommand deadline (3 cycles, from
+the receive gate) the plant brakes on its own: base braking, PlantMode 1. No frame at all
+from the ECU for ``silent_abort_s`` of wall time means it is gone: the run ends with an error.
 
 Every frame the plant sends or hears is written to the bus log, stamped with simulation
 time, so the log of a lockstep run reads as the bus of a real-time one would.
@@ -73,14 +74,15 @@ class BusLog:
 class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, scenario: Scenario,
                  out_dir: Path | None = None, lockstep_timeout_s: float = 0.25,
-                 startup_timeout_s: float = 30.0, max_consecutive_lost: int = 50) -> None:
+                 startup_timeout_s: float = 30.0, silent_abort_s: float = 10.0) -> None:
         self.bus, self.codec, self.scenario = bus, codec, scenario
         self.params = scenario.plant_params()
         self.Ts = codec.cycle_s("WheelSpeed")
         self.out_dir = out_dir
         self.lockstep_timeout_s = lockstep_timeout_s
         self.startup_timeout_s = startup_timeout_s
-        self.max_consecutive_lost = max_consecutive_lost
+        self.silent_abort_s = silent_abort_s
+        self._last_heard = time.monotonic()
         self.stats = FrameStats()
         self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats)
         self.ecu_status: dict = {}
@@ -115,6 +117,7 @@ class PlantNode:
             decoded = self.gate.receive(msg)      # every check; never raises
             if decoded is None:
                 continue
+            self._last_heard = time.monotonic()
             if decoded.name == "EcuStatus":
                 self.ecu_status = decoded.values
                 if self.ecu_mode_seen is None and decoded.values["EcuMode"]:
@@ -172,6 +175,7 @@ class PlantNode:
         sc, p, Ts = self.scenario, self.params, self.Ts
         rng = random.Random(seed)
         self.wait_for_ecu(should_stop)
+        self._last_heard = time.monotonic()
         self.stats = FrameStats()          # count the run itself, not the handshake
         self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats)
         plant_mode = PLANT_NORMAL
@@ -222,9 +226,9 @@ class PlantNode:
                     if values is None:
                         self.stats.timeouts += 0 if realtime else 1
                         consecutive_lost += 1
-                        if consecutive_lost >= self.max_consecutive_lost:
-                            raise NodeError(f"ECU silent: no TorqueCommand for {consecutive_lost} "
-                                            f"cycles in a row at t = {t:.3f} s")
+                        if time.monotonic() - self._last_heard > self.silent_abort_s:
+                            raise NodeError(f"ECU silent: no frame from it for {self.silent_abort_s:g} s "
+                                            f"({consecutive_lost} cycles) at t = {t:.3f} s")
                     else:
                         consecutive_lost = 0
                         cmd_ok = 1

@@ -1,0 +1,68 @@
+"""The ``abs_sim`` pytest fixture: bus-level fault-injection tests in a few lines.
+
+    def test_wheel_speed_loss_is_bridged(abs_sim):
+        result = abs_sim.run("paper-fig8", controller="aftsmc", bus_faults=[
+            {"frame": "WheelSpeed", "action": "drop", "start_s": 0.5, "probability": 0.1}])
+        assert result["distance_ratio"] < 1.05
+        assert abs_sim.first_mode(result, "ecu", "ObserverBridge") is None
+
+Each ``run`` is a real lockstep run: the ECU and the plant as processes on their own bus
+segments, this project's fault-injecting gateway between them. Installed with the package
+(entry point ``pytest11``), so any project's tests can use it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from abs_common.busopen import BusSpec
+from abs_common.loopback import fresh_channel
+
+from . import scenario as scenario_mod
+from .harness import run_one
+
+
+def _toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+class AbsSim:
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.runs = 0
+
+    def run(self, scenario: str = "paper-fig8", controller: str | None = None,
+            bus_faults: list[dict] = (), lockstep_timeout_s: float = 0.05, seed: int = 0) -> dict:
+        """Run ``scenario`` (a bundled name or a path) with extra ``[[bus_fault]]`` rules;
+        returns result.json as a dict (its ``out`` key: where the run's files are)."""
+        self.runs += 1
+        base = scenario_mod.resolve_path(scenario).read_text()
+        tables = "".join("\n[[bus_fault]]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in rule.items())
+                         for rule in bus_faults)
+        path = self.folder / f"scenario-{self.runs}.toml"
+        path.write_text(base + tables)
+        sc = scenario_mod.load(str(path))
+        out = self.folder / f"run-{self.runs}"
+        result = run_one(str(path), sc, controller or sc.controller, out,
+                         BusSpec("udp_loopback", fresh_channel()), None, lockstep_timeout_s)
+        result["out"] = str(out)
+        return result
+
+    @staticmethod
+    def first_mode(result: dict, node: str, mode: str, after_s: float = 0.0) -> float | None:
+        """When ``node`` first entered ``mode`` (at or after ``after_s``), or None."""
+        for change in result["modes"]:
+            if change["node"] == node and change["mode"] == mode and change["t_s"] >= after_s:
+                return change["t_s"]
+        return None
+
+
+@pytest.fixture
+def abs_sim(tmp_path) -> AbsSim:
+    return AbsSim(tmp_path)

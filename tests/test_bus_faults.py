@@ -1,0 +1,151 @@
+"""One end-to-end run per injector rule kind, over the bus (ECU, gateway and plant as
+processes; the ``abs_sim`` fixture), each asserting what a user would look for: detected
+within a stated number of cycles, the mode entered, the stopping distance bounded."""
+
+import csv
+from pathlib import Path
+
+import pytest
+
+TS = 0.002
+
+
+def trace(result):
+    with open(Path(result["out"]) / "trace.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def ecu_rejected(result, reason):
+    return result["nodes"]["ecu"]["rejected_by_reason"].get(reason, 0)
+
+
+def plant_rejected(result, reason):
+    return result["nodes"]["plant"]["rejected_by_reason"].get(reason, 0)
+
+
+def applied(result, n=0):
+    return result["nodes"]["injector"]["rules"][n]["applied"]
+
+
+def test_random_loss_of_every_sensor_frame_is_bridged(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": name, "action": "drop", "start_s": 0.2, "probability": 0.1}
+        for name in ("WheelSpeed", "VehicleSpeed", "BrakeFeedback")])
+    assert all(applied(result, n) > 50 for n in range(3))
+    assert result["distance_ratio"] <= 1.05                     # target: 10 % loss
+    assert result["nodes"]["ecu"]["lost"] >= applied(result, 0)  # counter gaps seen
+
+
+def test_delayed_vehicle_speed_goes_stale_and_is_bridged(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "VehicleSpeed", "action": "delay", "delay_cycles": 6, "start_s": 0.6, "end_s": 0.8}])
+    t = abs_sim.first_mode(result, "ecu", "ObserverBridge", after_s=0.6)
+    assert t is not None and t <= 0.6 + 10 * TS       # deadline 3 cycles + the status cycle
+    assert abs_sim.first_mode(result, "ecu", "FailSafe") is None
+    assert result["distance_ratio"] <= 1.05
+
+
+def test_frozen_vehicle_speed_that_still_signs_is_detected(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "VehicleSpeed", "action": "freeze", "start_s": 0.5, "keep_e2e": True}])
+    assert ecu_rejected(result, "stuck") > 100
+    t = abs_sim.first_mode(result, "ecu", "ObserverBridge", after_s=0.5)
+    assert t is not None and t <= 0.5 + 16 * TS       # 10 identical frames + the status cycle
+    assert result["distance_ratio"] <= 1.2                       # target
+
+
+def test_frozen_wheel_speed_that_still_signs_fails_safe(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "keep_e2e": True}])
+    t = abs_sim.first_mode(result, "ecu", "FailSafe", after_s=0.5)
+    assert t is not None and t <= 0.5 + 30 * TS       # stuck after 10, bridge bound 10 more
+    assert result["stopping_distance_m"] is not None             # the base brake stops it
+
+
+def test_replayed_frames_fail_the_counter_check(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "end_s": 0.6, "keep_e2e": False}])
+    assert ecu_rejected(result, "repeated") >= applied(result) - 1
+    assert result["stopping_distance_m"] is not None
+
+
+@pytest.mark.parametrize("keep_e2e", [True, False])
+def test_offset_speed_as_faulty_sender_or_corrupted_line(abs_sim, keep_e2e):
+    result = abs_sim.run("nominal", "aftsmc", [
+        {"frame": "VehicleSpeed", "action": "offset", "signal": "VehicleSpeed", "value": 2.0,
+         "start_s": 0.4, "keep_e2e": keep_e2e}])
+    if keep_e2e:      # valid E2E: the frame is used; the observer takes it for a sensor bias
+        assert ecu_rejected(result, "bad_crc") == 0
+        assert result["estimates_at_window_end"]["f_sv_hat_mps"] == pytest.approx(2.0, abs=0.2)
+        assert result["slip_mae"] < 0.01
+    else:             # the old CRC: every offset frame rejected, the ECU bridges on V_hat
+        assert ecu_rejected(result, "bad_crc") == applied(result)
+        assert abs_sim.first_mode(result, "ecu", "ObserverBridge", after_s=0.4) <= 0.4 + 10 * TS
+    assert result["distance_ratio"] <= 1.05
+
+
+def test_corrupted_wheel_speed_bits_are_caught_by_the_crc(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "WheelSpeed", "action": "corrupt", "bits": 1, "probability": 0.05,
+         "start_s": 0.3, "end_s": 1.0}])
+    assert ecu_rejected(result, "bad_crc") == applied(result) > 10
+    assert result["distance_ratio"] <= 1.05
+
+
+def test_torque_command_loss_puts_the_plant_in_base_braking(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "TorqueCommand", "action": "drop", "start_s": 0.5, "end_s": 0.7}],
+        lockstep_timeout_s=0.02)
+    t = abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.5)
+    assert t is not None and t <= 0.5 + 4 * TS        # its timeout: 3 cycles
+    back = abs_sim.first_mode(result, "plant", "Normal", after_s=0.7)
+    assert back is not None and back <= 0.7 + 8 * TS  # five good commands
+    assert result["stopping_distance_m"] is not None
+
+
+def test_spoofed_torque_commands_are_never_accepted(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "TorqueCommand", "action": "spoof", "signal": "HydraulicTorqueRequest",
+         "value": 0.0, "start_s": 0.3, "end_s": 0.6}])
+    spoofed = result["nodes"]["injector"]["injected"]
+    assert spoofed > 100 and plant_rejected(result, "bad_crc") == spoofed
+    rows = trace(result)
+    assert not any(float(r["T_hf_cmd_nm"]) == 0.0 and 0.3 <= float(r["t_s"]) < 0.6 for r in rows)
+
+
+def test_replayed_torque_commands_are_never_accepted(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "TorqueCommand", "action": "replay", "delay_cycles": 50, "start_s": 0.4,
+         "end_s": 0.6}], lockstep_timeout_s=0.02)
+    replayed = result["nodes"]["injector"]["injected"]
+    counter_rejects = plant_rejected(result, "wrongsequence") + plant_rejected(result, "repeated")
+    assert replayed > 50 and counter_rejects >= replayed
+    # replays break the sequence, so the plant drops to base braking: denial, not takeover
+    assert abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.4) is not None
+    assert result["stopping_distance_m"] is not None
+
+
+def test_set_torque_request_on_a_corrupted_line_is_rejected(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "TorqueCommand", "action": "set", "signal": "HydraulicTorqueRequest",
+         "value": 2500.0, "start_s": 0.5, "end_s": 0.52, "keep_e2e": False}], lockstep_timeout_s=0.02)
+    assert plant_rejected(result, "bad_crc") == applied(result) > 0
+    assert abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.5) <= 0.5 + 4 * TS
+    assert not any(float(r["T_hf_cmd_nm"]) == 2500.0 for r in trace(result))   # never applied
+
+
+def test_a_babbling_node_loads_the_gate_but_control_goes_on(abs_sim):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": "WheelSpeed", "action": "flood", "frame_id": 0, "rate_hz": 5000.0,
+         "start_s": 0.3, "end_s": 0.8}])
+    flooded = applied(result)
+    assert flooded >= 2000 and ecu_rejected(result, "not_accepted") >= flooded
+    assert result["distance_ratio"] <= 1.05 and result["slip_mae"] < 0.01
+
+
+def test_lockstep_with_rules_is_deterministic(abs_sim):
+    rules = [{"frame": "WheelSpeed", "action": "corrupt", "probability": 0.1, "start_s": 0.3},
+             {"frame": "VehicleSpeed", "action": "drop", "probability": 0.1, "start_s": 0.3}]
+    a, b = abs_sim.run("paper-fig8", "aftsmc", rules), abs_sim.run("paper-fig8", "aftsmc", rules)
+    assert (Path(a["out"]) / "trace.csv").read_bytes() == (Path(b["out"]) / "trace.csv").read_bytes()
+    assert a["nodes"]["ecu"] == b["nodes"]["ecu"] and a["modes"] == b["modes"]

@@ -91,6 +91,64 @@ value = -150.0
 ]
 
 
+BUS_FAULTS = [
+    ("10 % loss of each sensor frame from 0.2 s", [
+        {"frame": n, "action": "drop", "start_s": 0.2, "probability": 0.1}
+        for n in ("WheelSpeed", "VehicleSpeed", "BrakeFeedback")]),
+    ("VehicleSpeed delayed 6 cycles, 0.6-0.8 s", [
+        {"frame": "VehicleSpeed", "action": "delay", "delay_cycles": 6, "start_s": 0.6, "end_s": 0.8}]),
+    ("VehicleSpeed frozen from 0.5 s, valid E2E (stuck sensor that signs)", [
+        {"frame": "VehicleSpeed", "action": "freeze", "start_s": 0.5, "keep_e2e": True}]),
+    ("WheelSpeed frozen from 0.5 s, valid E2E", [
+        {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "keep_e2e": True}]),
+    ("WheelSpeed frozen bytes 0.5-0.6 s (REPEATED counter)", [
+        {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "end_s": 0.6, "keep_e2e": False}]),
+    ("VehicleSpeed +2 m/s from 0.4 s, faulty sender (valid E2E)", [
+        {"frame": "VehicleSpeed", "action": "offset", "signal": "VehicleSpeed", "value": 2.0,
+         "start_s": 0.4, "keep_e2e": True}]),
+    ("VehicleSpeed +2 m/s from 0.4 s, corrupted line (old CRC)", [
+        {"frame": "VehicleSpeed", "action": "offset", "signal": "VehicleSpeed", "value": 2.0,
+         "start_s": 0.4, "keep_e2e": False}]),
+    ("WheelSpeed 1-bit flips, 5 % of frames, 0.3-1.0 s", [
+        {"frame": "WheelSpeed", "action": "corrupt", "probability": 0.05, "start_s": 0.3, "end_s": 1.0}]),
+    ("TorqueCommand lost from 0.5 s to the stop", [
+        {"frame": "TorqueCommand", "action": "drop", "start_s": 0.5}]),
+    ("TorqueCommand hydraulic request set to 2500 N m, old CRC, 0.5-0.52 s", [
+        {"frame": "TorqueCommand", "action": "set", "signal": "HydraulicTorqueRequest", "value": 2500.0,
+         "start_s": 0.5, "end_s": 0.52, "keep_e2e": False}]),
+    ("TorqueCommand spoofed (hydraulic 0 N m) by a foreign node, 0.3-0.6 s", [
+        {"frame": "TorqueCommand", "action": "spoof", "signal": "HydraulicTorqueRequest", "value": 0.0,
+         "start_s": 0.3, "end_s": 0.6}]),
+    ("TorqueCommand replayed from 50 cycles back, 0.4-0.6 s", [
+        {"frame": "TorqueCommand", "action": "replay", "delay_cycles": 50, "start_s": 0.4, "end_s": 0.6}]),
+    ("babbling node at ID 0x000, 5000 frames/s towards the ECU, 0.3-0.8 s", [
+        {"frame": "WheelSpeed", "action": "flood", "frame_id": 0, "rate_hz": 5000.0,
+         "start_s": 0.3, "end_s": 0.8}]),
+]
+
+
+def bus_fault_row(label: str, r: dict, rules: list) -> str:
+    def entered(node, mode):
+        times = [m["t_s"] for m in r["modes"] if m["node"] == node and m["mode"] == mode]
+        return f"{times[0]:.3f}" if times else "-"
+    start = min(rule["start_s"] for rule in rules)
+    reasons = {**{f"ecu {k}": v for k, v in r["nodes"]["ecu"]["rejected_by_reason"].items()},
+               **{f"plant {k}": v for k, v in r["nodes"]["plant"]["rejected_by_reason"].items()}}
+    for node in ("ecu", "plant"):
+        if r["nodes"][node]["lost"]:
+            reasons[f"{node} lost (counter gaps)"] = r["nodes"][node]["lost"]
+    injected = r["nodes"]["injector"]["injected"]
+    forged = "-"
+    if any(rule["action"] in ("spoof", "replay") for rule in rules):
+        counter_or_crc = sum(v for k, v in r["nodes"]["plant"]["rejected_by_reason"].items()
+                             if k in ("bad_crc", "wrongsequence", "repeated"))
+        forged = f"{max(0, injected - counter_or_crc)} of {injected}"
+    return (f"| {label} | {fmt(r['stopping_distance_m'], '.2f')} | {fmt(r['distance_ratio'], '.3f')} | "
+            f"{fmt(r['slip_mae'], '.4f')} | {entered('ecu', 'ObserverBridge')} | {entered('ecu', 'FailSafe')} | "
+            f"{entered('plant', 'BaseBraking')} | {', '.join(f'{k} {v}' for k, v in sorted(reasons.items())) or '-'} | "
+            f"{forged} |"), start
+
+
 def dbc_with_cycle(ms: int, folder: Path) -> Path:
     text = DBC_PATH.read_text()
     for frame_id in (256, 272, 273, 288):
@@ -185,6 +243,22 @@ def main() -> int:
             path.write_text(text)
             for kind in ("smc", "aftsmc"):
                 lines.append(row(label, run(str(path), kind, folder)))
+        lines.append("")
+
+        lines += ["## Bus faults: AFTSMC on paper-fig8, the fault-injecting gateway between the nodes", "",
+                  "Times are when the mode was first entered (EcuStatus for the ECU, so up to one "
+                  "10 ms status cycle late; the plant's own). Rejections are counted by reason. "
+                  "Forged accepted: injected spoofed or replayed frames the plant's gate did not "
+                  "reject on CRC or counter.", "",
+                  "| bus fault | stop (m) | / limit | slip MAE | ECU bridge at (s) | ECU fail-safe at (s) | "
+                  "plant base braking at (s) | rejected by reason, lost | forged accepted |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        from plant_emulator.pytest_plugin import AbsSim
+        sim = AbsSim(folder)
+        for label, rules in BUS_FAULTS:
+            r = sim.run("paper-fig8", "aftsmc", rules, lockstep_timeout_s=0.02)
+            print(f"  bus fault: {label}: stop {fmt(r['stopping_distance_m'], '.2f')}", file=sys.stderr, flush=True)
+            lines.append(bus_fault_row(label, r, rules)[0])
         lines.append("")
 
         lines += ["## Cycle-time study: AFTSMC on paper-fig8, observers redesigned per Ts", "",

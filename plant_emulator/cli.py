@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenario", default="paper-fig8",
                         help="bundled name or path to a TOML file (default: paper-fig8)")
     parser.add_argument("--out", help="write result.json, trace.csv and bus.asc here")
+    parser.add_argument("--log", help="record the bus here instead of OUT/bus.asc (.asc, .blf, "
+                        ".log, .csv ... as python-can's Logger writes them)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
                         help="wait this long for each TorqueCommand before counting it lost")
@@ -57,8 +59,13 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--out {out}: {error.strerror}") from None
         stop = StopFlag()
         bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
-        node = PlantNode(bus, codec, sc, out, lockstep_timeout_s=ns.lockstep_timeout,
-                         startup_timeout_s=ns.startup_timeout)
+        try:
+            node = PlantNode(bus, codec, sc, out, lockstep_timeout_s=ns.lockstep_timeout,
+                             startup_timeout_s=ns.startup_timeout,
+                             log_path=Path(ns.log) if ns.log else None)
+        except Exception as error:
+            bus.shutdown()
+            raise ConfigError(f"--log {ns.log}: {error}") from None
         if not ns.quiet:
             print(f"abs-plant: {sc.name} on {bus.channel_info}, waiting for the ECU",
                   file=sys.stderr, flush=True)

@@ -52,10 +52,11 @@ class Command:
 
 
 class BusLog:
-    """Every frame to an ASC file (CANoe and cantools read it); nothing is dropped."""
+    """Every frame to a log file, by default ASC (CANoe and cantools read it; any format
+    python-can's Logger writes, by suffix); nothing is dropped."""
 
     def __init__(self, path: Path | None) -> None:
-        self.writer = can.ASCWriter(str(path)) if path else None
+        self.writer = can.Logger(str(path)) if path else None
 
     def record(self, msg: can.Message, t_s: float, is_rx: bool) -> None:
         if self.writer is None:
@@ -74,7 +75,8 @@ class BusLog:
 class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, scenario: Scenario,
                  out_dir: Path | None = None, lockstep_timeout_s: float = 0.25,
-                 startup_timeout_s: float = 30.0, silent_abort_s: float = 10.0) -> None:
+                 startup_timeout_s: float = 30.0, silent_abort_s: float = 10.0,
+                 log_path: Path | None = None) -> None:
         self.bus, self.codec, self.scenario = bus, codec, scenario
         self.params = scenario.plant_params()
         self.Ts = codec.cycle_s("WheelSpeed")
@@ -87,7 +89,7 @@ class PlantNode:
         self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats)
         self.ecu_status: dict = {}
         self.ecu_mode_seen: int | None = None
-        self.buslog = BusLog(out_dir / "bus.asc" if out_dir else None)
+        self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None))
         self._t_s = 0.0
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
         self.command_latency_s = Recorder(1 << 16)   # real time: WheelSpeed sent -> its command

@@ -3,9 +3,15 @@ processes; the ``abs_sim`` fixture), each asserting what a user would look for: 
 within a stated number of cycles, the mode entered, the stopping distance bounded."""
 
 import csv
+import json
+import subprocess
+import sys
 from pathlib import Path
 
+import can
 import pytest
+
+from abs_common.loopback import fresh_channel
 
 TS = 0.002
 
@@ -149,3 +155,56 @@ def test_lockstep_with_rules_is_deterministic(abs_sim):
     a, b = abs_sim.run("paper-fig8", "aftsmc", rules), abs_sim.run("paper-fig8", "aftsmc", rules)
     assert (Path(a["out"]) / "trace.csv").read_bytes() == (Path(b["out"]) / "trace.csv").read_bytes()
     assert a["nodes"]["ecu"] == b["nodes"]["ecu"] and a["modes"] == b["modes"]
+
+
+RULES = """
+[[bus_fault]]
+frame = "VehicleSpeed"
+action = "offset"
+signal = "VehicleSpeed"
+value = 2.0
+start_s = 0.4
+"""
+
+
+def test_inject_command_between_two_buses(tmp_path):
+    """`abs-sim inject` as a user runs it between two buses, with the ECU on one and the plant
+    (logging BLF) on the other, each started by hand."""
+    rules, stats = tmp_path / "rules.toml", tmp_path / "inject.json"
+    rules.write_text(RULES)
+    ecu_ch, plant_ch = fresh_channel(), fresh_channel()
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", ecu_ch, "--controller",
+                            "aftsmc", "--quiet"])
+    gateway = subprocess.Popen([sys.executable, "-c", "import sys; from plant_emulator.harness "
+                                "import main; sys.exit(main())", "inject", str(rules),
+                                "--ecu-interface", "udp_loopback", "--ecu-channel", ecu_ch,
+                                "--plant-interface", "udp_loopback", "--plant-channel", plant_ch,
+                                "--stats", str(stats)], stderr=subprocess.PIPE, text=True)
+    try:
+        plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", plant_ch,
+                                "--scenario", "nominal", "--out", str(tmp_path), "--log",
+                                str(tmp_path / "bus.blf"), "--lockstep-timeout", "0.05"],
+                               capture_output=True, text=True, timeout=120)
+    finally:
+        for proc in (gateway, ecu):
+            proc.terminate()
+        _, gateway_err = gateway.communicate(timeout=10)
+        ecu.wait(10)
+    assert plant.returncode == 0, plant.stderr
+    assert gateway.returncode == 0 and "1 rule(s)" in gateway_err
+    summary = json.loads(stats.read_text())
+    assert summary["rules"][0]["applied"] > 500 and summary["forwarded"]["to_ecu"] > 2000
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["estimates_at_window_end"]["f_sv_hat_mps"] == pytest.approx(2.0, abs=0.2)
+    assert len(list(can.BLFReader(str(tmp_path / "bus.blf")))) > 3000
+
+
+def test_a_rule_naming_an_unknown_frame_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\n[[bus_fault]]\nframe = "WheelSpeeed"\naction = "drop"\n')
+    proc = subprocess.run([sys.executable, "-c", "import sys; from plant_emulator.harness import main; "
+                           "sys.exit(main())", "run", str(bad), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1
+    assert "'WheelSpeeed'" in lines[0] and str(bad) in lines[0] and "frame" in lines[0]

@@ -344,9 +344,12 @@ def build_parser(prog: str = "abs-sim inject") -> argparse.ArgumentParser:
 
 def add_inject_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("rules", help="TOML file with [[bus_fault]] tables (a scenario works)")
-    parser.add_argument("--ecu-interface"), parser.add_argument("--ecu-channel")
-    parser.add_argument("--plant-interface"), parser.add_argument("--plant-channel")
-    parser.add_argument("--bitrate", type=int)
+    parser.add_argument("--ecu-interface", help="python-can interface of the ECU's segment "
+                        "(default: udp_loopback, or CAN_INTERFACE / ~/.canrc)")
+    parser.add_argument("--ecu-channel", help="its channel, e.g. vcan0")
+    parser.add_argument("--plant-interface", help="python-can interface of the plant's segment")
+    parser.add_argument("--plant-channel", help="its channel, e.g. vcan1")
+    parser.add_argument("--bitrate", type=int, help="nominal bitrate of both, bit/s (hardware)")
     parser.add_argument("--seed", type=int, default=0, help="for rules with a probability")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--stats", help="write what each rule did as JSON here on exit")

@@ -89,8 +89,13 @@ def one_line(result: dict) -> str:
     def f(value, fmt):
         return "n/a" if value is None else format(value, fmt)
     rec = ", ".join("never" if r is None else f"{r * 1e3:.0f} ms" for r in result["recovery_time_s"])
+    degraded = {}
+    for change in result.get("modes", []):
+        if change["mode"] in ("ObserverBridge", "FailSafe", "BaseBraking") and change["t_s"] > 0.01:
+            degraded.setdefault(f"{change['node']} {change['mode']}", change["t_s"])
+    modes = "".join(f", {name} from {t:.3f} s" for name, t in degraded.items())
     return (f"{result['scenario']} [{result['controller']}]: stop {f(result['stopping_distance_m'], '.2f')} m "
             f"in {f(result['stopping_time_s'], '.3f')} s ({f(result['distance_ratio'], '.3f')} x limit "
             f"{result['limit_distance_m']:.2f} m), slip MAE {f(result['slip_mae'], '.4f')}, "
             f"recovery [{rec}], regen {result['regen_energy_j'] / 1e3:.1f} kJ, "
-            f"{f(result['realtime_factor'], '.1f')}x real time")
+            f"{f(result['realtime_factor'], '.1f')}x real time{modes}")

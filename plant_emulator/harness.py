@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, resolve, spec_from_args
-from abs_common.cli import EXIT_FAILED, run_main
+from abs_common.cli import run_main
 from abs_common.errors import ConfigError, NodeError
 from abs_common.loopback import fresh_channel
 

@@ -4,7 +4,6 @@ state machine's recovery rule, deadlines, and >= 10,000 malformed frames at each
 import random
 
 import can
-import pytest
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 
 from abs_common.codec import Codec

@@ -2,7 +2,6 @@
 sample time we support, and each observer alone converging on a step bias."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest

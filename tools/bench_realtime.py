@@ -20,7 +20,6 @@ CPU each as the harness does:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import re

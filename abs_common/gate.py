@@ -83,8 +83,8 @@ class FrameMonitor:
                 return self.state
             self.state = INIT
         self.window.append(status)
-        oks = sum(1 for s in self.window if s == OK)
-        errors = sum(1 for s in self.window if s != OK)
+        oks = self.window.count(OK)
+        errors = len(self.window) - oks
         if self.state == INIT:
             if errors <= c.max_err_init and oks >= c.min_ok_init:
                 self.state = VALID
@@ -170,6 +170,3 @@ class ReceiveGate:
 
     def usable(self, name: str) -> bool:
         return self.monitors[name].usable
-
-    def lost(self) -> int:
-        return sum(m.lost for m in self.monitors.values())

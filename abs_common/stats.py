@@ -28,9 +28,3 @@ class FrameStats:
                 "lost": self.lost, "late": self.late, "send_errors": self.send_errors, "timeouts": self.timeouts,
                 "rejected_by_reason": dict(sorted(self.rejected_by_reason.items()))}
 
-
-def counter_gap(previous: int | None, current: int, modulo: int = 15) -> int:
-    """Frames missing between two alive-counter values (0 when consecutive)."""
-    if previous is None:
-        return 0
-    return (current - previous - 1) % modulo

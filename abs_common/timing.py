@@ -33,10 +33,13 @@ class Recorder:
         self.values[self.count % self.capacity] = value
         self.count += 1
 
-    def summary(self, scale: float = 1.0) -> dict:
+    def summary(self, center: float | None = None) -> dict:
+        """n, p50, p99 and max of the samples, or of their distance from ``center``."""
         n = min(self.count, self.capacity)
         if n == 0:
             return {"n": 0, "p50": None, "p99": None, "max": None}
-        data = np.frombuffer(self.values, dtype=float, count=n) * scale
+        data = np.frombuffer(self.values, dtype=float, count=n)
+        if center is not None:
+            data = np.abs(data - center)
         return {"n": self.count, "p50": float(np.median(data)), "p99": float(np.percentile(data, 99)),
                 "max": float(data.max())}

@@ -77,10 +77,10 @@ def step(s: DegradeState, h: Health, Ts_s: float, p: DegradeParams) -> DegradeSt
 class StuckState:
     last: float | None = None
     repeats: int = 0
+    stuck: bool = False
 
 
-def stuck_step(s: StuckState, value: float, speed_mps: float, p: DegradeParams) -> tuple[StuckState, bool]:
-    """A new frame's value: (state, is the signal stuck?). Zero is not 'stuck': a locked
-    wheel reads 0 rad/s, honestly."""
+def stuck_step(s: StuckState, value: float, speed_mps: float, p: DegradeParams) -> StuckState:
+    """A new frame's value. Zero is not 'stuck': a locked wheel reads 0 rad/s, honestly."""
     repeats = s.repeats + 1 if value == s.last and value > 0.0 else 0
-    return StuckState(value, repeats), repeats >= p.stuck_frames and speed_mps > p.stuck_min_speed_mps
+    return StuckState(value, repeats, repeats >= p.stuck_frames and speed_mps > p.stuck_min_speed_mps)

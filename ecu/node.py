@@ -56,8 +56,6 @@ class EcuNode:
         self.degrade_params = degrade_params or degrade.DegradeParams()
         self.degrade_state = degrade.DegradeState()
         self._stuck = {"WheelSpeed": degrade.StuckState(), "VehicleSpeed": degrade.StuckState()}
-        self._is_stuck = {"WheelSpeed": False, "VehicleSpeed": False}
-        self.mode_changes: list[tuple[int, str]] = []   # (drive step, degrade mode)
         self.reset_gap_s = reset_gap_s
         self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
@@ -105,12 +103,12 @@ class EcuNode:
             return
         self.latest[decoded.name] = decoded.values
         self._last_sensor_wall = now
-        speed = self.last_out.V_hat_mps if self.last_out else 0.0
         if decoded.name in self._stuck:
             signal = "WheelOmega" if decoded.name == "WheelSpeed" else "VehicleSpeed"
-            self._stuck[decoded.name], self._is_stuck[decoded.name] = degrade.stuck_step(
+            speed = self.last_out.V_hat_mps if self.last_out else 0.0
+            stuck = self._stuck[decoded.name] = degrade.stuck_step(
                 self._stuck[decoded.name], decoded.values[signal], speed, self.degrade_params)
-            if self._is_stuck[decoded.name]:
+            if stuck.stuck:
                 self.stats.reject("stuck")
         if decoded.name == "WheelSpeed":
             self._last_ws_wall = now
@@ -125,7 +123,6 @@ class EcuNode:
         self.gate = ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config)
         self.degrade_state = degrade.DegradeState()
         self._stuck = {n: degrade.StuckState() for n in self._stuck}
-        self._is_stuck = dict.fromkeys(self._is_stuck, False)
 
     def _safe_step(self) -> bool:
         try:
@@ -141,9 +138,9 @@ class EcuNode:
             return False  # a drive starts when every sensor has been heard
         if self.state is not None:
             self.gate.tick()                 # deadline monitoring, in this node's cycles
-        ok = {n: self.gate.usable(n) and not self._is_stuck.get(n, False) for n in SENSOR_FRAMES}
+        ok = {n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
+              for n in SENSOR_FRAMES}
         health = degrade.Health(ok["WheelSpeed"], ok["VehicleSpeed"], ok["BrakeFeedback"])
-        previous = self.degrade_state.mode
         self.degrade_state = degrade.step(self.degrade_state, health, self.params.Ts_s,
                                           self.degrade_params)
         ws, vs, bf = (self.latest[n] for n in SENSOR_FRAMES)
@@ -154,9 +151,6 @@ class EcuNode:
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
-            self.mode_changes.append((0, self.degrade_state.mode))
-        elif self.degrade_state.mode != previous:
-            self.mode_changes.append((self.state.k, self.degrade_state.mode))
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter,
@@ -259,9 +253,9 @@ class EcuNode:
         while not should_stop():
             wait_until(release, spin_s, receive)
             start = time.perf_counter()
-            active = time.monotonic() - self._last_ws_wall <= self.stale_s
+            age = time.monotonic() - self._last_ws_wall
+            active = age <= self.stale_s
             if active:
-                age = time.monotonic() - self._last_ws_wall
                 if self._safe_step():
                     sent = time.perf_counter()
                     self.compute_s.add(sent - start)
@@ -283,13 +277,9 @@ class EcuNode:
 
     def timing(self) -> dict:
         """Clock-schedule timing figures, in seconds."""
-        period = self.period_s.summary()
         Ts = self.params.Ts_s
-        jitter = Recorder(max(1, min(self.period_s.count, self.period_s.capacity)))
-        for i in range(min(self.period_s.count, self.period_s.capacity)):
-            jitter.add(abs(self.period_s.values[i] - Ts))
         return {"Ts_s": Ts, "steps": self.compute_s.count, "compute_s": self.compute_s.summary(),
-                "period_s": period, "period_jitter_s": jitter.summary(),
+                "period_s": self.period_s.summary(), "period_jitter_s": self.period_s.summary(center=Ts),
                 "data_age_s": self.data_age_s.summary(), "deadline_misses": self.deadline_misses,
                 "skipped_releases": self.skipped_releases}
 

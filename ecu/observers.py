@@ -115,8 +115,8 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     drag moves off the unit circle.
 
     Mass (our extension, ``tau_theta_s``; None gives the paper's observer): V_hat integrates
-    the model, so a mass error makes it drift (2 % error: 0.4 m/s by the end of a 60 km/h stop,
-    PAPER-NOTES). The augmented state already differentiates the sensor:
+    the model, so a mass error makes it drift (PAPER-NOTES; a true 300 kg against the mean
+    350 kg: 1.5 m/s off after 1.5 s, tests/test_observers.py). The augmented state already differentiates the sensor:
     A_z (V_meas - z) is the deceleration through a first-order filter. Compared with the
     tyre force through the same filter it gives 1/m; theta_hat follows it with time constant
     tau_theta. A sensor step makes that deceleration spike far beyond anything a tyre can do,
@@ -127,7 +127,7 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     Alignment: for ``align_s`` after brake onset V_hat follows the sensor. The wheel
     observer's F_x_hat lags the tyre force while it builds up (about 8 ms behind a force that
     rises to 2.7 kN in some 50 ms); integrated by (23) that lag alone would leave V_hat
-    0.06 m/s off for the rest of the stop. The sensor is trusted at onset anyway (the observers
+    a few cm/s off for the rest of the stop. The sensor is trusted at onset anyway (the observers
     start from it); a sensor fault inside the first ``align_s`` is not told from motion.
     """
     m1 = math.exp(-Ts_s / tau_s) - 1.0

@@ -189,7 +189,6 @@ class PlantNode:
         if writer:
             writer.writerow(TRACE_COLUMNS)
         n_steps = int(round(sc.duration_s / Ts))
-        consecutive_lost = 0
         pending_row = None
         self._latest_cmd, self._new_cmd = None, False
         self._ws_sent: list[float | None] = [None] * 15
@@ -226,13 +225,12 @@ class PlantNode:
                     if not realtime:
                         values = self._await_command(c)
                     if values is None:
-                        self.stats.timeouts += 0 if realtime else 1
-                        consecutive_lost += 1
+                        if not realtime:
+                            self.stats.timeouts += 1
                         if time.monotonic() - self._last_heard > self.silent_abort_s:
-                            raise NodeError(f"ECU silent: no frame from it for {self.silent_abort_s:g} s "
-                                            f"({consecutive_lost} cycles) at t = {t:.3f} s")
+                            raise NodeError(f"ECU silent: no frame from it for "
+                                            f"{self.silent_abort_s:g} s at t = {t:.3f} s")
                     else:
-                        consecutive_lost = 0
                         cmd_ok = 1
                         cmd = Command(values["MotorTorqueRequest"], values["HydraulicTorqueRequest"],
                                       int(values["CommandMode"]))

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import can
 
+from .cli import number
 from .errors import BusOpenError
 from .loopback import UdpLoopbackBus
 
@@ -43,8 +44,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                        "or CAN_INTERFACE / ~/.canrc)")
     group.add_argument("-c", "--channel", help="channel, e.g. vcan0, PCAN_USBBUS1, or "
                        "239.74.163.3:43114 for udp_loopback")
-    group.add_argument("-b", "--bitrate", type=int, help="nominal bitrate in bit/s (hardware)")
-    group.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+    group.add_argument("-b", "--bitrate", type=number(1000, 10_000_000, integer=True),
+                       help="nominal bitrate in bit/s (hardware)")
+    group.add_argument("--spin-us", type=number(0.0, 100_000.0), default=0.0, metavar="US",
                        help="udp_loopback: busy-poll this long before sleeping on receive "
                        "(only for a node with a CPU of its own; default 0)")
 
@@ -66,6 +68,12 @@ def resolve(spec: BusSpec) -> dict:
     except Exception as error:
         raise BusOpenError(f"cannot open CAN interface {spec.interface!r}: {error}") from None
     return {**given, "interface": DEFAULT_INTERFACE, "channel": given.get("channel")}
+
+
+def resolved_interface(spec: BusSpec) -> str:
+    """The interface a node given ``spec`` will open, after flags, CAN_* variables and
+    config files are applied (what the harness decides by, not the --interface flag)."""
+    return str(resolve(spec)["interface"])
 
 
 def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 0.0) -> can.BusABC:

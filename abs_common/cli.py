@@ -1,33 +1,110 @@
-"""Command-line plumbing shared by the three commands: one-line errors, exit codes, signals."""
+"""Command-line plumbing shared by the commands: one-line errors, exit codes, signals, the
+common flags (``--version``, ``-v``/``--log-level``, ``--debug``) and number flags that refuse
+nan, inf and out-of-range values with one line."""
 
 from __future__ import annotations
 
+import argparse
 import logging
+import math
 import os
 import signal
 import sys
 from collections.abc import Callable
+from importlib import metadata
 
 from .errors import AbsError, BusOpenError, ConfigError, NodeError
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NOT_STOPPED, EXIT_DEGRADED = 0, 1, 2, 3, 4
+EXIT_INTERRUPTED = 130
 
 
-def run_main(prog: str, main: Callable[[], int]) -> int:
+def version() -> str:
+    try:
+        return metadata.version("abs-sim")
+    except metadata.PackageNotFoundError:
+        return "0+source"
+
+
+class Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults shown in --help."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Usage errors as one line and exit 2 (argparse prints the usage block first otherwise)."""
+
+    def error(self, message: str):  # noqa: D401
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def parser(prog: str, description: str, common: bool = True) -> argparse.ArgumentParser:
+    """``common=False``: only --version (a command whose subcommands take the common flags)."""
+    p = OneLineParser(prog=prog, description=description, formatter_class=Formatter)
+    if common:
+        add_common_arguments(p, prog)
+    else:
+        p.add_argument("--version", action="version", version=f"{prog} {version()}")
+    return p
+
+
+def add_common_arguments(p: argparse.ArgumentParser, prog: str) -> None:
+    p.add_argument("--version", action="version", version=f"{prog} {version()}")
+    p.add_argument("-v", "--verbose", action="count", default=0,
+                   help="more log output (-v info, -vv debug)")
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"),
+                   help="log level (overrides -v)")
+    p.add_argument("--debug", action="store_true",
+                   help="a traceback on errors instead of one line (also ABS_DEBUG=1)")
+
+
+def number(low: float = -math.inf, high: float = math.inf, *, open_low: bool = False,
+           integer: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number in [low, high] ((low, high] with ``open_low``)."""
+    def convert(text: str) -> float:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a{'n integer' if integer else ' number'}") from None
+        if not math.isfinite(value) or value > high or value < low or (open_low and value == low):
+            bracket = "(" if open_low else "["
+            raise argparse.ArgumentTypeError(f"{text} is outside {bracket}{low:g}, {high:g}]")
+        return value
+    return convert
+
+
+def _debug(ns) -> bool:
+    return bool(os.environ.get("ABS_DEBUG")) or bool(getattr(ns, "debug", False))
+
+
+def configure_logging(prog: str, ns) -> None:
+    level = getattr(ns, "log_level", None)
+    if level:
+        value = getattr(logging, level.upper())
+    else:
+        value = {0: logging.WARNING, 1: logging.INFO}.get(getattr(ns, "verbose", 0), logging.DEBUG)
+    if _debug(ns):
+        value = logging.DEBUG
+    logging.basicConfig(level=value, format=f"{prog}: %(levelname)s: %(message)s", force=True)
+
+
+def run_main(prog: str, main: Callable[[], int], ns=None) -> int:
     """Run ``main``; user errors become ``prog: error: ...`` and an exit code, no traceback
-    (set ABS_DEBUG=1 for one)."""
-    logging.basicConfig(level=logging.DEBUG if os.environ.get("ABS_DEBUG") else logging.WARNING,
-                        format=f"{prog}: %(levelname)s: %(message)s")
+    (``--debug`` or ABS_DEBUG=1 for one)."""
+    configure_logging(prog, ns)
     try:
         return main()
     except (ConfigError, BusOpenError) as error:
+        if _debug(ns):
+            raise
         print(f"{prog}: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except (NodeError, AbsError) as error:
+        if _debug(ns):
+            raise
         print(f"{prog}: error: {error}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
 
 
 class StopFlag:
@@ -45,3 +122,7 @@ class StopFlag:
 
     def __call__(self) -> bool:
         return self.stopped
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + (self.signal or signal.SIGINT)

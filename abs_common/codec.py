@@ -13,6 +13,7 @@ whose ``reason`` is one of ``REASONS``.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,39 @@ from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
 
 from dbc import DBC_PATH
 
+from .contract import check_value_tables
 from .errors import ConfigError, FrameError
+from .files import read_limited
+
+MAX_DBC_BYTES = 1 << 20
+
+
+def load_dbc(path: Path):
+    """A DBC file read with a size limit and strict checks, or one ConfigError line."""
+    raw = read_limited(path, MAX_DBC_BYTES, "DBC file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("cp1252", errors="replace")     # what CANdb++ writes
+    if "\0" in text or "BO_ " not in text:
+        raise ConfigError(f"{path}: not a DBC (no BO_ message definitions)")
+    quiet = logging.getLogger("cantools")
+    level, quiet.level = quiet.level, logging.ERROR     # its warnings become our one line
+    try:
+        db = cantools.database.load_string(text, database_format="dbc", strict=True)
+    except RecursionError:
+        raise ConfigError(f"{path}: not a valid DBC: nested too deeply") from None
+    except Exception as error:
+        reason = " ".join(str(error).split())[:200] or type(error).__name__
+        raise ConfigError(f"{path}: not a valid DBC: {reason}") from None
+    finally:
+        quiet.setLevel(level)
+    names = [m.name for m in db.messages]
+    ids = [m.frame_id for m in db.messages]
+    if len(set(names)) != len(names) or len(set(ids)) != len(ids):
+        raise ConfigError(f"{path}: not a valid DBC: a message name or frame ID appears twice")
+    return db
+
 
 REASONS = ("unknown_id", "bad_dlc", "bad_crc", "decode", "out_of_range")
 COUNTER_MODULO = 15  # P01 counter runs 0..14
@@ -51,12 +84,7 @@ class Codec:
 
     def __init__(self, dbc_path: str | Path | None = None) -> None:
         path = Path(dbc_path) if dbc_path else DBC_PATH
-        try:
-            self.db = cantools.database.load_file(str(path), strict=True)
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: DBC file not found") from None
-        except Exception as error:
-            raise ConfigError(f"{path}: not a valid DBC: {error}") from None
+        self.db = load_dbc(path)
         self.path = path
         self.frames: dict[str, FrameSpec] = {}
         self._by_id: dict[int, tuple[FrameSpec, object, dict]] = {}
@@ -72,19 +100,35 @@ class Codec:
             spec = FrameSpec(message.name, message.frame_id, message.length, cycle_ms / 1000.0,
                              int(attrs["E2EDataID"].value),
                              message.senders[0] if message.senders else "")
-            ranges = {s.name: (float(s.minimum), float(s.maximum)) for s in message.signals
-                      if s.name not in ("CRC", "Counter")}
+            ranges = {}
+            for sig in message.signals:
+                if sig.name in ("CRC", "Counter"):
+                    continue
+                if sig.minimum is None or sig.maximum is None:
+                    raise ConfigError(f"{path}: signal {message.name}.{sig.name} has no [min|max] range")
+                ranges[sig.name] = (float(sig.minimum), float(sig.maximum))
             self.frames[message.name] = spec
             self._messages[message.name] = message
             self._ranges[message.name] = ranges
             self._by_id[message.frame_id] = (spec, message, ranges)
-        self.bitrate = int(self.db.dbc.attributes["Baudrate"].value)
+        try:
+            self.bitrate = int(self.db.dbc.attributes["Baudrate"].value)
+        except (KeyError, AttributeError, TypeError, ValueError):
+            raise ConfigError(f"{path}: no Baudrate attribute") from None
+        check_value_tables(self.db, path)
+        for name in ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "EcuStatus"):
+            if name not in self.frames:
+                raise ConfigError(f"{path}: frame {name} is missing (the bus contract needs it)")
 
     def cycle_s(self, name: str) -> float:
         return self.frames[name].cycle_s
 
     def signal_names(self, name: str) -> list[str]:
         return list(self._ranges[name])
+
+    def signal_range(self, name: str, signal: str) -> tuple[float, float]:
+        """The DBC's [minimum, maximum] of a signal, physical units."""
+        return self._ranges[name][signal]
 
     def encode(self, name: str, values: dict, counter: int, timestamp: float = 0.0) -> can.Message:
         """A protected frame: values saturated and scaled, counter set, CRC computed."""
@@ -124,6 +168,18 @@ class Codec:
             if not (low <= value <= high) or (isinstance(value, float) and math.isnan(value)):
                 raise FrameError("out_of_range", f"{spec.name}.{signal}={value}")
         return Decoded(spec.name, values, counter)
+
+
+CONTROL_FRAMES = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback")
+
+
+def dbc_with_cycle(ms: int, path: Path | None = None) -> str:
+    """The DBC text with the control loop's frames at ``ms`` (the sample time of a study) and
+    EcuStatus at max(10, ms), written by cantools (``as_dbc_string``), never by text edits."""
+    db = load_dbc(path or DBC_PATH)
+    for message in db.messages:
+        message.cycle_time = ms if message.name in CONTROL_FRAMES else max(10, ms)
+    return db.as_dbc_string()
 
 
 def frame_bits_worst_case(dlc: int, extended: bool = False) -> int:

@@ -4,38 +4,48 @@ from __future__ import annotations
 
 import argparse
 import json
-
-import can
+import logging
 import sys
-from dataclasses import replace
 from pathlib import Path
 
+import can
+
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, run_main
+from abs_common.cli import StopFlag, number, parser as make_parser, run_main
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
-from .core import MODE_NAMES
+from .core import KINDS, MODE_NAMES
 from .node import EcuNode
-from .params import EcuParams, SmcParams
+from .params import EcuParams, SmcParams, from_settings
 
-AVAILABLE_CONTROLLERS = ("smc", "aftsmc")
+log = logging.getLogger("abs-ecu")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="abs-ecu", description="Regenerative ABS ECU node. "
-                                     "Runs until SIGINT/SIGTERM.")
+def setpoint_arg(text: str) -> float | str:
+    if text == "adaptive":
+        return text
+    return number(0.0, 0.9, open_low=True)(text)
+
+
+def build_parser():
+    parser = make_parser("abs-ecu", "Regenerative ABS ECU node. Runs until SIGINT/SIGTERM.")
     add_bus_arguments(parser)
-    parser.add_argument("--controller", default="smc", choices=("smc", "aftsmc"))
-    parser.add_argument("--slip-setpoint", type=float, default=0.2)
-    parser.add_argument("--smc-k", type=float, default=SmcParams().k, help="error gain k, eq (14)")
-    parser.add_argument("--smc-epsilon", type=float, default=SmcParams().eps,
+    parser.add_argument("--controller", default="aftsmc", choices=KINDS,
+                        help="aftsmc: the product, the paper's fault-tolerant SMC; smc: the "
+                        "paper's baseline")
+    parser.add_argument("--slip-setpoint", type=setpoint_arg, default="adaptive",
+                        help="adaptive: find and hold the road's friction peak; a number in "
+                        "(0, 0.9): that fixed set-point (the paper's mode: 0.2)")
+    parser.add_argument("--smc-k", type=number(0.0, 1000.0, open_low=True), default=SmcParams().k,
+                        help="error gain k, eq (14)")
+    parser.add_argument("--smc-epsilon", type=number(0.0, 10.0), default=SmcParams().eps,
                         help="sliding gain epsilon, eq (14)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--schedule", choices=("frame", "clock"), default="frame",
-                        help="frame: a step per WheelSpeed frame (lockstep, default); clock: a "
+                        help="frame: a step per WheelSpeed frame (lockstep); clock: a "
                         "step every Ts on the ECU's own clock (real time)")
-    parser.add_argument("--clock-spin-us", type=float, default=1000.0, metavar="US",
+    parser.add_argument("--clock-spin-us", type=number(0.0, 100_000.0), default=1000.0, metavar="US",
                         help="clock schedule: spin this long before each release instead of "
                         "sleeping (exact periods; costs that much CPU per period)")
     parser.add_argument("--log", help="record every frame the ECU sends and hears (.asc, .blf, "
@@ -46,18 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def params_from_args(ns: argparse.Namespace, codec: Codec) -> EcuParams:
-    if ns.controller not in AVAILABLE_CONTROLLERS:
-        raise ConfigError(f"--controller {ns.controller}: not available yet")
-    if not 0.0 < ns.slip_setpoint < 0.9:
-        raise ConfigError(f"--slip-setpoint {ns.slip_setpoint}: must be in (0, 0.9)")
-    if not ns.smc_k > 0.0 or not ns.smc_epsilon >= 0.0:
-        raise ConfigError(f"--smc-k {ns.smc_k} / --smc-epsilon {ns.smc_epsilon}: need k > 0, epsilon >= 0")
-    Ts = codec.cycle_s("TorqueCommand")
-    if abs(codec.cycle_s("WheelSpeed") - Ts) > 1e-12:
-        raise ConfigError(f"{codec.path}: WheelSpeed and TorqueCommand cycle times differ")
-    return EcuParams(Ts_s=Ts, kind=ns.controller,
-                     smc=replace(SmcParams(), slip_setpoint=ns.slip_setpoint, k=ns.smc_k,
-                                 eps=ns.smc_epsilon))
+    return from_settings(codec, ns.controller, ns.slip_setpoint, ns.smc_k, ns.smc_epsilon)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,14 +87,12 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             bus.shutdown()
             if node.bus_log is not None:
-                node.bus_log.stop()
+                try:
+                    node.bus_log.stop()
+                except Exception as error:
+                    log.warning("--log %s: %s", ns.log, error)
             if ns.stats:
-                Path(ns.stats).write_text(json.dumps(
-                    {"node": "ecu", "controller": params.kind, "schedule": ns.schedule,
-                     "drives": node.drives, "heartbeats": node.heartbeats,
-                     **node.stats.as_dict(),
-                     "timing": node.timing() if ns.schedule == "clock" else None},
-                    indent=2) + "\n")
+                write_stats(Path(ns.stats), node, params, ns.schedule)
         if not ns.quiet:
             mode = MODE_NAMES[node.last_out.mode] if node.last_out else "Standby"
             print(f"abs-ecu: stopped ({mode}); sent {node.stats.sent}, received "
@@ -103,4 +100,15 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr, flush=True)
         return 0
 
-    return run_main("abs-ecu", body)
+    return run_main("abs-ecu", body, ns)
+
+
+def write_stats(path: Path, node: EcuNode, params: EcuParams, schedule: str) -> None:
+    """The ECU's counts on exit; a failing path is reported, never fatal to the hand-back."""
+    try:
+        path.write_text(json.dumps(
+            {"node": "ecu", "controller": params.kind, "schedule": schedule,
+             "drives": node.drives, "heartbeats": node.heartbeats, **node.stats.as_dict(),
+             "timing": node.timing() if schedule == "clock" else None}, indent=2) + "\n")
+    except OSError as error:
+        log.warning("--stats %s: %s", path, error.strerror or error)

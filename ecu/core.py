@@ -7,23 +7,33 @@ reports what they estimate); they differ in what the SMC is fed:
   mean-parameter friction estimate (18); the hydraulic request is sent as computed.
 * ``aftsmc``: the active fault-tolerant SMC (Fig. 5): omega_hat and V_hat replace the
   measured speeds, F_x_hat from the wheel observer replaces (18), and the hydraulic request
-  sent is T_hf - f_ah_hat, clamped to what a brake can do.
+  sent is T_hf - f_ah_hat, clamped to what a brake can do. Beyond the paper: the motor
+  request is compensated the same way (f_am_hat from the motor's own lag observer).
+
+The slip set-point is the paper's fixed one (``EcuParams.adaptive_setpoint`` False) or the
+peak of the road found on line (ecu.setpoint, the default). FailSafe (ABS off) keeps
+braking at a torque the identified road can carry while one speed signal remains, and hands
+the brake to the driver's demand only when both are gone.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+from abs_common.contract import CONTROLLER_KINDS, ECU_MODES, mode_number
 from abs_common.regen import available_regen_torque_nm
 
-from . import observers as obs
+from . import observers as obs, setpoint
 from .distribution import distribute
 from .params import EcuParams
 from .smc import mean_friction_force_n, smc_torque_nm
 
-MODE_STANDBY, MODE_SMC, MODE_AFTSMC, MODE_BRIDGE, MODE_FAILSAFE = range(5)
-MODE_NAMES = ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe")
-KINDS = ("smc", "aftsmc")
+# the DBC's value tables number the modes and name the kinds (abs_common.contract)
+MODE_STANDBY, MODE_SMC, MODE_AFTSMC, MODE_BRIDGE, MODE_FAILSAFE = (
+    mode_number(n) for n in ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe"))
+MODE_NAMES = ECU_MODES
+KINDS = tuple(CONTROLLER_KINDS.values())
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,7 +52,7 @@ class EcuInputs:
 
 @dataclass(frozen=True, slots=True)
 class EcuOutputs:
-    T_mf_nm: float             # motor request sent
+    T_mf_nm: float             # motor request sent (compensated under aftsmc)
     T_hf_nm: float             # hydraulic request sent (compensated under aftsmc)
     T_breq_nm: float           # the SMC's total braking torque, eq (16)
     mode: int
@@ -52,6 +62,9 @@ class EcuOutputs:
     f_sv_hat_mps: float = 0.0
     omega_hat_radps: float = 0.0
     V_hat_mps: float = 0.0
+    lam_ref: float = 0.0       # the set-point this step
+    f_am_hat_nm: float = 0.0
+    f_sw_hat_radps: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,11 +74,39 @@ class EcuState:
     T_b_meas_nm: float         # last measured braking torque (for the wheel observer)
     T_mf_nm: float = 0.0       # last requests sent
     T_hf_nm: float = 0.0
+    peak: setpoint.PeakState | None = None
+    T_mavail_nm: float = 0.0   # last available regenerative torque (motor observer's limit)
+    omega_prev: float | None = None   # last measured wheel speed, less its offset
+    V_prev: float = 0.0
+    free_steps: int = 0        # consecutive steps with no tyre force (a free-rolling wheel)
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
-    return EcuState(0, obs.initial(u.omega_meas_radps, u.V_meas_mps, u.T_h_meas_nm, p.model),
-                    u.T_h_meas_nm + u.T_m_meas_nm)
+    return EcuState(0, obs.initial(u.omega_meas_radps, u.V_meas_mps, u.T_h_meas_nm, p.model,
+                                   u.T_m_meas_nm),
+                    u.T_h_meas_nm + u.T_m_meas_nm, peak=setpoint.initial(p.peak))
+
+
+def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> EcuState:
+    """After an outage or a stall: the speed and torque states start again from the
+    measurements (less the sensor offsets already found); the tyre force, the fault
+    estimates, the mass and the road stay what the ECU had learnt."""
+    o = s.observers
+    wheel, vehicle, hydraulic, motor = o.wheel, o.vehicle, o.hydraulic, o.motor
+    if u.omega_ok:
+        wheel = obs.WheelState(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0), wheel.F_x_hat, wheel.f_sw_hat)
+    if u.V_ok:
+        V = max(u.V_meas_mps - vehicle.f_sv_hat, 0.0)
+        vehicle = obs.VehicleState(u.V_meas_mps, V, vehicle.f_sv_hat, u.V_meas_mps, vehicle.theta_hat,
+                                   vehicle.F_filt, gains.vehicle.holdoff_steps,
+                                   max(vehicle.age, gains.vehicle.align_steps), u.V_meas_mps,
+                                   0.0, vehicle.info)
+    if u.brake_ok:
+        hydraulic = obs.HydraulicState(u.T_h_meas_nm, hydraulic.f_ah_hat)
+        motor = obs.HydraulicState(u.T_m_meas_nm, motor.f_ah_hat)
+    T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else s.T_b_meas_nm
+    return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), T_b, s.T_mf_nm,
+                    s.T_hf_nm, s.peak, s.T_mavail_nm, None, vehicle.V_hat, 0)
 
 
 def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> tuple[EcuState, EcuOutputs]:
@@ -73,35 +114,120 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     if p.kind not in KINDS:
         raise ValueError(f"controller kind {p.kind!r} is not one of {KINDS}")
     m, Ts = p.model, p.Ts_s
+    o = s.observers
     if u.brake_ok:
         T_b_meas = u.T_h_meas_nm + u.T_m_meas_nm                 # (7), as measured
     else:                                                        # (7), as predicted
-        T_b_meas = s.observers.hydraulic.T_h_hat + s.T_mf_nm
-    wheel = obs.wheel_step(s.observers.wheel, u.omega_meas_radps if u.omega_ok else None,
+        T_b_meas = o.hydraulic.T_h_hat + o.motor.T_h_hat
+    wheel = obs.wheel_step(o.wheel, u.omega_meas_radps if u.omega_ok else None,
                            0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, Ts)
-    vehicle = obs.vehicle_step(s.observers.vehicle, u.V_meas_mps if u.V_ok else None,
+    vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
                                wheel.F_x_hat, gains.vehicle, m, Ts)
-    hydraulic = obs.hydraulic_step(s.observers.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
+    hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
                                    s.T_hf_nm, gains.hydraulic, p.T_hmax_nm)
-    V_hat_now = s.observers.vehicle.V_hat     # (23) predicted for this instant last step
-    if u.degraded == "failsafe":              # ABS off: the driver's base brake, no regen
-        out = EcuOutputs(0.0, min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm), u.driver_demand_nm,
-                         MODE_FAILSAFE, 0.0, wheel.F_x_hat, hydraulic.f_ah_hat, vehicle.f_sv_hat,
-                         wheel.omega_hat, V_hat_now)
-        state = EcuState(s.k + 1, obs.ObserverState(wheel, vehicle, hydraulic), T_b_meas,
-                         out.T_mf_nm, out.T_hf_nm)
-        return state, out
-    if p.kind == "aftsmc" or u.degraded == "bridge":
-        mode = MODE_AFTSMC if u.degraded == "normal" else MODE_BRIDGE
-        omega, V, F_x = wheel.omega_hat, V_hat_now, wheel.F_x_hat
+    T_mavail_now = available_regen_torque_nm(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok
+                                             else wheel.omega_hat, u.soc, p.motor)
+    motor = obs.hydraulic_step(o.motor, u.T_m_meas_nm if u.brake_ok else None,       # (11)
+                               s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now)
+    observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
+    V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
+    f_am = motor.f_ah_hat if p.kind == "aftsmc" else 0.0
+    f_ah = hydraulic.f_ah_hat if p.kind == "aftsmc" or u.degraded == "bridge" else 0.0
+
+    # the road: a sample of the friction curve, then the set-point. The sample is the wheel
+    # equation (4) solved for the tyre force over the last step, F_x = (T_b + J domega/dt) / R,
+    # from the measured speed difference (a constant sensor offset cancels) and the measured
+    # torque: unlike F_x_hat it does not lag a fast transient; its slip is the step's midpoint
+    lam_hat = (V_hat_now - wheel.omega_hat * m.R_m) / max(V_hat_now, p.smc.v_floor_mps)
+    omega_now = u.omega_meas_radps - wheel.f_sw_hat
+    sample_ok = u.omega_ok and u.V_ok and u.brake_ok and s.k > 2 and s.omega_prev is not None
+    mu_obs, lam_mid = 0.0, lam_hat
+    if sample_ok:
+        F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / Ts) / m.R_m
+        mu_obs = F_direct * vehicle.theta_hat / m.g_mps2
+        omega_mid = 0.5 * (omega_now + s.omega_prev)
+        V_mid = 0.5 * (V_hat_now + s.V_prev)
+        lam_mid = (V_mid - omega_mid * m.R_m) / max(V_mid, p.smc.v_floor_mps)
+    peak = s.peak or setpoint.initial(p.peak)
+    peak = setpoint.step(peak, lam_mid, mu_obs, V_hat_now, sample_ok, p.peak, m.C4_s_per_m, Ts)
+    # a free-rolling wheel (no tyre force for a while) has no slip: omega R is the vehicle's
+    # speed, and a V_hat that disagrees carries a sensor offset (as at onset). Without this a
+    # V_hat a little high near standstill makes the ECU hold a slip on a rolling wheel.
+    free = s.free_steps + 1 if sample_ok and abs(mu_obs) < p.free_mu and V_hat_now > p.smc.v_floor_mps else 0
+    if free >= p.free_steps and p.kind == "aftsmc":
+        vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m)
+        observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
+        free = 0
+    lam_ref = setpoint.command(peak, p.peak, Ts) if p.adaptive_setpoint else p.smc.slip_setpoint
+
+    T_mavail = available_regen_torque_nm(wheel.omega_hat if p.kind == "aftsmc" else u.omega_meas_radps,
+                                         u.soc, p.motor)
+    if u.degraded == "failsafe":
+        T_mavail = 0.0                       # no regeneration on a speed the ECU cannot trust
+        mode = MODE_FAILSAFE
+        if u.omega_ok or u.V_ok:
+            # ABS off, but one speed signal remains: brake at what the identified road carries
+            # (the wheel settles on the stable side of the curve), never locking it
+            F_peak = _peak_force_n(peak, vehicle, V_hat_now, p)
+            T_breq = p.failsafe_fraction * m.R_m * F_peak
+        else:
+            T_breq = min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm)   # the driver's base brake
+        lam, F_x = lam_hat, wheel.F_x_hat
+        T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     else:
-        omega, V, F_x, mode = u.omega_meas_radps, u.V_meas_mps, mean_friction_force_n(m), MODE_SMC
-    T_breq, _, lam = smc_torque_nm(omega, V, F_x, m, p.smc)
-    T_mavail = available_regen_torque_nm(omega, u.soc, p.motor)
-    T_mf, T_hf = distribute(T_breq, T_mavail, p.T_hmax_nm)
-    if mode != MODE_SMC:
-        T_hf = min(max(T_hf - hydraulic.f_ah_hat, 0.0), p.T_hmax_nm)   # fault compensation
+        if p.kind == "aftsmc" or u.degraded == "bridge":
+            mode = MODE_AFTSMC if u.degraded == "normal" else MODE_BRIDGE
+            omega, V, F_x = wheel.omega_hat, V_hat_now, wheel.F_x_hat
+        else:
+            omega, V, F_x, mode = u.omega_meas_radps, u.V_meas_mps, mean_friction_force_n(m), MODE_SMC
+        T_breq, _, lam = smc_torque_nm(omega, V, F_x, m, p.smc, setpoint=lam_ref)
+        if V < p.smc.v_floor_mps:              # walking pace: slip is undefined, finish the stop
+            T_breq = max(T_breq, p.stop_torque_nm, min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm))
+        T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
-                     wheel.omega_hat, V_hat_now)
-    state = EcuState(s.k + 1, obs.ObserverState(wheel, vehicle, hydraulic), T_b_meas, T_mf, T_hf)
+                     wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
+    state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
+                     omega_now if u.omega_ok else None, V_hat_now, free)
     return state, out
+
+
+def _peak_force_n(peak: setpoint.PeakState, vehicle: obs.VehicleState, V_mps: float,
+                  p: EcuParams) -> float:
+    """The tyre force at the identified road's peak (the mean-parameter (18) before the road
+    is known)."""
+    C1, C2, C3 = peak.C
+    if C1 <= 0.0:
+        return mean_friction_force_n(p.model)
+    lam = setpoint.peak_of(C1, C2, C3, p.model.C4_s_per_m * V_mps)
+    mu = (C1 * (1.0 - math.exp(-C2 * lam)) - C3 * lam) * math.exp(-p.model.C4_s_per_m * lam * V_mps)
+    return max(mu, 0.0) * p.model.g_mps2 / vehicle.theta_hat
+
+
+def _lead(T_des: float, T_hat: float, tau_lag_s: float, p: EcuParams) -> float:
+    """The request that makes a first-order actuator lag (11), (12) reach ``T_des`` with the
+    time constant tau_lag / speedup instead of tau_lag, from its estimated torque ``T_hat``
+    (exact discretisation). At brake onset this saturates: a pre-fill at the actuator's
+    limit until its torque is there, then the plain request."""
+    if p.lag_speedup <= 1.0:
+        return T_des
+    phi = math.exp(-p.Ts_s / tau_lag_s)
+    phi_d = math.exp(-p.Ts_s * p.lag_speedup / tau_lag_s)
+    return (T_des * (1.0 - phi_d) + (phi_d - phi) * T_hat) / (1.0 - phi)
+
+
+def _actuate(T_breq: float, T_mavail: float, f_am: float, f_ah: float, p: EcuParams,
+             T_m_hat: float = 0.0, T_h_hat: float = 0.0) -> tuple[float, float]:
+    """Fig. 2's regen-first split of the torque the actuators must *deliver*, then the
+    requests that deliver it given the estimated actuator biases: the motor gives
+    request + f_am (at most T_mavail, never below 0), the hydraulic unit request + f_ah;
+    each request led past its actuator's lag (:func:`_lead`)."""
+    # the motor can deliver between max(f_am, 0) (request 0) and min(T_mavail, T_mcmd_max + f_am)
+    m_low = min(max(f_am, 0.0), T_mavail)
+    m_high = max(min(T_mavail, p.T_mcmd_max_nm + f_am), 0.0)
+    T_m, T_h = distribute(T_breq, m_high, p.T_hmax_nm)
+    if T_m < m_low:                  # the motor over-brakes even at zero request: less hydraulic
+        T_h = max(T_h - (m_low - T_m), 0.0)
+        T_m = m_low
+    T_mf = min(max(_lead(T_m, T_m_hat, p.model.tau_m_s, p) - f_am, 0.0), max(m_high - f_am, 0.0))
+    T_hf = min(max(_lead(T_h, T_h_hat, p.model.tau_h_s, p) - f_ah, 0.0), p.T_hmax_nm)
+    return T_mf, T_hf

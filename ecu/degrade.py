@@ -32,6 +32,7 @@ class DegradeParams:
     recover_s: float = 0.1
     stuck_frames: int = 10
     stuck_min_speed_mps: float = 1.0
+    stuck_min_change_mps: float = 0.05   # ... while the car's speed changed by at least this
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,9 +79,18 @@ class StuckState:
     last: float | None = None
     repeats: int = 0
     stuck: bool = False
+    speed_at_freeze: float = 0.0
 
 
 def stuck_step(s: StuckState, value: float, speed_mps: float, p: DegradeParams) -> StuckState:
-    """A new frame's value. Zero is not 'stuck': a locked wheel reads 0 rad/s, honestly."""
-    repeats = s.repeats + 1 if value == s.last and value > 0.0 else 0
-    return StuckState(value, repeats, repeats >= p.stuck_frames and speed_mps > p.stuck_min_speed_mps)
+    """A new frame's value. Zero is not 'stuck': a locked wheel reads 0 rad/s, honestly. A
+    value repeated while the car's estimated speed barely changed is not stuck either: a
+    coasting wheel can read the same quantised value for many frames. Stuck is a frozen
+    reading while the car demonstrably slowed (or sped up)."""
+    if value == s.last and value > 0.0:
+        repeats, start = s.repeats + 1, s.speed_at_freeze
+    else:
+        repeats, start = 0, speed_mps
+    moved = abs(speed_mps - start) >= p.stuck_min_change_mps
+    stuck = repeats >= p.stuck_frames and speed_mps > p.stuck_min_speed_mps and moved
+    return StuckState(value, repeats, stuck, start)

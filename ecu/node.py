@@ -31,7 +31,8 @@ import time
 
 import can
 
-from abs_common.codec import Codec
+from abs_common.codec import COUNTER_MODULO, Codec
+from abs_common.contract import kind_number
 from abs_common.gate import GateConfig, ReceiveGate
 from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
@@ -57,9 +58,18 @@ class EcuNode:
         self.degrade_state = degrade.DegradeState()
         self._stuck = {"WheelSpeed": degrade.StuckState(), "VehicleSpeed": degrade.StuckState()}
         self.reset_gap_s = reset_gap_s
+        self.standstill_mps = 0.5          # below this a silence ends the drive
+        self.resync_gap_s = 0.1            # a step after this long without one re-synchronises
+        self._last_step_wall: float | None = None
+        self._resync = False
+        self.resumes = 0                   # outages mid-stop the ECU came back from
+        self.clock_schedule = False
+        self._step_counter: int | None = None
+        self.resyncs = 0
         self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
         self.gains = observers.design(params.Ts_s, params.model)
+        self._kind = kind_number(params.kind)
         self._sensor_ids = {codec.frames[n].frame_id for n in SENSOR_FRAMES}
         self._last_sensor_wall = -1e9
         self.latest: dict[str, dict] = {}
@@ -72,6 +82,7 @@ class EcuNode:
         self._last_ws_wall = -1e9
         self._last_announce = -1e9
         self.bus_log = None              # a can.Listener that sees every frame, if logging
+        self.log_errors = 0
         self.compute_s = Recorder()      # clock schedule: release to command sent
         self.period_s = Recorder()       # clock schedule: release to release
         self.data_age_s = Recorder()     # clock schedule: WheelSpeed arrival to release
@@ -85,10 +96,12 @@ class EcuNode:
     def handle(self, msg: can.Message, now: float, trigger: bool = True) -> None:
         """Process one received frame. Never raises: a bad frame is counted and dropped.
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
-        if self.bus_log is not None:
-            self.bus_log.on_message_received(msg)
+        self._log_frame(msg)
         if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self._sensor_ids:
-            self._new_drive()                # sensor frames after a silence: a new drive
+            if self._standstill():
+                self._new_drive()            # sensor frames after a silence: a new drive
+            else:
+                self._resume()               # an outage mid-stop: keep what the ECU learnt
             self._last_sensor_wall = now
         decoded = self.gate.receive(msg)     # every check; never raises
         if decoded is None:
@@ -116,9 +129,50 @@ class EcuNode:
             if trigger:
                 self._safe_step()
 
+    def _log_frame(self, msg: can.Message) -> None:
+        """A failing log sink (a full disk) is counted and reported once; control goes on."""
+        if self.bus_log is None:
+            return
+        try:
+            self.bus_log.on_message_received(msg)
+        except Exception as error:
+            self.log_errors += 1
+            if self.log_errors == 1:
+                log.warning("ECU: --log failed, control goes on without it: %s", error)
+
+    def _standstill(self) -> bool:
+        """Only a car the ECU last saw (nearly) stopped may start a new drive: an outage of
+        any length mid-stop must not wipe the fault estimates (README, "State that survives")."""
+        return self.state is None or self.last_out is None or self.last_out.V_hat_mps <= self.standstill_mps
+
+    def _resume(self) -> None:
+        """Frames back after an outage while the car moved: fresh receive sequences, and the
+        next step re-synchronises the speed and torque states on the measurements, keeping
+        the fault, force and mass estimates."""
+        self.resumes += 1
+        self.gate = ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config)
+        self._stuck = {n: degrade.StuckState() for n in self._stuck}
+        self.latest.clear()
+        self._resync = True
+
+    def _gap(self) -> bool:
+        """Cycles missed since the last step, beyond what the observers bridge by prediction:
+        on the clock schedule a stall (no step for ``resync_gap_s``), on the frame schedule a
+        WheelSpeed counter that moved more than the gate's tolerated gap (counted, so lockstep
+        runs stay deterministic)."""
+        if self.clock_schedule:
+            return self._last_step_wall is not None and time.monotonic() - self._last_step_wall > self.resync_gap_s
+        if self._step_counter is None or self._last_ws_counter is None:
+            return False
+        delta = (self._last_ws_counter - self._step_counter) % COUNTER_MODULO
+        return delta > self.gate_config.max_delta_counter
+
     def _new_drive(self) -> None:
         self.state = None
         self._last_ws_counter = None
+        self._last_step_wall = None
+        self._step_counter = None
+        self._resync = False
         self.latest.clear()
         self.gate = ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config)
         self.degrade_state = degrade.DegradeState()
@@ -151,6 +205,12 @@ class EcuNode:
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
+        elif self._resync or self._gap():
+            self.state = core.resync(self.state, inputs, self.params, self.gains)
+            self.resyncs += 1
+        self._resync = False
+        self._last_step_wall = time.monotonic()
+        self._step_counter = self._last_ws_counter
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter,
@@ -164,13 +224,13 @@ class EcuNode:
     # --- transmit ------------------------------------------------------------------
     def _send(self, name: str, values: dict, heartbeat: bool = False) -> None:
         msg = self.codec.encode(name, values, self._tx_counter[name])
-        self._tx_counter[name] = (self._tx_counter[name] + 1) % 15
+        self._tx_counter[name] = (self._tx_counter[name] + 1) % COUNTER_MODULO
         try:
             self.bus.send(msg)
             if self.bus_log is not None:
                 msg.timestamp = time.time()
                 msg.is_rx = False
-                self.bus_log.on_message_received(msg)
+                self._log_frame(msg)
             if heartbeat:
                 self.heartbeats += 1
             else:
@@ -181,9 +241,9 @@ class EcuNode:
                 log.warning("ECU: send %s failed (%d so far): %s", name, self.stats.send_errors, error)
 
     def _send_status(self, out: core.EcuOutputs | None, heartbeat: bool = False) -> None:
-        values = {"EcuMode": core.MODE_STANDBY}
+        values = {"EcuMode": core.MODE_STANDBY, "ControllerKind": self._kind}
         if out is not None:
-            values = {"EcuMode": out.mode, "SlipEstimate": out.lam,
+            values = {"EcuMode": out.mode, "SlipEstimate": out.lam, "ControllerKind": self._kind,
                       "WarningLamp": int(out.mode in (core.MODE_FAILSAFE, core.MODE_BRIDGE)),
                       "HydraulicFaultEstimate": out.f_ah_hat_nm,
                       "SpeedSensorFaultEstimate": out.f_sv_hat_mps,
@@ -234,6 +294,7 @@ class EcuNode:
     def run_clock(self, should_stop, spin_s: float = 0.0003) -> None:
         """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""
         Ts = self.params.Ts_s
+        self.clock_schedule = True
         self.idle(time.monotonic())
         # The control step makes no reference cycles; the cyclic collector's pauses are pure
         # jitter here, so it is off while the loop runs (refcounting still frees everything).

@@ -40,12 +40,14 @@ from .params import VehicleModel
 class WheelGains:
     l_omega: float       # correction of omega_hat per rad/s of innovation
     l_F: float           # correction of F_x_hat (N) per rad/s of innovation
+    jump_radps: float = math.inf   # an innovation beyond this is a sensor step, not motion
 
 
 @dataclass(frozen=True, slots=True)
 class WheelState:
     omega_hat: float
     F_x_hat: float
+    f_sw_hat: float = 0.0    # wheel-speed sensor offset (steps), our extension
 
 
 def wheel_predictor_gains(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> tuple[float, float]:
@@ -58,20 +60,30 @@ def wheel_predictor_gains(Ts_s: float, model: VehicleModel, tau_s: float = 0.004
 
 
 def wheel_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> WheelGains:
+    """Gains for a double pole at exp(-Ts/tau), and the sensor-step threshold: a one-step
+    innovation that would need a tyre-force error above ``mu_max_peak m_max g`` (more than any
+    road gives) is a step in the sensor, not in the wheel (our extension)."""
     l1, l2 = wheel_predictor_gains(Ts_s, model, tau_s)
     b = Ts_s * model.R_m / model.J_kgm2
+    jump = b * model.mu_peak_max * model.m_max_kg * model.g_mps2
     # L_c = A_d^-1 L with A_d = [[1, b], [0, 1]]
-    return WheelGains(l1 - b * l2, l2)
+    return WheelGains(l1 - b * l2, l2, jump)
 
 
 def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: WheelGains,
                model: VehicleModel, Ts_s: float) -> WheelState:
-    """``omega_meas`` None (no usable frame): prediction only."""
-    # prediction, eq (21) without correction, and F_x constant (22)
-    omega_bar = s.omega_hat + Ts_s * (model.R_m * s.F_x_hat - T_b_prev) / model.J_kgm2
+    """``omega_meas`` None (no usable frame): prediction only. A step in the sensor (an
+    innovation no tyre force explains) goes to ``f_sw_hat``; omega_hat keeps the wheel's."""
+    # prediction, eq (21) without correction, and F_x constant (22); a wheel does not reverse
+    omega_bar = max(s.omega_hat + Ts_s * (model.R_m * s.F_x_hat - T_b_prev) / model.J_kgm2, 0.0)
+    if omega_meas is None:
+        return WheelState(omega_bar, s.F_x_hat, s.f_sw_hat)
     # correction: the PI observer's K_pw and K_iw terms
-    e = 0.0 if omega_meas is None else omega_meas - omega_bar
-    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e)
+    e = omega_meas - s.f_sw_hat - omega_bar
+    f_sw = s.f_sw_hat
+    if abs(e) > g.jump_radps and omega_meas > 0.0:     # 0 is a locked wheel, read honestly
+        f_sw, e = f_sw + e, 0.0
+    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw)
 
 
 def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.ndarray:
@@ -92,6 +104,9 @@ class VehicleGains:
     F_min_n: float = 1000.0    # below this tyre force the mass is not estimated
     holdoff_steps: int = 0     # after a rejected sample, this many more are not used either
     align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
+    jump_mps: float = math.inf  # in alignment, a one-step change beyond this is a sensor step
+    F_ref_n: float = 1.0       # mass estimation gain scales with (F / F_ref)^2 below F_ref
+    info_max: float = math.inf  # the mass is learnt for this many time constants, then held
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +119,9 @@ class VehicleState:
     F_filt: float        # F_x_hat + F_a_hat through the same filter as z
     holdoff: int         # steps until the mass estimator listens again
     age: int = 0         # steps since brake onset
+    V_meas_prev: float = 0.0   # last measurement (alignment: sensor-step detection)
+    I_F: float = 0.0           # integral of (F_a_hat + F_x_hat) dt since V_hat was anchored
+    info: float = 0.0          # what the mass estimator has learnt, in its time constants
 
 
 def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: float = 0.002,
@@ -136,8 +154,12 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     alpha = m1 * m1 / (l_f + l_V)                     # alpha (l_f + l_V) = mu1 mu2
     gamma = 0.0 if tau_theta_s is None else 1.0 - math.exp(-Ts_s / tau_theta_s)
     holdoff = math.ceil(5.0 / (-math.log(1.0 - alpha)))      # 5 time constants of the z filter
-    return VehicleGains(alpha, l_V, l_f, gamma, F_min_n=0.3 * model.m_min_kg * model.g_mps2,
-                        holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s))
+    # alignment: the vehicle cannot change speed by more than (mu_peak_max g + margin) Ts
+    jump = 2.0 * model.mu_peak_max * model.g_mps2 * Ts_s + 0.05
+    return VehicleGains(alpha, l_V, l_f, gamma, F_min_n=0.005 * model.m_min_kg * model.g_mps2,
+                        holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s),
+                        jump_mps=jump, F_ref_n=0.3 * model.m_min_kg * model.g_mps2,
+                        info_max=8.0)
 
 
 def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
@@ -148,7 +170,8 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
         V_hat = s.V_hat - Ts_s * s.theta_hat * (model.c_a * s.V_hat * s.V_hat + F_x_hat)
         z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z_hat)
         return VehicleState(z_hat, max(V_hat, 0.0), s.f_sv_hat, z_hat, s.theta_hat, s.F_filt,
-                            g.holdoff_steps, s.age + 1)
+                            g.holdoff_steps, s.age + 1, s.V_meas_prev,
+                            s.I_F + Ts_s * (model.c_a * s.V_hat * s.V_hat + F_x_hat), s.info)
     e = s.z - s.z_hat                                                    # innovation
     F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)
     V_hat = s.V_hat - Ts_s * s.theta_hat * (F_a_hat + F_x_hat) + g.l_V * e   # (23)
@@ -156,18 +179,45 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z) + g.l_f * e  # (25) as printed
     z = s.z + g.alpha * (V_meas - s.z)                                   # augmented state
     F_filt = s.F_filt + g.alpha * (F_a_hat + F_x_hat - s.F_filt)
-    theta, holdoff = s.theta_hat, max(s.holdoff - 1, 0)
-    if g.gamma_theta:
+    theta, holdoff, info = s.theta_hat, max(s.holdoff - 1, 0), s.info
+    if g.gamma_theta and info < g.info_max:
+        # the mass does not change during a stop: once learnt (info_max time constants of
+        # excitation) it is held, so that a slowly drifting sensor cannot pass for a mass
+        # change and must show in f_sv_hat
         decel = g.alpha / Ts_s * (s.z - V_meas)          # -dV_meas/dt, filtered like z
         if abs(decel - theta * F_filt) > g.gate_mps2:
             holdoff = g.holdoff_steps
         elif holdoff == 0 and F_filt > g.F_min_n:
-            theta += g.gamma_theta * (decel / F_filt - theta)
+            # the tyre force is the signal: on snow and ice it is small, so the gain is
+            # scaled down with it rather than gated off (a noisy ratio, weighted less)
+            weight = min(1.0, (F_filt / g.F_ref_n) ** 2)
+            theta += g.gamma_theta * weight * (decel / F_filt - theta)
+            info += g.gamma_theta * weight
             theta = min(max(theta, 0.8 / model.m_max_kg), 1.25 / model.m_min_kg)
+    # (23) integrated the force with the old 1/m since V_hat was anchored: a new mass
+    # estimate applies to all of it, or the transient of the mass estimate stays in V_hat
+    # (and, through the innovation, in f_sv_hat) for the rest of the stop
+    I_F = s.I_F + Ts_s * (F_a_hat + F_x_hat)
+    V_hat -= (theta - s.theta_hat) * I_F
     if s.age < g.align_steps:                            # onset alignment: V_hat[k+1] from
-        V_hat = V_meas - Ts_s * s.theta_hat * (model.c_a * V_meas * V_meas + F_x_hat)  # V_meas[k]
-        f_sv_hat, z_hat = 0.0, z
-    return VehicleState(z, max(V_hat, 0.0), f_sv_hat, z_hat, theta, F_filt, holdoff, s.age + 1)
+        f_sv_hat = s.f_sv_hat                            # V_meas[k], less any sensor step
+        step = V_meas - s.V_meas_prev
+        if abs(step) > g.jump_mps:                       # no car changes speed this fast
+            f_sv_hat += step
+        V_clean = V_meas - f_sv_hat
+        V_hat = V_clean - Ts_s * s.theta_hat * (model.c_a * V_clean * V_clean + F_x_hat)
+        z_hat = z
+        I_F = Ts_s * (model.c_a * V_clean * V_clean + F_x_hat)
+    return VehicleState(z, max(V_hat, 0.0), f_sv_hat, z_hat, theta, F_filt, holdoff, s.age + 1,
+                        V_meas, I_F, info)
+
+
+def anchor(s: VehicleState, V_meas: float, V_true: float) -> VehicleState:
+    """Re-anchor on a speed known to be the vehicle's (a free-rolling wheel's omega R): the
+    disagreement with the sensor is its offset; the integral restarts there."""
+    f_sv = V_meas - V_true
+    return VehicleState(V_meas, V_true, f_sv, V_meas, s.theta_hat, s.F_filt, s.holdoff, s.age,
+                        V_meas, 0.0, s.info)
 
 
 def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, Ts_s: float,
@@ -196,7 +246,14 @@ class HydraulicState:
 
 
 def hydraulic_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> HydraulicGains:
-    phi = math.exp(-Ts_s / model.tau_h_s)
+    return lag_design(Ts_s, model.tau_h_s, tau_s)
+
+
+def lag_design(Ts_s: float, tau_lag_s: float, tau_s: float = 0.004) -> HydraulicGains:
+    """A first-order actuator lag with an additive bias, (12) or (11): the same observer for
+    the hydraulic unit and the motor (our extension for the motor: recovery from a motor bias
+    like the hydraulic one)."""
+    phi = math.exp(-Ts_s / tau_lag_s)
     z = math.exp(-Ts_s / tau_s)
     # predictor: A_d = [[phi, 1 - phi], [0, 1]], C = [1, 0]
     l1 = 1.0 + phi - 2.0 * z                        # trace = phi - l1 + 1 = 2 z
@@ -206,13 +263,21 @@ def hydraulic_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> 
 
 
 def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: float,
-                   g: HydraulicGains, T_hmax_nm: float) -> HydraulicState:
-    """``T_h_meas`` None (no usable frame): prediction only."""
+                   g: HydraulicGains, T_hmax_nm: float, limit_now: float | None = None) -> HydraulicState:
+    """``T_h_meas`` None (no usable frame): prediction only. ``limit_now``: the actuator's
+    limit at this instant (the motor's available torque moves with the wheel speed and clips
+    the torque itself)."""
     # prediction: the actuator follows request + fault through its lag; a brake cannot push
-    u = min(max(T_hf_sent_prev + s.f_ah_hat, 0.0), T_hmax_nm)
+    raw = T_hf_sent_prev + s.f_ah_hat
+    u = min(max(raw, 0.0), T_hmax_nm)
     T_bar = g.phi * s.T_h_hat + (1.0 - g.phi) * u                    # (12), exact ZOH
+    clipped = limit_now is not None and T_bar > limit_now
+    if clipped:
+        T_bar = limit_now
     e = 0.0 if T_h_meas is None else T_h_meas - T_bar
-    return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + g.l_f * e)  # (26), (27)
+    # a saturated actuator (at 0 or its limit) shows nothing of its bias: no learning then
+    learn = 0.0 if raw != u or clipped else g.l_f
+    return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + learn * e)  # (26), (27)
 
 
 def hydraulic_error_matrix(g: HydraulicGains) -> np.ndarray:
@@ -228,6 +293,7 @@ class ObserverGains:
     wheel: WheelGains
     vehicle: VehicleGains
     hydraulic: HydraulicGains
+    motor: HydraulicGains        # the same first-order-lag observer on (11), tau_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -235,16 +301,28 @@ class ObserverState:
     wheel: WheelState
     vehicle: VehicleState
     hydraulic: HydraulicState
+    motor: HydraulicState        # T_m_hat, f_am_hat
 
 
 def design(Ts_s: float, model: VehicleModel) -> ObserverGains:
     return ObserverGains(wheel_design(Ts_s, model), vehicle_design(Ts_s, model),
-                         hydraulic_design(Ts_s, model))
+                         hydraulic_design(Ts_s, model), lag_design(Ts_s, model.tau_m_s))
 
 
-def initial(omega_meas: float, V_meas: float, T_h_meas: float, model: VehicleModel) -> ObserverState:
-    """At brake onset: the sensors are believed healthy, the tyre force not yet known, the
-    mass the mean of its range (18)."""
+def onset_offset_mps(omega_meas: float, V_meas: float, model: VehicleModel) -> float:
+    """Before and at brake onset the wheel rolls freely, so omega R = V to within the rolling
+    slip: a vehicle-speed reading that disagrees by more than that carries a sensor offset
+    (the wheel-speed sensor, the ABS's own, is taken as the reference at onset)."""
+    offset = V_meas - omega_meas * model.R_m
+    return offset if abs(offset) > model.onset_tolerance * max(V_meas, 1.0) + 0.05 else 0.0
+
+
+def initial(omega_meas: float, V_meas: float, T_h_meas: float, model: VehicleModel,
+            T_m_meas: float = 0.0) -> ObserverState:
+    """At brake onset: the wheel free-rolling (a vehicle-speed offset is seen directly), the
+    tyre force not yet known, the mass the mean of its range (18)."""
+    f_sv = onset_offset_mps(omega_meas, V_meas, model)
+    V = V_meas - f_sv
     return ObserverState(WheelState(omega_meas, 0.0),
-                         VehicleState(V_meas, V_meas, 0.0, V_meas, 1.0 / model.m_hat_kg, 0.0, 0),
-                         HydraulicState(T_h_meas, 0.0))
+                         VehicleState(V_meas, V, f_sv, V_meas, 1.0 / model.m_hat_kg, 0.0, 0, 0, V_meas),
+                         HydraulicState(T_h_meas, 0.0), HydraulicState(T_m_meas, 0.0))

@@ -7,9 +7,12 @@ m in [300, 400] kg (a quarter of a 1.2 t to 1.6 t car, the paper's 342.5 kg insi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+from abs_common.errors import ConfigError
 from abs_common.regen import MotorParams
+
+from .setpoint import PeakParams
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,6 +27,9 @@ class VehicleModel:
     m_max_kg: float = 400.0
     mu_min: float = 0.70
     mu_max: float = 0.95
+    mu_peak_max: float = 1.2      # no road's peak friction is above this (dry asphalt: 1.17)
+    C4_s_per_m: float = 0.03      # the speed term of eq (5), the paper's, for the peak search
+    onset_tolerance: float = 0.02  # rolling slip of a free wheel: omega R within 2 % of V
 
     @property
     def m_hat_kg(self) -> float:
@@ -50,3 +56,26 @@ class EcuParams:
     smc: SmcParams = field(default_factory=SmcParams)
     motor: MotorParams = field(default_factory=MotorParams)
     T_hmax_nm: float = 3000.0
+    T_mcmd_max_nm: float = 650.0  # the DBC's MotorTorqueRequest maximum (set from the codec)
+    adaptive_setpoint: bool = True   # False: the paper's fixed smc.slip_setpoint
+    peak: PeakParams = field(default_factory=PeakParams)
+    failsafe_fraction: float = 0.85  # FailSafe with a speed signal: this share of the peak force
+    stop_torque_nm: float = 1500.0  # below v_floor: at least this (holds the car on any road)
+    free_mu: float = 0.004        # |tyre force| / (m g) below this: the wheel rolls freely
+    free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
+    lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
+
+
+def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",
+                  k: float | None = None, eps: float | None = None) -> EcuParams:
+    """The ECU's parameters from its settings (abs-ecu's flags; the in-process bench uses the
+    same): Ts is the DBC's TorqueCommand cycle, the motor request limit the DBC's range."""
+    Ts = codec.cycle_s("TorqueCommand")
+    if abs(codec.cycle_s("WheelSpeed") - Ts) > 1e-12:
+        raise ConfigError(f"{codec.path}: WheelSpeed and TorqueCommand cycle times differ")
+    base = SmcParams()
+    adaptive = slip_setpoint == "adaptive"
+    smc = replace(base, slip_setpoint=base.slip_setpoint if adaptive else float(slip_setpoint),
+                  k=base.k if k is None else k, eps=base.eps if eps is None else eps)
+    return EcuParams(Ts_s=Ts, kind=kind, smc=smc, adaptive_setpoint=adaptive,
+                     T_mcmd_max_nm=codec.signal_range("TorqueCommand", "MotorTorqueRequest")[1])

@@ -27,14 +27,16 @@ def mean_friction_force_n(model: VehicleModel) -> float:
 
 
 def smc_torque_nm(omega_radps: float, V_mps: float, F_x_hat_n: float, model: VehicleModel,
-                  p: SmcParams, inertia_sign: float = 1.0) -> tuple[float, float, float]:
-    """Required braking torque T_breq; returns (T_breq, S, lam).
+                  p: SmcParams, inertia_sign: float = 1.0,
+                  setpoint: float | None = None) -> tuple[float, float, float]:
+    """Required braking torque T_breq; returns (T_breq, S, lam). ``setpoint``: this step's
+    slip set-point (default ``p.slip_setpoint``).
 
     ``inertia_sign=-1`` gives the printed (17), kept only so a test can show why it is wrong.
     """
     V = max(V_mps, p.v_floor_mps)
     lam = (V - omega_radps * model.R_m) / V                                  # (6)
-    S = p.slip_setpoint - lam                                                # (13)
+    S = (p.slip_setpoint if setpoint is None else setpoint) - lam           # (13)
     F_a_hat = model.c_a * V * V                                              # (2)
     T_beq = model.R_m * F_x_hat_n + inertia_sign * (
         model.J_kgm2 * omega_radps / (model.m_hat_kg * V)) * (F_x_hat_n + F_a_hat)   # (17)

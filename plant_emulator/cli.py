@@ -1,91 +1,124 @@
-"""``abs-plant``: the plant-emulator node for one scenario."""
+"""``abs-plant``: the plant-emulator node playing one scenario against an ECU on the bus.
+
+Whatever ends the run (the stop, SIGINT/SIGTERM, the ECU going silent), the output folder
+holds this run's trace.csv, bus log and result.json, the last with ``status`` saying which.
+Exit code: 0 stopped, 3 did not stop, 4 stopped through a degraded mode, 1 failed, 2 bad
+input, 130/143 interrupted (README, "Exit codes").
+"""
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
+from abs_bench import scenario as scenario_mod
+from abs_bench.report import results
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, run_main
+from abs_common.cli import StopFlag, number, parser as make_parser, run_main
 from abs_common.codec import Codec, bus_load
-from abs_common.errors import ConfigError
+from abs_common.contract import CONTROLLER_KINDS
+from abs_common.errors import ConfigError, NodeError
+from abs_common.files import clear_folder
 
-from . import results, scenario as scenario_mod
-from .node import PlantNode
+from .node import Lockstep, PlantNode, Realtime
+
+OWN_FILES = ("result.json", "trace.csv", "bus.asc")   # cleared at start: never an old run's
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="abs-plant", description="Quarter-car plant emulator "
-                                     "node: runs one scenario in lockstep with an ECU on the bus.")
+def build_parser():
+    parser = make_parser("abs-plant", "Quarter-car plant emulator node: plays one scenario "
+                         "against an ECU on the bus (lockstep by default).")
     add_bus_arguments(parser)
-    parser.add_argument("--scenario", default="paper-fig8",
-                        help="bundled name or path to a TOML file (default: paper-fig8)")
+    parser.add_argument("--scenario", default="paper-fig8", help="bundled name or path to a TOML file")
     parser.add_argument("--out", help="write result.json, trace.csv and bus.asc here")
     parser.add_argument("--log", help="record the bus here instead of OUT/bus.asc (.asc, .blf, "
                         ".log, .csv ... as python-can's Logger writes them)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
-    parser.add_argument("--lockstep-timeout", type=float, default=0.25, metavar="S",
-                        help="wait this long for each TorqueCommand before counting it lost")
-    parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
-                        help="wait this long for the ECU to appear")
+    parser.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), default=0.25,
+                        metavar="S", help="wait this long for each TorqueCommand before counting it lost")
+    parser.add_argument("--startup-timeout", type=number(0.0, 3600.0, open_low=True), default=30.0,
+                        metavar="S", help="wait this long for the ECU to appear")
     parser.add_argument("--realtime", action="store_true",
                         help="tick on the wall clock at the DBC cycle and send whether or not a "
                         "command came (default: lockstep with the ECU)")
-    parser.add_argument("--send-jitter-us", type=float, default=0.0, metavar="US",
+    parser.add_argument("--send-jitter-us", type=number(0.0, 100_000.0), default=0.0, metavar="US",
                         help="real time: delay each tick's frames by up to this much (uniform)")
-    parser.add_argument("--seed", type=int, default=0, help="seed for --send-jitter-us")
-    parser.add_argument("--clock-spin-us", type=float, default=1000.0, metavar="US",
+    parser.add_argument("--seed", type=number(0, 2**63, integer=True), default=0,
+                        help="seed for --send-jitter-us")
+    parser.add_argument("--clock-spin-us", type=number(0.0, 100_000.0), default=1000.0, metavar="US",
                         help="real time: spin this long before each tick instead of sleeping")
     parser.add_argument("--quiet", action="store_true")
     return parser
+
+
+def prepare_out(out: Path) -> None:
+    """Create the folder and remove what an earlier run left there."""
+    clear_folder(out, OWN_FILES)
 
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        sc = scenario_mod.load(ns.scenario)
         codec = Codec(ns.dbc)
-        if ns.lockstep_timeout <= 0:
-            raise ConfigError(f"--lockstep-timeout {ns.lockstep_timeout}: must be > 0")
-        if ns.send_jitter_us < 0 or (ns.send_jitter_us and not ns.realtime):
-            raise ConfigError(f"--send-jitter-us {ns.send_jitter_us}: needs --realtime and >= 0")
+        sc = scenario_mod.load(ns.scenario, codec)
+        if ns.send_jitter_us and not ns.realtime:
+            raise ConfigError(f"--send-jitter-us {ns.send_jitter_us:g}: needs --realtime")
         out = Path(ns.out) if ns.out else None
         if out:
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-            except OSError as error:
-                raise ConfigError(f"--out {out}: {error.strerror}") from None
+            prepare_out(out)
         stop = StopFlag()
         bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
         try:
-            node = PlantNode(bus, codec, sc, out, lockstep_timeout_s=ns.lockstep_timeout,
-                             startup_timeout_s=ns.startup_timeout,
+            node = PlantNode(bus, codec, sc.plant_config(), out, startup_timeout_s=ns.startup_timeout,
                              log_path=Path(ns.log) if ns.log else None)
         except Exception as error:
             bus.shutdown()
-            raise ConfigError(f"--log {ns.log}: {error}") from None
+            raise ConfigError(f"--log {ns.log or out}: {error}") from None
         if not ns.quiet:
             print(f"abs-plant: {sc.name} on {bus.channel_info}, waiting for the ECU",
                   file=sys.stderr, flush=True)
+        driver = (Realtime(ns.send_jitter_us * 1e-6, ns.seed, ns.clock_spin_us * 1e-6) if ns.realtime
+                  else Lockstep(ns.lockstep_timeout))
+        status, reason = "completed", None
         try:
-            trace = node.run(stop, realtime=ns.realtime, send_jitter_s=ns.send_jitter_us * 1e-6,
-                             seed=ns.seed, spin_s=ns.clock_spin_us * 1e-6)
+            node.run(driver, stop)
+            if stop():
+                status, reason = "interrupted", f"signal {stop.signal}"
+        except NodeError as error:
+            status, reason = "failed", str(error)
+        except KeyboardInterrupt:
+            status, reason = "interrupted", "keyboard interrupt"
         finally:
             bus.shutdown()
-        controller = results.CONTROLLER_BY_MODE.get(node.ecu_mode_seen)
-        result = results.summarise(sc, trace, node.final_state, controller, node.Ts,
-                                   node.wall_time_s, {"plant": node.stats.as_dict()})
-        result["bus"] = {"bitrate": codec.bitrate, "load": bus_load(codec)}
-        result["mode"] = "realtime" if ns.realtime else "lockstep"
-        if ns.realtime:
-            result["timing"] = {"plant": {"command_latency_s": node.command_latency_s.summary(),
-                                          "send_jitter_s": ns.send_jitter_us * 1e-6}}
+        result = plant_result(sc, node, codec, ns.realtime, status, reason,
+                              ns.send_jitter_us * 1e-6)
         if out:
             results.write(out / "result.json", result)
         if not ns.quiet:
             print(results.one_line(result), flush=True)
-        return 130 if stop() else 0
+        if status == "failed":
+            print(f"abs-plant: error: {reason}", file=sys.stderr)
+        if status == "interrupted":
+            return stop.exit_code if stop.signal else 130
+        return results.exit_code(result)
 
-    return run_main("abs-plant", body)
+    return run_main("abs-plant", body, ns)
+
+
+def plant_result(sc, node: PlantNode, codec: Codec, realtime: bool, status: str,
+                 reason: str | None, send_jitter_s: float = 0.0) -> dict:
+    """result.json as the plant saw the run (the harness adds the ECU's counts)."""
+    kind = node.ecu_status.get("ControllerKind")
+    result = results.summarise(sc, node.trace.columns(), node.state.E_regen_j, node.state.E_hyd_j,
+                               CONTROLLER_KINDS.get(int(kind)) if kind is not None else None,
+                               node.Ts, node.wall_time_s, {"plant": node.stats.as_dict()},
+                               status, reason)
+    result["bus"] = {"bitrate": codec.bitrate, "load": bus_load(codec)}
+    result["mode"] = "realtime" if realtime else "lockstep"
+    if node.sink_errors.count:
+        result["nodes"]["plant"]["log_errors"] = node.sink_errors.count
+    if realtime:
+        result["timing"] = {"plant": {"command_latency_s": node.command_latency_s.summary(),
+                                      "send_jitter_s": send_jitter_s}}
+    return result

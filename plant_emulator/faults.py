@@ -3,6 +3,8 @@
 ``bias``: a constant offset ``value`` from ``start_s`` (until ``end_s`` if given).
 ``drift``: an offset growing at ``value`` per second from ``start_s`` (a slowly failing
 sensor; PAPER-NOTES: it looks like a model error to the observers).
+With ``on_s`` and ``off_s`` either kind is intermittent: on for ``on_s``, off for ``off_s``,
+repeating from ``start_s`` (a loose connector).
 Units are the target's: N m for actuators, m/s for the vehicle-speed sensor, rad/s for the
 wheel-speed sensor.
 """
@@ -22,9 +24,14 @@ class Fault:
     start_s: float
     end_s: float | None
     value: float
+    on_s: float | None = None
+    off_s: float | None = None
 
     def offset(self, t_s: float) -> float:
         if t_s < self.start_s or (self.end_s is not None and t_s >= self.end_s):
+            return 0.0
+        if self.on_s is not None and self.off_s is not None \
+                and (t_s - self.start_s) % (self.on_s + self.off_s) >= self.on_s:
             return 0.0
         if self.kind == "drift":
             return self.value * (t_s - self.start_s)

@@ -1,16 +1,22 @@
-"""The plant node: physics and sensors behind the DBC, in lockstep with the ECU.
+"""The plant node: physics and sensors behind the DBC. A pure tick, and two drivers around it.
 
-Lockstep protocol (no extra frames: it rides on the E2E counters). At step k the plant
-sends VehicleSpeed, BrakeFeedback and, last, WheelSpeed with counter c_k = k mod 15, then
-waits for the TorqueCommand whose SyncCounter is c_k. Other TorqueCommands are stale
-answers (counted ``late``, dropped). No answer within ``lockstep_timeout_s`` counts as a
-``timeout``: the actuators hold the last accepted request and the plant advances, so a lost
-or late frame never hangs or shifts the run. Past the TorqueCommand deadline (3 cycles, from
-the receive gate) the plant brakes on its own: base braking, PlantMode 1. No frame at all
-from the ECU for ``silent_abort_s`` of wall time means it is gone: the run ends with an error.
+* :func:`observe` and :func:`tick` are pure: what the sensors show at t, and the plant one Ts
+  on with a command applied (base braking when the command is not usable). Tests and the
+  in-process bench drive them directly.
+* :class:`Lockstep` (default): at step k the plant sends VehicleSpeed, BrakeFeedback and,
+  last, WheelSpeed with counter c_k = k mod 15, then waits for the TorqueCommand whose
+  SyncCounter is c_k. Other TorqueCommands are stale answers (counted ``late``, dropped). No
+  answer within ``timeout_s`` counts as a ``timeout``: the actuators hold the last accepted
+  request and the plant advances, so a lost or late frame never hangs or shifts the run.
+* :class:`Realtime`: a tick every Ts on the wall clock (sleep-then-spin); each tick applies the
+  latest command received before it, then sends the sensors, whatever the ECU does.
 
-Every frame the plant sends or hears is written to the bus log, stamped with simulation
-time, so the log of a lockstep run reads as the bus of a real-time one would.
+Past the TorqueCommand deadline (3 cycles, from the receive gate) the plant brakes on its own:
+base braking, PlantMode BaseBraking. No frame at all from the ECU for ``silent_abort_s`` of
+wall time means it is gone: the run ends with an error (the trace so far is kept).
+
+Every frame the plant sends or hears is written to the bus log, stamped with simulation time
+in lockstep. A failing sink (full disk) is counted and reported once; control goes on.
 """
 
 from __future__ import annotations
@@ -19,21 +25,23 @@ import csv
 import logging
 import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
 
-from abs_common.codec import Codec
+from abs_common.codec import COUNTER_MODULO, Codec
+from abs_common.contract import PLANT_MODES, mode_number
 from abs_common.errors import NodeError
 from abs_common.gate import ReceiveGate
 from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
 
 from . import physics
-from .faults import active
-from .scenario import Scenario
-from .sensors import measure
+from .config import PlantConfig
+from .faults import FaultVector, active
+from .sensors import Measurements, measure
 
 log = logging.getLogger(__name__)
 
@@ -41,22 +49,55 @@ TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm
                  "V_meas_mps", "omega_meas_radps", "T_mf_cmd_nm", "T_hf_cmd_nm", "cmd_ok",
                  "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
                  "fault_ah_nm", "fault_sv_mps", "plant_mode")
-PLANT_NORMAL, PLANT_BASE_BRAKING = 0, 1
+PLANT_NORMAL, PLANT_BASE_BRAKING = mode_number("Normal", PLANT_MODES), mode_number("BaseBraking", PLANT_MODES)
+STANDBY = 0      # CommandMode Standby: the ECU hands the brake back
 
 
-@dataclass
+@dataclass(frozen=True)
 class Command:
     T_mf_nm: float = 0.0
     T_hf_nm: float = 0.0
-    mode: int = 1          # the ECU's CommandMode; 0 (Standby) hands the brake back
+    mode: int = 1          # the ECU's CommandMode; Standby (0) hands the brake back
+
+
+# --- the pure tick ---------------------------------------------------------------------------
+def observe(s: physics.PlantState, cfg: PlantConfig, t_s: float) -> tuple[FaultVector, Measurements]:
+    """The faults active at t and what the sensors read (before the DBC's quantisation)."""
+    f = active(cfg.faults, t_s)
+    return f, measure(s, f, cfg.params)
+
+
+def tick(s: physics.PlantState, cmd: Command, base_braking: bool, cfg: PlantConfig, t_s: float,
+         Ts_s: float) -> tuple[physics.PlantState, Command]:
+    """One Ts of the plant with ``cmd`` held (or the driver's base brake): (next state, applied)."""
+    applied = Command(0.0, cfg.driver_demand_nm, STANDBY) if base_braking else cmd
+    f = active(cfg.faults, t_s)
+    p = cfg.params_at(t_s, s.x_m)
+    nxt = physics.step(s, applied.T_mf_nm, applied.T_hf_nm, p, Ts_s,
+                       f_am_nm=f.motor_actuator, f_ah_nm=f.hydraulic_actuator)
+    return nxt, applied
+
+
+# --- sinks -----------------------------------------------------------------------------------
+class SinkErrors:
+    """A failing log sink is counted and reported once; it never stops control."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def failed(self, what: str, error: Exception) -> None:
+        self.count += 1
+        if self.count == 1:
+            log.warning("plant: %s failed, recording goes on without it: %s", what, error)
 
 
 class BusLog:
     """Every frame to a log file, by default ASC (CANoe and cantools read it; any format
     python-can's Logger writes, by suffix); nothing is dropped."""
 
-    def __init__(self, path: Path | None) -> None:
+    def __init__(self, path: Path | None, errors: SinkErrors) -> None:
         self.writer = can.Logger(str(path)) if path else None
+        self.errors = errors
 
     def record(self, msg: can.Message, t_s: float, is_rx: bool) -> None:
         if self.writer is None:
@@ -65,43 +106,152 @@ class BusLog:
                            is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data,
                            is_rx=is_rx, channel=0, is_error_frame=msg.is_error_frame,
                            is_remote_frame=msg.is_remote_frame, check=False)
-        self.writer.on_message_received(copy)
+        try:
+            self.writer.on_message_received(copy)
+        except Exception as error:          # a full disk must not stop the plant
+            self.errors.failed("bus log", error)
 
     def close(self) -> None:
         if self.writer is not None:
-            self.writer.stop()
+            try:
+                self.writer.stop()
+            except Exception as error:
+                self.errors.failed("bus log", error)
+            self.writer = None
 
 
+class Trace:
+    """trace.csv, one row per step, written as the run goes and flushed on every exit path."""
+
+    def __init__(self, path: Path | None, errors: SinkErrors) -> None:
+        self.rows: list[tuple] = []
+        self.errors = errors
+        self.file = open(path, "w", newline="") if path else None
+        self.writer = csv.writer(self.file) if self.file else None
+        self._write(TRACE_COLUMNS)
+
+    def _write(self, row) -> None:
+        if self.writer is None:
+            return
+        try:
+            self.writer.writerow(row)
+        except Exception as error:
+            self.errors.failed("trace.csv", error)
+
+    def add(self, row: tuple) -> None:
+        self.rows.append(row)
+        self._write([repr(v) for v in row])
+
+    def close(self) -> None:
+        if self.file is not None:
+            try:
+                self.file.close()
+            except Exception as error:
+                self.errors.failed("trace.csv", error)
+            self.file = None
+
+    def columns(self) -> dict[str, list]:
+        return {name: [r[i] for r in self.rows] for i, name in enumerate(TRACE_COLUMNS)}
+
+
+# --- drivers ---------------------------------------------------------------------------------
+class Lockstep:
+    """Step k uses the command answering step k's sensor frames. ``pump`` (in-process bench):
+    called after the sensors are sent, so an ECU in the same thread can answer."""
+
+    def __init__(self, timeout_s: float = 0.25, pump: Callable[[], None] | None = None) -> None:
+        self.timeout_s, self.pump = timeout_s, pump
+
+    def start(self, node: "PlantNode") -> None:
+        pass
+
+    def exchange(self, node: "PlantNode", k: int, counter: int, send: Callable[[], None]) -> dict | None:
+        send()
+        if self.pump is not None:
+            self.pump()
+        values = node.await_command(counter, self.timeout_s)
+        if values is None:
+            node.stats.timeouts += 1
+        return values
+
+    def after(self, node: "PlantNode", k: int) -> None:
+        pass
+
+
+class Realtime:
+    """A tick every Ts on the wall clock; with ``send_jitter_s`` each tick's frames leave up to
+    that much late (uniform, seeded)."""
+
+    def __init__(self, send_jitter_s: float = 0.0, seed: int = 0, spin_s: float = 0.001) -> None:
+        self.send_jitter_s, self.spin_s = send_jitter_s, spin_s
+        self.rng = random.Random(seed)
+
+    def start(self, node: "PlantNode") -> None:
+        self.wall0 = time.perf_counter()
+        self.latest: dict | None = None
+        self.new = False
+        self.sent_at: list[float | None] = [None] * COUNTER_MODULO
+
+    def _receive(self, node: "PlantNode", timeout_s: float) -> None:
+        decoded = node.receive(timeout_s)
+        if decoded is None:
+            return
+        now = time.perf_counter()
+        self.latest, self.new = decoded.values, True
+        sent = self.sent_at[decoded.values["SyncCounter"]]
+        if sent is not None:
+            node.command_latency_s.add(now - sent)
+            self.sent_at[decoded.values["SyncCounter"]] = None
+
+    def exchange(self, node: "PlantNode", k: int, counter: int, send: Callable[[], None]) -> dict | None:
+        values, self.new = (self.latest if self.new else None), False
+        if self.send_jitter_s > 0.0:
+            wait_until(time.perf_counter() + self.rng.uniform(0.0, self.send_jitter_s), self.spin_s,
+                       lambda timeout: self._receive(node, timeout))
+        self.sent_at[counter] = time.perf_counter()
+        send()
+        return values
+
+    def after(self, node: "PlantNode", k: int) -> None:
+        wait_until(self.wall0 + (k + 1) * node.Ts, self.spin_s, lambda timeout: self._receive(node, timeout))
+
+
+# --- the node --------------------------------------------------------------------------------
 class PlantNode:
-    def __init__(self, bus: can.BusABC, codec: Codec, scenario: Scenario,
-                 out_dir: Path | None = None, lockstep_timeout_s: float = 0.25,
-                 startup_timeout_s: float = 30.0, silent_abort_s: float = 10.0,
-                 log_path: Path | None = None) -> None:
-        self.bus, self.codec, self.scenario = bus, codec, scenario
-        self.params = scenario.plant_params()
+    def __init__(self, bus: can.BusABC, codec: Codec, cfg: PlantConfig,
+                 out_dir: Path | None = None, startup_timeout_s: float = 30.0,
+                 silent_abort_s: float = 10.0, log_path: Path | None = None) -> None:
+        self.bus, self.codec, self.cfg = bus, codec, cfg
         self.Ts = codec.cycle_s("WheelSpeed")
         self.out_dir = out_dir
-        self.lockstep_timeout_s = lockstep_timeout_s
         self.startup_timeout_s = startup_timeout_s
         self.silent_abort_s = silent_abort_s
         self._last_heard = time.monotonic()
         self.stats = FrameStats()
         self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats)
         self.ecu_status: dict = {}
-        self.ecu_mode_seen: int | None = None
-        self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None))
+        self.sink_errors = SinkErrors()
+        self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors)
+        self.trace = Trace(out_dir / "trace.csv" if out_dir else None, self.sink_errors)
         self._t_s = 0.0
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
         self.command_latency_s = Recorder(1 << 16)   # real time: WheelSpeed sent -> its command
+        self.state = physics.PlantState.rolling(cfg.initial_speed_mps, cfg.params)
+        self.wall_time_s = 0.0
 
     # --- bus helpers -----------------------------------------------------------
     def _send(self, name: str, values: dict, counter: int) -> can.Message:
         msg = self.codec.encode(name, values, counter, timestamp=self._t_s)
-        self.bus.send(msg)
-        self.stats.sent += 1
+        try:
+            self.bus.send(msg)
+            self.stats.sent += 1
+        except can.CanError as error:
+            self.stats.send_errors += 1
+            if self.stats.send_errors == 1:
+                log.warning("plant: send %s failed: %s", name, error)
         return msg
 
-    def _receive(self, timeout_s: float):
+    def receive(self, timeout_s: float):
         """One decoded TorqueCommand, or None on timeout (0: only what is queued); EcuStatus
         frames are taken on the way; bad frames are counted and skipped."""
         deadline = time.monotonic() + timeout_s
@@ -112,6 +262,8 @@ class PlantNode:
             except can.CanError as error:
                 self.stats.reject("recv_error")
                 log.warning("plant: receive failed: %s", error)
+                if remaining <= 0.0:
+                    return None
                 continue
             if msg is None:
                 return None
@@ -122,8 +274,6 @@ class PlantNode:
             self._last_heard = time.monotonic()
             if decoded.name == "EcuStatus":
                 self.ecu_status = decoded.values
-                if self.ecu_mode_seen is None and decoded.values["EcuMode"]:
-                    self.ecu_mode_seen = int(decoded.values["EcuMode"])
                 continue
             return decoded
 
@@ -132,101 +282,79 @@ class PlantNode:
             self.buslog.record(msg, t_s, is_rx=True)
         self._heard.clear()
 
-    def wait_for_ecu(self, should_stop) -> None:
+    def wait_for_ecu(self, should_stop, pump: Callable[[], None] | None = None) -> None:
         deadline = time.monotonic() + self.startup_timeout_s
         while not should_stop():
             if time.monotonic() > deadline:
                 raise NodeError(f"no ECU heard on {self.bus.channel_info} within "
                                 f"{self.startup_timeout_s:g} s (is abs-ecu running on the "
                                 "same interface and channel?)")
-            self._receive(0.05)
+            if pump is not None:
+                pump()
+            self.receive(0.0 if pump is not None else 0.05)
             if self.ecu_status:
                 return
 
-    # --- the run ---------------------------------------------------------------
-    def _await_command(self, sync: int) -> dict | None:
-        deadline = time.monotonic() + self.lockstep_timeout_s
+    def await_command(self, sync: int, timeout_s: float) -> dict | None:
+        deadline = time.monotonic() + timeout_s
         while True:
-            decoded = self._receive(max(0.0, deadline - time.monotonic()))
+            decoded = self.receive(max(0.0, deadline - time.monotonic()))
             if decoded is None:
                 return None
             if decoded.values["SyncCounter"] == sync:
                 return decoded.values
             self.stats.late += 1
 
-    def _rt_receive(self, timeout_s: float) -> None:
-        """Real time: take every command that comes while the plant waits for its next tick."""
-        decoded = self._receive(timeout_s)
-        if decoded is None:
-            return
-        now = time.perf_counter()
-        self._latest_cmd, self._new_cmd = decoded.values, True
-        sent = self._ws_sent[decoded.values["SyncCounter"]]
-        if sent is not None:
-            self.command_latency_s.add(now - sent)
-            self._ws_sent[decoded.values["SyncCounter"]] = None
+    def send_sensors(self, m: Measurements, plant_mode: int, counter: int) -> tuple[can.Message, ...]:
+        return (self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, counter),
+                self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm, "MotorTorque": m.T_m_nm,
+                                             "StateOfCharge": m.soc, "PlantMode": plant_mode,
+                                             "DriverBrakeDemand": self.cfg.driver_demand_nm}, counter),
+                self._send("WheelSpeed", {"WheelOmega": m.omega_radps}, counter))
 
-    def run(self, should_stop=lambda: False, realtime: bool = False, send_jitter_s: float = 0.0,
-            seed: int = 0, spin_s: float = 0.0003) -> dict:
-        """Wait for the ECU, run the scenario, return the trace columns.
+    # --- the run ---------------------------------------------------------------
+    def run(self, driver: Lockstep | Realtime, should_stop=lambda: False) -> dict:
+        """Wait for the ECU, run the stop, return the trace columns. On any exit the trace and
+        the bus log are flushed and closed, and ``self.trace.rows`` holds every step done."""
+        cfg, Ts = self.cfg, self.Ts
+        try:
+            self.wait_for_ecu(should_stop, getattr(driver, "pump", None))
+            self._last_heard = time.monotonic()
+            self.stats = FrameStats()          # count the run itself, not the handshake
+            self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats)
+            self._loop(driver, should_stop, cfg, Ts)
+        finally:
+            self._flush_heard()
+            self.trace.close()
+            self.buslog.close()
+        return self.trace.columns()
 
-        Lockstep (default): step k uses the command answering step k's sensor frames.
-        Real time: a tick every Ts on the wall clock (sleep-then-spin); each tick applies the
-        latest command received before it, then sends the sensors, whatever the ECU does; with
-        ``send_jitter_s`` each tick's frames leave up to that much late (uniform, seeded)."""
-        sc, p, Ts = self.scenario, self.params, self.Ts
-        rng = random.Random(seed)
-        self.wait_for_ecu(should_stop)
-        self._last_heard = time.monotonic()
-        self.stats = FrameStats()          # count the run itself, not the handshake
-        self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats)
+    def _loop(self, driver, should_stop, cfg: PlantConfig, Ts: float) -> None:
         plant_mode = PLANT_NORMAL
-        state = physics.PlantState.rolling(sc.initial_speed_mps, p)
         cmd = Command()
-        rows: list[tuple] = []
-        trace_file = open(self.out_dir / "trace.csv", "w", newline="") if self.out_dir else None
-        writer = csv.writer(trace_file) if trace_file else None
-        if writer:
-            writer.writerow(TRACE_COLUMNS)
-        n_steps = int(round(sc.duration_s / Ts))
-        pending_row = None
-        self._latest_cmd, self._new_cmd = None, False
-        self._ws_sent: list[float | None] = [None] * 15
+        n_steps = int(round(cfg.duration_s / Ts))
+        driver.start(self)
         wall0 = time.perf_counter()
         try:
             for k in range(n_steps + 1):
+                state = self.state
                 self._t_s = t = k * Ts
-                f = active(sc.faults, t)
-                m = measure(state, f, p)
-                lam = physics.slip(state.V_mps, state.omega_radps, p)
-                done = state.V_mps <= sc.end_speed_mps or k == n_steps or should_stop()
+                f, m = observe(state, cfg, t)
+                lam = physics.slip(state.V_mps, state.omega_radps, cfg.params)
+                done = state.V_mps <= cfg.end_speed_mps or k == n_steps or should_stop()
                 cmd_ok = 0
-                if not done and realtime:
-                    values, self._new_cmd = (self._latest_cmd if self._new_cmd else None), False
-                    if send_jitter_s > 0.0:
-                        wait_until(time.perf_counter() + rng.uniform(0.0, send_jitter_s),
-                                   spin_s, self._rt_receive)
                 if not done:
-                    c = k % 15
-                    self._ws_sent[c] = time.perf_counter()
-                    sent = (self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, c),
-                            self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm,
-                                                         "MotorTorque": m.T_m_nm,
-                                                         "StateOfCharge": m.soc,
-                                                         "PlantMode": plant_mode,
-                                                         "DriverBrakeDemand": sc.driver_demand_nm}, c),
-                            self._send("WheelSpeed", {"WheelOmega": m.omega_radps}, c))
-                    self._flush_heard()  # book-keeping while the ECU computes
-                    for msg in sent:
-                        self.buslog.record(msg, t, is_rx=False)
-                    if pending_row is not None and writer:
-                        writer.writerow([repr(v) for v in pending_row])
-                        pending_row = None
-                    if not realtime:
-                        values = self._await_command(c)
+                    counter = k % COUNTER_MODULO
+                    mode_now = plant_mode
+
+                    def send() -> None:
+                        sent = self.send_sensors(m, mode_now, counter)
+                        self._flush_heard()  # book-keeping while the ECU computes
+                        for msg in sent:
+                            self.buslog.record(msg, t, is_rx=False)
+
+                    values = driver.exchange(self, k, counter, send)
                     if values is None:
-                        if not realtime:
-                            self.stats.timeouts += 1
                         if time.monotonic() - self._last_heard > self.silent_abort_s:
                             raise NodeError(f"ECU silent: no frame from it for "
                                             f"{self.silent_abort_s:g} s at t = {t:.3f} s")
@@ -237,32 +365,20 @@ class PlantNode:
                     self.gate.tick()
                     # actuator side: no valid command within its deadline, or the ECU handing
                     # back (Standby): base braking without modulation
-                    usable = self.gate.usable("TorqueCommand") and cmd.mode != 0
+                    usable = self.gate.usable("TorqueCommand") and cmd.mode != STANDBY
                     plant_mode = PLANT_NORMAL if usable else PLANT_BASE_BRAKING
-                applied = cmd if plant_mode == PLANT_NORMAL else Command(0.0, sc.driver_demand_nm, 0)
+                base = plant_mode == PLANT_BASE_BRAKING
+                applied = Command(0.0, cfg.driver_demand_nm, STANDBY) if base else cmd
                 st = self.ecu_status
-                row = (t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
-                       state.T_h_nm, m.V_mps, m.omega_radps, applied.T_mf_nm, applied.T_hf_nm, cmd_ok,
-                       st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
-                       st.get("HydraulicFaultEstimate", 0.0), st.get("SpeedSensorFaultEstimate", 0.0),
-                       f.hydraulic_actuator, f.vehicle_speed_sensor, plant_mode)
-                rows.append(row)
-                if pending_row is not None and writer:
-                    writer.writerow([repr(v) for v in pending_row])
-                pending_row = row
+                self.trace.add((t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
+                                state.T_h_nm, m.V_mps, m.omega_radps, applied.T_mf_nm, applied.T_hf_nm,
+                                cmd_ok, st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
+                                st.get("HydraulicFaultEstimate", 0.0),
+                                st.get("SpeedSensorFaultEstimate", 0.0), f.hydraulic_actuator,
+                                f.vehicle_speed_sensor, plant_mode))
                 if done:
                     break
-                state = physics.step(state, applied.T_mf_nm, applied.T_hf_nm, p, Ts,
-                                     f_am_nm=f.motor_actuator, f_ah_nm=f.hydraulic_actuator)
-                if realtime:
-                    wait_until(wall0 + (k + 1) * Ts, spin_s, self._rt_receive)
+                self.state, _ = tick(state, cmd, base, cfg, t, Ts)
+                driver.after(self, k)
         finally:
             self.wall_time_s = time.perf_counter() - wall0
-            if pending_row is not None and writer:
-                writer.writerow([repr(v) for v in pending_row])
-            self._flush_heard()
-            if trace_file:
-                trace_file.close()
-            self.buslog.close()
-        self.final_state = state
-        return {name: [r[i] for r in rows] for i, name in enumerate(TRACE_COLUMNS)}

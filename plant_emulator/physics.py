@@ -16,7 +16,7 @@ Physics kept honest:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from abs_common.regen import MotorParams, available_regen_torque_nm
 
@@ -37,6 +37,7 @@ ROAD_PRESETS: dict[str, TyreParams] = {
     "wet-asphalt": TyreParams(0.857, 33.822, 0.347, 0.03),
     "wet-cobblestone": TyreParams(0.4004, 33.708, 0.1204, 0.03),
     "snow": TyreParams(0.1946, 94.129, 0.0646, 0.03),
+    "ice": TyreParams(0.05, 306.39, 0.0, 0.03),
 }
 
 
@@ -141,7 +142,3 @@ def _rk4(y: tuple, u_m: float, u_h: float, p: PlantParams, h: float) -> tuple:
                                          for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4)]
     return (x, V if V > 0.0 else 0.0, omega if omega > 0.0 else 0.0,
             T_m if T_m > 0.0 else 0.0, T_h if T_h > 0.0 else 0.0, E1, E2, E3)
-
-
-def with_mass(p: PlantParams, m_kg: float) -> PlantParams:
-    return replace(p, m_kg=m_kg)

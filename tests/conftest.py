@@ -8,9 +8,9 @@ from abs_common.loopback import fresh_channel
 
 def run_cli(*args, timeout=120, **kwargs):
     """Run one of our commands as a real process; returns CompletedProcess (text)."""
-    module = {"abs-sim": "plant_emulator.harness", "abs-plant": "plant_emulator",
+    module = {"abs-sim": "abs_bench.harness", "abs-plant": "plant_emulator",
               "abs-ecu": "ecu"}[args[0]]
-    code = "import sys; from plant_emulator.harness import main; sys.exit(main())" \
+    code = "import sys; from abs_bench.harness import main; sys.exit(main())" \
         if args[0] == "abs-sim" else None
     argv = [sys.executable, "-c", code] if code else [sys.executable, "-m", module]
     return subprocess.run(argv + list(args[1:]), capture_output=True, text=True,

@@ -11,6 +11,8 @@ from pathlib import Path
 import can
 import pytest
 
+pytestmark = pytest.mark.process
+
 from abs_common.loopback import fresh_channel
 
 TS = 0.002
@@ -175,7 +177,7 @@ def test_inject_command_between_two_buses(tmp_path):
     ecu_ch, plant_ch = fresh_channel(), fresh_channel()
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", ecu_ch, "--controller",
                             "aftsmc", "--quiet"])
-    gateway = subprocess.Popen([sys.executable, "-c", "import sys; from plant_emulator.harness "
+    gateway = subprocess.Popen([sys.executable, "-c", "import sys; from abs_bench.harness "
                                 "import main; sys.exit(main())", "inject", str(rules),
                                 "--ecu-interface", "udp_loopback", "--ecu-channel", ecu_ch,
                                 "--plant-interface", "udp_loopback", "--plant-channel", plant_ch,
@@ -202,7 +204,7 @@ def test_inject_command_between_two_buses(tmp_path):
 def test_a_rule_naming_an_unknown_frame_is_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "bad"\n[[bus_fault]]\nframe = "WheelSpeeed"\naction = "drop"\n')
-    proc = subprocess.run([sys.executable, "-c", "import sys; from plant_emulator.harness import main; "
+    proc = subprocess.run([sys.executable, "-c", "import sys; from abs_bench.harness import main; "
                            "sys.exit(main())", "run", str(bad), "--out", str(tmp_path / "o")],
                           capture_output=True, text=True, timeout=60)
     lines = proc.stderr.strip().splitlines()

@@ -82,25 +82,33 @@ def test_core_step_is_pure_and_respects_limits():
 
 
 def closed_loop(kind, k, faults=True, m_true=342.5):
-    """The pure core against the pure plant (no bus), the Fig. 8 faults; returns (ratio, mae)."""
+    """The pure core against the plant's own pure tick (no bus), the Fig. 8 faults;
+    returns (ratio, mae)."""
     import numpy as np
     from dataclasses import replace
-    from plant_emulator import metrics, physics
+    from abs_bench.report import metrics
+    from plant_emulator import physics
+    from plant_emulator.config import PlantConfig
+    from plant_emulator.faults import Fault
+    from plant_emulator.node import Command, observe, tick
     p = replace(PlantParams(), m_kg=m_true)
-    params = EcuParams(kind=kind, smc=SmcParams(k=k))
+    cfg = PlantConfig(p, faults=(Fault("hydraulic_actuator", "bias", 0.3, None, -200.0),
+                                 Fault("vehicle_speed_sensor", "bias", 0.4, None, 2.0)) if faults else ())
+    params = EcuParams(kind=kind, smc=SmcParams(k=k), adaptive_setpoint=False)   # the paper's mode
     gains = observers.design(params.Ts_s, params.model)
     s = physics.PlantState.rolling(16.7, p)
     es = None
     t, rows = 0.0, []
-    while s.V_mps > 0.3 and t < 6.0:
-        f_sv = 2.0 if faults and t >= 0.4 else 0.0
-        f_ah = -200.0 if faults and t >= 0.3 else 0.0
+    for n in range(3000):
+        t = n * params.Ts_s
+        if s.V_mps <= 0.3:
+            break
         rows.append((t, s.V_mps, s.x_m, physics.slip(s.V_mps, s.omega_radps, p)))
-        u = core.EcuInputs(s.omega_radps, s.V_mps + f_sv, s.T_h_nm, s.T_m_nm, p.soc)
+        _, m = observe(s, cfg, t)
+        u = core.EcuInputs(m.omega_radps, m.V_mps, m.T_h_nm, m.T_m_nm, m.soc)
         es = es or core.initial_state(u, params)
         es, out = core.step(es, u, params, gains)
-        s = physics.step(s, out.T_mf_nm, out.T_hf_nm, p, params.Ts_s, f_ah_nm=f_ah)
-        t += params.Ts_s
+        s, _ = tick(s, Command(out.T_mf_nm, out.T_hf_nm, out.mode), False, cfg, t, params.Ts_s)
     T, V, X, L = (np.array(c) for c in zip(*rows))
     distance, _ = metrics.stopping(T, V, X)
     ratio = None if distance is None else distance / metrics.limit_distance_m(16.7, p)

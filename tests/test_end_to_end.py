@@ -14,12 +14,14 @@ import can
 import cantools
 import pytest
 
+pytestmark = pytest.mark.process
+
 from abs_common.codec import Codec
 from abs_common.loopback import UdpLoopbackBus
 from dbc import DBC_PATH
 from ecu.node import EcuNode
 from ecu.params import EcuParams
-from plant_emulator.results import deterministic_part
+from abs_bench.report.results import deterministic_part
 from conftest import run_cli
 
 REPO = Path(__file__).resolve().parents[1]
@@ -91,7 +93,8 @@ def test_runs_are_deterministic(fig8_runs):
 @pytest.mark.parametrize("plant_first", [False, True])
 def test_two_terminals_give_the_same_run(fig8_runs, tmp_path, channel, plant_first):
     base, _, _ = fig8_runs
-    ecu_cmd = [sys.executable, "-m", "ecu", "--channel", channel, "--controller", "aftsmc"]
+    ecu_cmd = [sys.executable, "-m", "ecu", "--channel", channel, "--controller", "aftsmc",
+               "--slip-setpoint", "0.2"]          # what paper-fig8 names: the harness passes it
     plant_cmd = [sys.executable, "-m", "plant_emulator", "--channel", channel,
                  "--scenario", "paper-fig8", "--out", str(tmp_path)]
     first, then = (plant_cmd, ecu_cmd) if plant_first else (ecu_cmd, plant_cmd)
@@ -123,14 +126,24 @@ def _cmdline(pid):
         return ""
 
 
-def test_a_dead_node_is_named_and_nothing_is_left_behind(tmp_path):
+LONG = ('name = "long"\nduration_s = 30.0\n[vehicle]\ninitial_speed_mps = 40.0\n'
+        '[road]\npreset = "snow"\n[controller]\nslip_setpoint = 0.06\n')
+
+
+def _start_long_run(tmp_path):
     long = tmp_path / "long.toml"
-    long.write_text('name = "long"\nduration_s = 30.0\n[vehicle]\ninitial_speed_mps = 55.0\n'
-                    '[road]\npreset = "snow"\n[controller]\nslip_setpoint = 0.06\n')
-    harness = subprocess.Popen([sys.executable, "-c", "import sys; from plant_emulator.harness "
+    long.write_text(LONG)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "result.json").write_text('{"scenario": "an earlier run"}')     # must not survive
+    harness = subprocess.Popen([sys.executable, "-c", "import sys; from abs_bench.harness "
                                 "import main; sys.exit(main())", "run", str(long), "--out",
-                                str(tmp_path / "out")], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+                                str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return harness, out
+
+
+def test_a_dead_node_is_named_and_nothing_is_left_behind(tmp_path):
+    harness, out = _start_long_run(tmp_path)
     deadline = time.monotonic() + 20
     kids = []
     while time.monotonic() < deadline and len(kids) < 2:
@@ -141,10 +154,33 @@ def test_a_dead_node_is_named_and_nothing_is_left_behind(tmp_path):
     time.sleep(1.0)                                  # mid-run
     os.kill(ecu, signal.SIGKILL)
     _, err = harness.communicate(timeout=30)
-    assert harness.returncode != 0
+    assert harness.returncode == 1
     assert "abs-ecu died" in err
     for kid in kids:
         assert not Path(f"/proc/{kid}").exists() or "zombie" in Path(f"/proc/{kid}/status").read_text()
+    result = load(out)        # the run says it failed, and keeps what was recorded
+    assert result["status"] == "failed" and "abs-ecu died" in result["reason"]
+    assert result["scenario"] == "long" and result["sim_time_s"] > 0.0
+
+
+def test_sigterm_to_the_harness_stops_the_children_and_keeps_the_record(tmp_path):
+    harness, out = _start_long_run(tmp_path)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and not (out / "trace.csv").exists():
+        time.sleep(0.05)
+    kids = _children(harness.pid)
+    time.sleep(1.0)
+    harness.send_signal(signal.SIGTERM)
+    _, err = harness.communicate(timeout=30)
+    assert harness.returncode == 128 + signal.SIGTERM, err
+    for kid in kids:
+        assert not Path(f"/proc/{kid}").exists() or "zombie" in Path(f"/proc/{kid}/status").read_text()
+    result = load(out)
+    assert result["status"] == "interrupted" and result["scenario"] == "long"
+    assert result["sim_time_s"] > 0.0 and result["verdict"] == "not-stopped"
+    rows = (out / "trace.csv").read_text().splitlines()
+    assert len(rows) > 10 and rows[-1].count(",") == rows[0].count(",")      # no torn row
+    assert "End TriggerBlock" in (out / "bus.asc").read_text()              # the ASC footer
 
 
 class FlakyBus:
@@ -221,8 +257,11 @@ def both_fig8(tmp_path_factory):
 
 def test_aftsmc_beats_smc_over_the_bus_and_estimates_the_faults(both_fig8):
     out, proc = both_fig8
-    assert proc.returncode == 0, proc.stderr
+    # the paper's SMC does not stop on Fig. 8 (its point): the run says so, and exits 3
+    assert proc.returncode == 3, proc.stderr
+    assert "paper-fig8 [smc]: DID NOT STOP" in proc.stdout
     smc, aft = load(out / "smc"), load(out / "aftsmc")
+    assert smc["verdict"] == "not-stopped" and aft["verdict"] == "stopped"
     assert smc["controller"] == "smc" and aft["controller"] == "aftsmc"
     assert aft["slip_mae"] < smc["slip_mae"] / 10
     assert aft["stopping_distance_m"] is not None and aft["distance_ratio"] < 1.05
@@ -234,9 +273,32 @@ def test_aftsmc_beats_smc_over_the_bus_and_estimates_the_faults(both_fig8):
 
 def test_figures_are_written(both_fig8):
     out, proc = both_fig8
-    assert proc.returncode == 0, proc.stderr
     for name in ("fig6_slip", "fig7_slip", "fig8_slip", "fig9_speeds", "fig10_torque"):
         png = out / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, name
     for name in ("paper-fig6", "paper-fig7"):
         assert load(out / name / "aftsmc")["scenario"] == name
+
+
+def test_a_failing_log_sink_never_stops_control(tmp_path, channel):
+    """A full disk under --log and an unwritable --stats: counted and reported once; the car
+    still stops under control and both nodes exit normally."""
+    full = tmp_path / "full.asc"
+    full.symlink_to("/dev/full")
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
+                            "--log", str(full), "--stats", "/proc/no/such/stats.json"],
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+                                "--scenario", "nominal", "--out", str(tmp_path / "out"),
+                                "--log", str(full)], capture_output=True, text=True, timeout=120)
+    finally:
+        ecu.send_signal(signal.SIGTERM)
+        _, ecu_err = ecu.communicate(timeout=10)
+    assert plant.returncode == 0, plant.stderr
+    result = load(tmp_path / "out")
+    assert result["status"] == "completed" and result["verdict"] == "stopped"
+    assert result["nodes"]["plant"]["log_errors"] > 0
+    assert plant.stderr.count("bus log failed") == 1
+    assert ecu.returncode == 0, ecu_err
+    assert ecu_err.count("--log failed") == 1 and "stats.json" in ecu_err

@@ -129,7 +129,7 @@ def test_paper_observer_without_mass_estimation_drifts():
         V = 20.0
         s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
         for _ in range(750):
-            V -= Ts * F_x / m_true
+            V -= Ts * (F_x + MODEL.c_a * V * V) / m_true          # eq (1), drag included
             s = obs.vehicle_step(s, V, F_x, g, MODEL, Ts)
         drift[name] = abs(s.V_hat - V)
     assert drift["plain"] > 0.3 and drift["ours"] < 0.02

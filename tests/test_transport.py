@@ -7,6 +7,8 @@ import textwrap
 import can
 import pytest
 
+pytestmark = pytest.mark.process
+
 from abs_common.busopen import BusSpec, open_bus
 from abs_common.errors import BusOpenError
 from abs_common.loopback import UdpLoopbackBus, fresh_channel, parse_channel

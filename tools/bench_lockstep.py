@@ -21,7 +21,7 @@ from pathlib import Path
 
 
 def one_run(scenario: str, out: Path, controller: str | None) -> dict:
-    argv = [sys.executable, "-c", "import sys; from plant_emulator.harness import main; "
+    argv = [sys.executable, "-c", "import sys; from abs_bench.harness import main; "
             "sys.exit(main())", "run", scenario, "--out", str(out)]
     if controller:
         argv += ["--controller", controller]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
+
 import statistics
 import subprocess
 import sys
@@ -37,13 +37,12 @@ import can  # noqa: E402
 import numpy as np  # noqa: E402
 
 from abs_common.busopen import BusSpec  # noqa: E402
-from abs_common.codec import Codec, bus_load  # noqa: E402
+from abs_common.codec import Codec, bus_load, dbc_with_cycle  # noqa: E402
 from abs_common.loopback import UdpLoopbackBus, fresh_channel  # noqa: E402
-from dbc import DBC_PATH  # noqa: E402
 from ecu import core, observers  # noqa: E402
 from ecu.params import EcuParams  # noqa: E402
-from plant_emulator import scenario as scenario_mod  # noqa: E402
-from plant_emulator.harness import SPIN_US, run_one  # noqa: E402
+from abs_bench import scenario as scenario_mod  # noqa: E402
+from abs_bench.runner import SPIN_US, run_one  # noqa: E402
 
 ECHO = """
 import os, sys, can
@@ -177,11 +176,8 @@ def main() -> int:
         spin = SPIN_US * 1e-6
         f1_bare, f4_bare = floor(1, 0.0), floor(3, 0.0)
         f1_spin, f4_spin = floor(1, spin), floor(3, spin)
-        text = DBC_PATH.read_text()
-        for fid in (256, 272, 273, 288):
-            text = re.sub(rf'BA_ "GenMsgCycleTime" BO_ {fid} \d+;', f'BA_ "GenMsgCycleTime" BO_ {fid} 1;', text)
         dbc1 = folder / "abs_ts1.dbc"
-        dbc1.write_text(text)
+        dbc1.write_text(dbc_with_cycle(1))
         ls2, ls1 = lockstep(folder, ns.runs), lockstep(folder, ns.runs, dbc1)
         compute = ecu_step_compute()
         rt_runs = [(f"{'other CPU busy-looped' if loaded else 'idle'}, run {n + 1}", realtime(folder, loaded))

@@ -9,7 +9,6 @@ the paper's own SMC gains, and the cycle-time study. Every row is a real run ove
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import tempfile
 import time
@@ -18,11 +17,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from abs_common.busopen import BusSpec  # noqa: E402
-from abs_common.codec import Codec, bus_load  # noqa: E402
+from abs_common.codec import Codec, bus_load, dbc_with_cycle as codec_dbc_with_cycle  # noqa: E402
 from abs_common.loopback import fresh_channel  # noqa: E402
-from dbc import DBC_PATH  # noqa: E402
-from plant_emulator import scenario as scenario_mod  # noqa: E402
-from plant_emulator.harness import run_one  # noqa: E402
+from abs_bench import scenario as scenario_mod  # noqa: E402
+from abs_bench.runner import run_one  # noqa: E402
 
 FIG8_FAULTS = """
 [[fault]]
@@ -150,14 +148,8 @@ def bus_fault_row(label: str, r: dict, rules: list) -> str:
 
 
 def dbc_with_cycle(ms: int, folder: Path) -> Path:
-    text = DBC_PATH.read_text()
-    for frame_id in (256, 272, 273, 288):
-        text = re.sub(rf'BA_ "GenMsgCycleTime" BO_ {frame_id} \d+;',
-                      f'BA_ "GenMsgCycleTime" BO_ {frame_id} {ms};', text)
-    text = re.sub(r'BA_ "GenMsgCycleTime" BO_ 512 \d+;',
-                  f'BA_ "GenMsgCycleTime" BO_ 512 {max(10, ms)};', text)
     path = folder / f"abs_ts{ms}.dbc"
-    path.write_text(text)
+    path.write_text(codec_dbc_with_cycle(ms))
     return path
 
 
@@ -253,7 +245,7 @@ def main() -> int:
                   "| bus fault | stop (m) | / limit | slip MAE | ECU bridge at (s) | ECU fail-safe at (s) | "
                   "plant base braking at (s) | rejected by reason, lost | forged accepted |",
                   "|---|---|---|---|---|---|---|---|---|"]
-        from plant_emulator.pytest_plugin import AbsSim
+        from abs_bench.pytest_plugin import AbsSim
         sim = AbsSim(folder)
         for label, rules in BUS_FAULTS:
             r = sim.run("paper-fig8", "aftsmc", rules, lockstep_timeout_s=0.02)

@@ -4,10 +4,12 @@ physical limit no controller can beat on this model."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from .physics import PlantParams, TyreParams
+from plant_emulator.config import PlantConfig
+from plant_emulator.physics import PlantParams, TyreParams
 
 STOP_SPEED_MPS = 0.5        # "stopped" for distance and time
 SLIP_WINDOW_END_MPS = 2.0   # slip is scored until the car first falls below this
@@ -40,13 +42,15 @@ def slip_window(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     return SLIP_WINDOW_START_S, float(t[-1]) if t_end is None else t_end
 
 
-def slip_mae(t: np.ndarray, v: np.ndarray, lam: np.ndarray, setpoint: float) -> float | None:
+def slip_mae(t: np.ndarray, v: np.ndarray, lam: np.ndarray, setpoint) -> float | None:
+    """Mean |slip - set-point| over the slip window; ``setpoint`` a number or one per sample."""
     t0, t1 = slip_window(t, v)
     mask = (t >= t0) & (t < t1)
-    return float(np.mean(np.abs(lam[mask] - setpoint))) if mask.any() else None
+    ref = np.broadcast_to(np.asarray(setpoint, dtype=float), lam.shape)
+    return float(np.mean(np.abs(lam[mask] - ref[mask]))) if mask.any() else None
 
 
-def recovery_time(t: np.ndarray, v: np.ndarray, lam: np.ndarray, setpoint: float,
+def recovery_time(t: np.ndarray, v: np.ndarray, lam: np.ndarray, setpoint,
                   onset_s: float) -> float | None:
     """Onset to the moment slip re-enters, and then stays in, +-0.02 of the set-point until
     the slip window ends; 0 if it never left; None if it never came back."""
@@ -55,7 +59,8 @@ def recovery_time(t: np.ndarray, v: np.ndarray, lam: np.ndarray, setpoint: float
     idx = np.nonzero(mask)[0]
     if idx.size == 0:
         return 0.0
-    outside = np.nonzero(np.abs(lam[idx] - setpoint) > RECOVERY_BAND)[0]
+    ref = np.broadcast_to(np.asarray(setpoint, dtype=float), lam.shape)
+    outside = np.nonzero(np.abs(lam[idx] - ref[idx]) > RECOVERY_BAND)[0]
     if outside.size == 0:
         return 0.0
     last = int(outside[-1])
@@ -91,3 +96,48 @@ def limit_distance_m(V0_mps: float, p: PlantParams, v_stop_mps: float = STOP_SPE
     h = V[1] - V[0]
     return float(h / 3 * (integrand[0] + integrand[-1] + 4 * integrand[1:-1:2].sum()
                           + 2 * integrand[2:-1:2].sum()))
+
+
+def limit_distance_along_m(cfg: PlantConfig, v_stop_mps: float = STOP_SPEED_MPS,
+                           dt_s: float = 1e-3) -> float:
+    """The limit on a road that changes at a time or a distance: the ideal car (the tyre at
+    mu*(V) of the road under it at every instant) integrated in time by RK4, so a change at
+    ``at_s`` or ``at_m`` applies where the ideal car is then. Equal to
+    :func:`limit_distance_m` on a road that does not change."""
+    p = cfg.params
+    if not cfg.road or len(cfg.road) == 1:
+        return limit_distance_m(cfg.initial_speed_mps, replace(p, tyre=cfg.params_at(0.0, 0.0).tyre),
+                                v_stop_mps)
+    x, V, t = 0.0, cfg.initial_speed_mps, 0.0
+    grid = np.linspace(0.0, V + 1.0, 801)
+    tables = {}
+    for segment in cfg.road:                     # mu*(V) of each surface, tabulated once
+        if segment.tyre not in tables:
+            tables[segment.tyre] = peak_mu(grid, segment.tyre)[0]
+
+    def dV(t_s, x_m, V_mps):
+        mu_star = float(np.interp(V_mps, grid, tables[cfg.params_at(t_s, x_m).tyre]))
+        return -(p.c_a * V_mps * V_mps / p.m_kg + mu_star * p.g_mps2)
+
+    while V > v_stop_mps:
+        k1v, k1x = dV(t, x, V), V
+        k2v, k2x = dV(t + dt_s / 2, x + dt_s / 2 * k1x, V + dt_s / 2 * k1v), V + dt_s / 2 * k1v
+        k3v, k3x = dV(t + dt_s / 2, x + dt_s / 2 * k2x, V + dt_s / 2 * k2v), V + dt_s / 2 * k2v
+        k4v, k4x = dV(t + dt_s, x + dt_s * k3x, V + dt_s * k3v), V + dt_s * k3v
+        V_next = V + dt_s / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        x_next = x + dt_s / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        if V_next <= v_stop_mps:          # interpolate the last step to V = v_stop
+            return float(x + (x_next - x) * (V - v_stop_mps) / (V - V_next))
+        x, V, t = x_next, V_next, t + dt_s
+    return float(x)
+
+
+def peak_slip_series(t: np.ndarray, V: np.ndarray, x: np.ndarray, cfg: PlantConfig) -> np.ndarray:
+    """The true peak slip lam*(V) of the road under the wheel at each sample: what an
+    adaptive set-point should find (the reference its slip MAE is scored against)."""
+    out = np.empty_like(np.asarray(V, dtype=float))
+    tyres = [cfg.params_at(float(ti), float(xi)).tyre for ti, xi in zip(t, x)]
+    for tyre in set(tyres):
+        mask = np.array([ty == tyre for ty in tyres])
+        out[mask] = peak_mu(np.asarray(V, dtype=float)[mask], tyre)[1]
+    return out

@@ -8,7 +8,8 @@
 
 Each ``run`` is a real lockstep run: the ECU and the plant as processes on their own bus
 segments, this project's fault-injecting gateway between them. Installed with the package
-(entry point ``pytest11``), so any project's tests can use it.
+(entry point ``pytest11``), so any project's tests can use it. ``run`` returns result.json
+whatever happened: check ``result["status"]`` and ``result["verdict"]``.
 """
 
 from __future__ import annotations
@@ -16,20 +17,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import tomli_w
 
 from abs_common.busopen import BusSpec
 from abs_common.loopback import fresh_channel
 
 from . import scenario as scenario_mod
-from .harness import run_one
-
-
-def _toml_value(value) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, (int, float)):
-        return repr(value)
-    return '"' + str(value).replace("\\", "\\\\").replace('"', '\\"') + '"'
+from .runner import run_one
 
 
 class AbsSim:
@@ -42,14 +36,13 @@ class AbsSim:
         """Run ``scenario`` (a bundled name or a path) with extra ``[[bus_fault]]`` rules;
         returns result.json as a dict (its ``out`` key: where the run's files are)."""
         self.runs += 1
-        base = scenario_mod.resolve_path(scenario).read_text()
-        tables = "".join("\n[[bus_fault]]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in rule.items())
-                         for rule in bus_faults)
+        doc, _ = scenario_mod.load_document(scenario)
+        doc["bus_fault"] = list(doc.get("bus_fault", [])) + [dict(rule) for rule in bus_faults]
         path = self.folder / f"scenario-{self.runs}.toml"
-        path.write_text(base + tables)
+        path.write_text(tomli_w.dumps(doc))
         sc = scenario_mod.load(str(path))
         out = self.folder / f"run-{self.runs}"
-        result = run_one(str(path), sc, controller or sc.controller, out,
+        result = run_one(str(path), sc, controller or sc.controller.kind, out,
                          BusSpec("udp_loopback", fresh_channel()), None, lockstep_timeout_s)
         result["out"] = str(out)
         return result

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import matplotlib
@@ -12,13 +11,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 STYLE = {"smc": dict(color="tab:red", ls="--", label="SMC"),
          "aftsmc": dict(color="tab:blue", ls="-", label="AFTSMC")}
-
-
-def read_trace(path: Path) -> dict[str, list[float]]:
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    header, data = rows[0], rows[1:]
-    return {name: [float(r[i]) for r in data] for i, name in enumerate(header)}
 
 
 def _onsets(ax, faults: list[dict]) -> None:
@@ -41,12 +33,13 @@ def _finish(fig, ax, faults: list[dict], ylabel: str, title: str, path: Path, **
     return path
 
 
-def slip_figure(traces: dict[str, dict], faults: list[dict], setpoint: float, title: str,
+def slip_figure(traces: dict[str, dict], faults: list[dict], setpoint: float | None, title: str,
                 path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for kind, tr in traces.items():
         ax.plot(tr["t_s"], tr["slip"], lw=1.1, **STYLE[kind])
-    ax.axhline(setpoint, color="k", lw=0.7, label=f"set-point {setpoint:g}")
+    if setpoint is not None:                 # None: adaptive, the ECU's own target
+        ax.axhline(setpoint, color="k", lw=0.7, label=f"set-point {setpoint:g}")
     return _finish(fig, ax, faults, "slip ratio (-)", title, path, ylim=(-0.05, 1.0))
 
 

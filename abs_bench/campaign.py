@@ -1,0 +1,414 @@
+"""``abs-sim campaign FILE.toml``: the product of a base scenario's axes, run in parallel on the
+local cores or on a Dask cluster, resumable, with runs.csv and a report a person reads in a
+minute.
+
+* **File**: ``name``, ``base`` (a bundled scenario or a path), ``controllers``, ``[axes]``
+  (any scenario key, the way the schema's errors name it: ``"vehicle.mass_kg"``,
+  ``"fault[1].start_s"``, ``"bus_fault[0].probability"``, or a whole table list such as
+  ``"fault"``; values a list or ``{start, stop, num}``), optional ``heatmap = [AXIS, AXIS]``.
+  Every run is validated before the first starts.
+* **Hermetic runs**: each its own bus (a fresh udp_loopback group, or its own ``virtual``
+  channel in-process), its own processes, its own folder. Local workers each own a slice of
+  the CPUs; the two nodes of a run are pinned inside it, never onto another run's.
+* **Resumable**: a run is stored under ``runs/<key>/``, the key a hash of the resolved
+  scenario, the controller, the DBC and the project version. A stored run that completed is
+  reused; one that failed is recorded with its error (and run again next time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import csv
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import shutil
+import signal
+import sys
+import tempfile
+from dataclasses import dataclass
+from importlib import resources
+from itertools import product
+from pathlib import Path
+from typing import Annotated, Any
+
+import msgspec
+import tomli_w
+from tqdm import tqdm
+from msgspec import Meta
+
+from abs_common.busopen import BusSpec
+from abs_common.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, version
+from abs_common.codec import Codec, load_dbc
+from abs_common.contract import CONTROLLER_KINDS
+from abs_common.errors import ConfigError
+from abs_common.loopback import fresh_channel
+
+from . import inprocess, scenario as scenario_mod
+from .report import campaign_report
+from .runner import run_one
+
+class Linspace(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    start: float
+    stop: float
+    num: Annotated[int, Meta(ge=1, le=1000)]
+
+    def values(self) -> list[float]:
+        if self.num == 1:
+            return [self.start]
+        return [self.start + (self.stop - self.start) * i / (self.num - 1) for i in range(self.num)]
+
+
+class CampaignFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    name: str
+    base: str
+    controllers: list[str] = msgspec.field(default_factory=lambda: ["aftsmc"])   # checked below
+    axes: dict[str, list[Any] | Linspace] = {}
+    heatmap: list[str] = []
+    lockstep_timeout_s: Annotated[float, Meta(gt=0.0, le=60.0)] = 0.25
+
+
+MAX_RUNS = 100_000
+
+
+@dataclass(frozen=True)
+class Task:
+    key: str
+    controller: str
+    values: dict            # axis -> value of this run
+    document: dict          # the resolved scenario document
+    name: str
+
+
+def _axis_values(axis: str, spec) -> list:
+    values = spec.values() if isinstance(spec, Linspace) else list(spec)
+    if not values:
+        raise ConfigError(f"axis {axis!r} has no values")
+    return values
+
+
+def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
+    """Read a campaign file and expand it into validated tasks; ConfigError naming the file,
+    the axis and the value on any problem."""
+    source = str(path)
+    data = scenario_mod.read_toml(Path(path), what="campaign file")
+    try:
+        camp = msgspec.convert(data, CampaignFile, strict=True)
+    except msgspec.ValidationError as error:
+        key, problem = scenario_mod._readable(error)
+        raise ConfigError(f"{source}: {key}: {problem}") from None
+    if not scenario_mod.NAME_PATTERN.fullmatch(camp.name) or ".." in camp.name:
+        raise ConfigError(f"{source}: name: {camp.name!r} must be 1-64 letters, digits, '.', '_' or '-'")
+    kinds = tuple(CONTROLLER_KINDS.values())
+    for kind in camp.controllers:
+        if kind not in kinds:
+            raise ConfigError(f"{source}: controllers: {kind!r} is not one of {', '.join(kinds)}")
+    if not camp.controllers:
+        raise ConfigError(f"{source}: controllers: empty")
+    for axis in camp.heatmap:
+        if axis not in camp.axes:
+            raise ConfigError(f"{source}: heatmap: {axis!r} is not an axis")
+    base_path = camp.base
+    if not Path(base_path).is_absolute() and (Path(path).parent / base_path).is_file():
+        base_path = str(Path(path).parent / base_path)
+    try:
+        base_doc, base_source = scenario_mod.load_document(base_path)
+    except ConfigError as error:
+        raise ConfigError(f"{source}: base: {error}") from None
+    axes = {axis: _axis_values(axis, spec) for axis, spec in camp.axes.items()}
+    count = math.prod(len(v) for v in axes.values()) * len(camp.controllers)
+    if count > MAX_RUNS:
+        raise ConfigError(f"{source}: axes: {count} runs is more than {MAX_RUNS}")
+    dbc_hash = hashlib.sha256(codec.db.as_dbc_string().encode()).hexdigest()[:16]
+    tasks = []
+    names = list(axes)
+    for combo in product(*axes.values()):
+        values = dict(zip(names, combo))
+        try:
+            doc = scenario_mod.with_overrides(base_doc, values)
+        except KeyError as error:
+            raise ConfigError(f"{source}: axes: {error.args[0]}") from None
+        doc.pop("name", None)
+        try:
+            sc = scenario_mod.from_dict(doc, base_source, codec, default_name="run")
+        except ConfigError as error:
+            shown = ", ".join(f"{a} = {_short(v)}" for a, v in values.items())
+            problem = str(error).split(": ", 1)[1] if ": " in str(error) else str(error)
+            raise ConfigError(f"{source}: axes {shown}: {problem}") from None
+        for controller in camp.controllers:
+            doc_c = {**doc, "controller": {**doc.get("controller", {}), "kind": controller}}
+            canon = json.dumps({"scenario": doc_c, "version": version(), "dbc": dbc_hash},
+                               sort_keys=True, default=str)
+            key = hashlib.sha256(canon.encode()).hexdigest()[:16]
+            tasks.append(Task(key, controller, values, {**doc_c, "name": f"{camp.name}-{key}"},
+                              sc.name))
+    return camp, tasks
+
+
+def _short(value) -> str:
+    text = json.dumps(value, default=str)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+# --- running one task (in a worker) -------------------------------------------------------------
+_SLOT: list[int] | None = None     # the CPUs of this worker process
+
+
+def _init_worker(slots) -> None:
+    global _SLOT
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent handles Ctrl-C
+    try:
+        _SLOT = slots.get_nowait()
+    except Exception:
+        _SLOT = None
+
+
+def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float,
+            cpus: list[int] | None = None) -> dict:
+    """Run one task in a temporary folder; return its files (result.json, trace.csv, bus.asc,
+    scenario.toml) as text, so a Dask worker elsewhere sends them back the same way."""
+    cpus = cpus if cpus is not None else _SLOT
+    with tempfile.TemporaryDirectory(prefix="abs-campaign-") as tmp:
+        folder = Path(tmp)
+        sc_path = folder / "scenario.toml"
+        sc_path.write_text(tomli_w.dumps(task.document))
+        dbc = None
+        if dbc_text is not None:
+            dbc = str(folder / "contract.dbc")
+            Path(dbc).write_text(dbc_text)
+        codec = Codec(dbc)
+        sc = scenario_mod.load(str(sc_path), codec)
+        out = folder / "run"
+        error = None
+        try:
+            if in_process:
+                if cpus and hasattr(os, "sched_setaffinity"):
+                    os.sched_setaffinity(0, set(cpus))
+                inprocess.run(sc, task.controller, out, dbc)
+            else:
+                run_one(str(sc_path), sc, task.controller, out, BusSpec("udp_loopback", fresh_channel()),
+                        dbc, timeout_s, pin=True, cpus=cpus)
+        except Exception as exc:          # recorded with its error; the campaign goes on
+            error = f"{type(exc).__name__}: {exc}"
+        files = {}
+        for name in ("result.json", "trace.csv", "bus.asc"):
+            if (out / name).exists():
+                files[name] = (out / name).read_text(errors="replace")
+        files["scenario.toml"] = sc_path.read_text()
+        if error is not None or "result.json" not in files:
+            files["result.json"] = json.dumps({"scenario": task.name, "controller": task.controller,
+                                               "status": "failed", "reason": error or "no result"})
+        return files
+
+
+# --- the store --------------------------------------------------------------------------------
+def stored(out: Path, task: Task) -> dict | None:
+    """The stored result of a task that completed, or None (absent, failed, torn)."""
+    path = out / "runs" / task.key / "result.json"
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return result if result.get("status") == "completed" else None
+
+
+def store(out: Path, task: Task, files: dict) -> dict:
+    """Write a finished task's files into a fresh folder, then rename it into place: a run is
+    stored whole or not at all."""
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{task.key}-", dir=runs))
+    for name, text in files.items():
+        (staging / name).write_text(text)
+    final = runs / task.key
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(staging, final)
+    return json.loads(files["result.json"])
+
+
+# --- outputs -----------------------------------------------------------------------------------
+METRICS = ("status", "verdict", "stopping_distance_m", "limit_distance_m", "distance_ratio",
+           "slip_mae", "recovery_time_s", "degraded_modes", "modes_entered", "rejected_frames",
+           "reason")
+
+
+def row(task: Task, result: dict) -> dict:
+    nodes = result.get("nodes", {})
+    rejected = sum((nodes.get(n) or {}).get("rejected", 0) for n in ("ecu", "plant"))
+    entered = sorted({m["mode"] for m in result.get("modes", [])})
+    out = {"key": task.key, "controller": task.controller}
+    out.update({axis: json.dumps(v) if isinstance(v, (list, dict)) else v for axis, v in task.values.items()})
+    for metric in METRICS:
+        value = {"modes_entered": entered, "rejected_frames": rejected}.get(metric, result.get(metric))
+        out[metric] = ";".join("" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
+                               for v in value) if isinstance(value, list) else value
+    return out
+
+
+def write_runs_csv(out: Path, rows: list[dict]) -> Path:
+    path = out / "runs.csv"
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+    return path
+
+
+# --- running -----------------------------------------------------------------------------------
+def cpu_slots(workers: int) -> list[list[int]]:
+    """Each local worker its own slice of the CPUs (two per run where there are enough)."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
+    per = max(1, len(cpus) // workers)
+    return [cpus[i * per:(i + 1) * per] or [cpus[i % len(cpus)]] for i in range(workers)]
+
+
+@dataclass
+class Summary:
+    total: int = 0
+    executed: int = 0
+    reused: int = 0
+    failed: int = 0
+    not_stopped: int = 0
+    interrupted: bool = False
+
+    def line(self) -> str:
+        extra = f", {self.not_stopped} did not stop" if self.not_stopped else ""
+        stop = " (interrupted: rerun to finish)" if self.interrupted else ""
+        return (f"{self.total} runs: {self.executed} executed, {self.reused} reused, "
+                f"{self.failed} failed{extra}{stop}")
+
+    @property
+    def exit_code(self) -> int:
+        if self.interrupted:
+            return EXIT_INTERRUPTED
+        if self.failed:
+            return EXIT_FAILED
+        return EXIT_NOT_STOPPED if self.not_stopped else 0
+
+
+def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: str | None = None,
+                 in_process: bool = False, dbc: str | None = None, progress: bool = True,
+                 report: bool = True) -> Summary:
+    codec = Codec(dbc)
+    camp, tasks = load(path, codec)       # everything validated before the first run
+    dbc_text = load_dbc(Path(dbc)).as_dbc_string() if dbc else None
+    out.mkdir(parents=True, exist_ok=True)
+    summary = Summary(total=len(tasks))
+    found: dict[str, dict] = {}
+    todo = []
+    for task in tasks:
+        result = stored(out, task)
+        if result is None:
+            todo.append(task)
+        else:
+            found[task.key] = result
+            summary.reused += 1
+    bar = None
+    if progress:
+        bar = tqdm(total=len(tasks), initial=summary.reused, unit="run", desc=camp.name,
+                   file=sys.stderr, dynamic_ncols=True)
+
+    def finished(task: Task, files: dict) -> None:
+        result = store(out, task, files)
+        found[task.key] = result
+        summary.executed += 1
+        summary.failed += result.get("status") != "completed"
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(failed=summary.failed, refresh=False)
+
+    try:
+        if scheduler:
+            _run_dask(scheduler, todo, in_process, dbc_text, camp.lockstep_timeout_s, finished)
+        elif todo and workers == 1:          # one worker: this process, no pool to start
+            for task in todo:
+                finished(task, execute(task, in_process, dbc_text, camp.lockstep_timeout_s, []))
+        elif todo:
+            _run_local(workers or max(1, (os.cpu_count() or 2) // (1 if in_process else 2)),
+                       todo, in_process, dbc_text, camp.lockstep_timeout_s, finished)
+    except KeyboardInterrupt:
+        summary.interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = [row(t, found[t.key]) for t in tasks if t.key in found]
+    summary.not_stopped = sum(1 for t in tasks if t.key in found
+                              and found[t.key].get("status") == "completed"
+                              and found[t.key].get("verdict") == "not-stopped")
+    write_runs_csv(out, rows)
+    if report:
+        campaign_report.write(out, camp, tasks, found, path)
+    return summary
+
+
+def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    slots = ctx.Queue()
+    for slot in cpu_slots(workers):
+        slots.put(slot)
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                  initargs=(slots,))
+    futures = {pool.submit(execute, t, in_process, dbc_text, timeout_s): t for t in todo}
+    try:
+        for future in cf.as_completed(futures):
+            finished(futures[future], _files_of(futures[future], future))
+    except KeyboardInterrupt:
+        for future in futures:
+            future.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _files_of(task: Task, future) -> dict:
+    try:
+        return future.result()
+    except Exception as error:           # a worker that died: recorded, the campaign goes on
+        return {"result.json": json.dumps({"scenario": task.name, "controller": task.controller,
+                                           "status": "failed", "reason": f"worker: {error}"}),
+                "scenario.toml": tomli_w.dumps(task.document)}
+
+
+def _run_dask(address: str, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ConfigError("--scheduler needs dask.distributed: pip install 'abs-sim[cluster]'") from None
+    try:
+        client = Client(address, timeout="10s")
+    except Exception as error:
+        raise ConfigError(f"--scheduler {address}: cannot connect: {error}") from None
+    try:
+        futures = {client.submit(execute, t, in_process, dbc_text, timeout_s, [], key=f"abs-{t.key}",
+                                 pure=False): t for t in todo}
+        for future in as_completed(futures):
+            finished(futures[future], _files_of(futures[future], future))
+    except KeyboardInterrupt:
+        client.cancel(list(futures))
+        raise
+    finally:
+        client.close()
+
+
+def cmd_campaign(ns: argparse.Namespace) -> int:
+    out = Path(ns.out) if ns.out else Path("abs-sim-out") / Path(ns.file).stem
+    file = ns.file
+    if not Path(file).exists() and (bundled := _bundled(file)) is not None:
+        file = bundled
+    summary = run_campaign(file, out, ns.workers, ns.scheduler, ns.in_process, ns.dbc,
+                           progress=not ns.no_progress)
+    print(summary.line())
+    print(f"  {out}/runs.csv, {out}/report.md")
+    return summary.exit_code
+
+
+def _bundled(name: str) -> str | None:
+    path = resources.files("abs_bench") / "campaigns" / f"{name}.toml"
+    return str(path) if path.is_file() else None

@@ -1,0 +1,124 @@
+"""The fault-injecting gateway as a node: two buses, one loop, frames in arrival order, the
+rules engine (abs_bench.injector) deciding what goes where. ``abs-sim inject`` runs it between
+two real buses until SIGINT/SIGTERM; the harness starts it between the ECU's segment and the
+plant's for a scenario with ``[[bus_fault]]`` tables."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import select
+import sys
+from pathlib import Path
+
+import can
+
+from abs_common.busopen import BusSpec, open_bus
+from abs_common.cli import StopFlag, number, parser as make_parser, run_main
+from abs_common.codec import Codec
+from abs_common.errors import ConfigError
+
+from .injector import Injector
+from .scenario import load_rules
+
+
+class Gateway:
+    """The injector as a node: two buses, one loop, frames in arrival order."""
+
+    def __init__(self, ecu_bus: can.BusABC, plant_bus: can.BusABC, injector: Injector) -> None:
+        self.buses = {"to_plant": ecu_bus, "to_ecu": plant_bus}      # where a frame comes from
+        self.targets = {"to_plant": plant_bus, "to_ecu": ecu_bus}
+        self.injector = injector
+        self.send_errors = 0
+
+    def run(self, should_stop) -> None:
+        filenos = {}
+        for direction, bus in self.buses.items():
+            try:
+                filenos[bus.fileno()] = direction
+            except (NotImplementedError, AttributeError):
+                filenos = {}
+                break
+        while not should_stop():
+            if filenos:
+                ready, _, _ = select.select(list(filenos), [], [], 0.05)
+                directions = [filenos[fd] for fd in ready]
+            else:
+                directions = list(self.buses)
+            for direction in directions:
+                while True:
+                    try:
+                        msg = self.buses[direction].recv(timeout=0.0 if filenos else 0.001)
+                    except can.CanError:
+                        break
+                    if msg is None:
+                        break
+                    for target, frame in self.injector.process(msg, direction):
+                        try:
+                            self.targets[target].send(frame)
+                            self.injector.stats.forwarded[target] += 1
+                        except can.CanError:
+                            self.send_errors += 1
+
+
+DESCRIPTION = ("Fault-injecting gateway between the ECU's bus and the plant's: forwards every "
+               "frame both ways, applies [[bus_fault]] rules. Runs until SIGINT/SIGTERM.")
+
+
+def build_parser(prog: str = "abs-sim inject") -> argparse.ArgumentParser:
+    parser = make_parser(prog, DESCRIPTION)
+    add_inject_arguments(parser)
+    return parser
+
+
+def add_inject_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("rules", help="TOML file with [[bus_fault]] tables (a scenario works)")
+    parser.add_argument("--ecu-interface", help="python-can interface of the ECU's segment "
+                        "(default: udp_loopback, or CAN_INTERFACE / ~/.canrc)")
+    parser.add_argument("--ecu-channel", help="its channel, e.g. vcan0")
+    parser.add_argument("--plant-interface", help="python-can interface of the plant's segment")
+    parser.add_argument("--plant-channel", help="its channel, e.g. vcan1")
+    parser.add_argument("--bitrate", type=number(1000, 10_000_000, integer=True),
+                        help="nominal bitrate of both, bit/s (hardware)")
+    parser.add_argument("--seed", type=number(0, 2**63, integer=True), default=0,
+                        help="for rules with a probability")
+    parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
+    parser.add_argument("--stats", help="write what each rule did as JSON here on exit")
+
+
+def inject_main(ns: argparse.Namespace) -> int:
+    codec = Codec(ns.dbc)
+    rules = load_rules(ns.rules, codec)
+    if ns.ecu_channel == ns.plant_channel and ns.ecu_interface == ns.plant_interface:
+        raise ConfigError("--ecu-channel and --plant-channel: the two segments must differ")
+    stop = StopFlag()
+    ecu_bus = open_bus(BusSpec(ns.ecu_interface, ns.ecu_channel, ns.bitrate))
+    try:
+        plant_bus = open_bus(BusSpec(ns.plant_interface, ns.plant_channel, ns.bitrate))
+    except Exception:
+        ecu_bus.shutdown()
+        raise
+    injector = Injector(rules, codec, ns.seed)
+    print(f"abs-sim inject: {len(rules)} rule(s) between {ecu_bus.channel_info} (ECU) and "
+          f"{plant_bus.channel_info} (plant)", file=sys.stderr, flush=True)
+    try:
+        Gateway(ecu_bus, plant_bus, injector).run(stop)
+    finally:
+        ecu_bus.shutdown()
+        plant_bus.shutdown()
+        if ns.stats:
+            try:
+                Path(ns.stats).write_text(json.dumps(injector.summary(), indent=2) + "\n")
+            except OSError as error:
+                print(f"abs-sim inject: warning: --stats {ns.stats}: {error.strerror or error}",
+                      file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    return run_main("abs-sim inject", lambda: inject_main(ns), ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

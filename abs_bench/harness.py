@@ -1,0 +1,188 @@
+"""``abs-sim``: runs whole scenarios as separate OS processes on a fresh bus.
+
+``abs-sim run [SCENARIO]`` starts ``abs-ecu`` and ``abs-plant`` as child processes on a bus of
+their own (a fresh udp_loopback group and port unless the interface resolved from flags,
+``CAN_*`` variables or config files says otherwise), waits for the plant to finish the stop,
+stops the ECU with SIGTERM, merges the ECU's frame counts into result.json and prints a
+summary. Every input (scenario, ``--dbc``, flags) is checked before any child starts. A child
+that dies is reported by name and its run's result.json says ``failed``; SIGINT or SIGTERM
+stop the children cleanly (the plant writes an ``interrupted`` result); no child is left
+behind (they get SIGKILL if the harness itself dies).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, resolved_interface, spec_from_args
+from abs_common.cli import (EXIT_DEGRADED, EXIT_NOT_STOPPED, add_common_arguments, number,
+                            parser as make_parser, run_main)
+from abs_common.codec import Codec
+from abs_common.errors import ConfigError
+from abs_common.loopback import fresh_channel
+
+from . import campaign, gateway, scenario as scenario_mod
+from .report import results
+from .runner import Interrupted, combined_exit, raise_interrupted, run_one
+
+def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path, spec: BusSpec,
+            ns: argparse.Namespace) -> dict[str, dict]:
+    """Run one scenario for each controller kind; one subdirectory each when there are two."""
+    done = {}
+    for kind in kinds:
+        target = out / kind if len(kinds) > 1 else out
+        timeout = ns.lockstep_timeout or (0.05 if sc.bus_faults else 0.25)
+        try:
+            result = run_one(sc_path, sc, kind, target, spec, ns.dbc, timeout,
+                             pin=not ns.no_pin, realtime=ns.realtime,
+                             plant_extra=tuple(["--send-jitter-us", repr(ns.send_jitter_us)]
+                                               if ns.send_jitter_us else []))
+        except OSError as error:
+            raise ConfigError(f"--out {target}: {error.strerror or error}") from None
+        print(results.one_line(result), flush=True)
+        if result["status"] == "failed":
+            print(f"abs-sim: error: {result['reason']}", file=sys.stderr, flush=True)
+        done[kind] = result
+    return done
+
+
+def write_figures(out: Path, sc: scenario_mod.Scenario, done: dict[str, dict], spec: BusSpec,
+                  ns: argparse.Namespace) -> list[Path]:
+    """The paper's Figs. 6-10 for the Fig. 8 case (running Figs. 6 and 7's scenarios too);
+    slip, speed and torque comparisons for any other scenario."""
+    try:
+        from .report import figures    # the optional [plots] extra (matplotlib)
+    except ImportError:
+        print("  figures skipped: matplotlib is not installed (pip install 'abs-sim[plots]')")
+        return []
+    from plant_emulator.physics import PlantParams
+
+    def traces(folder: Path) -> dict[str, dict]:
+        return {kind: results.read_trace(folder / kind / "trace.csv") for kind in ("smc", "aftsmc")}
+
+    faults = done["aftsmc"]["faults"]
+    setpoint = sc.slip_setpoint if isinstance(sc.slip_setpoint, float) else None
+    R_m = PlantParams().R_m
+    made = []
+    if sc.name == "paper-fig8":
+        for number_, name in ((6, "paper-fig6"), (7, "paper-fig7")):
+            path = str(scenario_mod.resolve_path(name))
+            other = run_set(path, scenario_mod.load(path), ["smc", "aftsmc"], out / name, spec, ns)
+            done.update({f"{name}/{k}": v for k, v in other.items()})
+            made.append(figures.slip_figure(traces(out / name), other["aftsmc"]["faults"],
+                                            setpoint, f"Fig. {number_}: slip ratio, {name}",
+                                            out / f"fig{number_}_slip.png"))
+        names = ("fig8_slip.png", "fig9_speeds.png", "fig10_torque.png")
+        titles = ("Fig. 8: slip ratio, actuator and sensor faults",
+                  "Fig. 9: wheel and vehicle speed", "Fig. 10: braking torque")
+    else:
+        names = ("slip.png", "speeds.png", "torque.png")
+        titles = (f"slip ratio, {sc.name}", f"wheel and vehicle speed, {sc.name}",
+                  f"braking torque, {sc.name}")
+    tr = traces(out)
+    made.append(figures.slip_figure(tr, faults, setpoint, titles[0], out / names[0]))
+    made.append(figures.speed_figure(tr, faults, R_m, titles[1], out / names[1]))
+    made.append(figures.torque_figure(tr, faults, titles[2], out / names[2]))
+    return made
+
+
+def check_inputs(ns: argparse.Namespace) -> tuple[str, scenario_mod.Scenario, Codec]:
+    """Everything a run reads, checked once here before any child starts."""
+    codec = Codec(ns.dbc)
+    sc_path = str(scenario_mod.resolve_path(ns.scenario or "paper-fig8"))
+    sc = scenario_mod.load(sc_path, codec)
+    return sc_path, sc, codec
+
+
+def cmd_run(ns: argparse.Namespace) -> int:
+    sc_path, sc, _ = check_inputs(ns)
+    controller = ns.controller or ("both" if ns.scenario is None else sc.controller.kind)
+    kinds = ["smc", "aftsmc"] if controller == "both" else [controller]
+    spec = spec_from_args(ns)
+    if resolved_interface(spec) == "udp_loopback" and not spec.channel:
+        spec = BusSpec("udp_loopback", fresh_channel(), spec.bitrate)
+    open_bus(spec).shutdown()          # fail here, with one line and exit 2, not in a child
+    out = Path(ns.out) if ns.out else Path("abs-sim-out") / sc.name
+    done = run_set(sc_path, sc, kinds, out, spec, ns)
+    if len(kinds) == 2 and all(r["status"] == "completed" for r in done.values()):
+        made = write_figures(out, sc, done, spec, ns)
+        if made:
+            print(f"  figures: {', '.join(str(p) for p in made)}")
+    code = combined_exit(list(done.values()))
+    print(f"  results in {out}/ (result.json, trace.csv, bus.asc per run); exit code {code}"
+          + (" (a car did not stop)" if code == EXIT_NOT_STOPPED else
+             " (stopped through a degraded mode)" if code == EXIT_DEGRADED else ""))
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = make_parser("abs-sim", "Run ABS scenarios: the plant emulator and the ECU as two "
+                         "processes on a CAN bus.", common=False)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run one scenario (default: paper-fig8)",
+                         formatter_class=parser.formatter_class)
+    add_common_arguments(run, "abs-sim run")
+    run.add_argument("scenario", nargs="?",
+                     help=f"bundled name ({', '.join(scenario_mod.bundled_names())}) or a TOML "
+                     "path (default: paper-fig8, both controllers, with the paper's figures)")
+    run.add_argument("--controller", choices=("smc", "aftsmc", "both"),
+                     help="default: the scenario's [controller] kind; both with no SCENARIO")
+    run.add_argument("--out", help="output directory (default: abs-sim-out/<scenario>)")
+    run.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
+    run.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), metavar="S",
+                     help="wait this long for each TorqueCommand before counting a timeout "
+                     "(default 0.25 s; 0.05 s when the scenario has bus faults)")
+    run.add_argument("--realtime", action="store_true",
+                     help="no lockstep: the plant ticks on the wall clock, the ECU on its own "
+                     "clock (result.json gains `timing`)")
+    run.add_argument("--send-jitter-us", type=number(0.0, 100_000.0), default=0.0, metavar="US",
+                     help="with --realtime: the plant's frames leave up to this much late")
+    run.add_argument("--no-pin", action="store_true",
+                     help="do not pin the ECU and the plant to a CPU each")
+    add_bus_arguments(run)
+    run.set_defaults(func=cmd_run)
+    camp = sub.add_parser("campaign", help="sweep a base scenario's axes: parallel, resumable, "
+                          "with runs.csv and report.md", formatter_class=parser.formatter_class,
+                          description=campaign.__doc__.split("\n\n")[0])
+    add_common_arguments(camp, "abs-sim campaign")
+    camp.add_argument("file", help="campaign TOML file, or a bundled campaign's name (robustness)")
+    camp.add_argument("--out", help="output directory (default: abs-sim-out/<file stem>)")
+    camp.add_argument("--workers", type=number(1, 256, integer=True),
+                      help="local worker processes (default: one per CPU in-process, one per two "
+                      "CPUs with two processes per run)")
+    camp.add_argument("--scheduler", metavar="ADDRESS",
+                      help="a Dask scheduler (tcp://127.0.0.1:8786) instead of the local pool")
+    camp.add_argument("--in-process", action="store_true",
+                      help="plant and ECU in one process on python-can's virtual bus")
+    camp.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
+    camp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    camp.set_defaults(func=campaign.cmd_campaign)
+    inject = sub.add_parser("inject", help="a fault-injecting gateway between two real buses",
+                            description=gateway.DESCRIPTION, formatter_class=parser.formatter_class)
+    add_common_arguments(inject, "abs-sim inject")
+    gateway.add_inject_arguments(inject)
+    inject.set_defaults(func=gateway.inject_main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, raise_interrupted)
+    signal.signal(signal.SIGINT, raise_interrupted)
+
+    def body() -> int:
+        try:
+            return ns.func(ns)
+        except Interrupted as signalled:
+            print(f"abs-sim: interrupted ({signalled}); children stopped, results written",
+                  file=sys.stderr)
+            return 128 + signalled.signum
+
+    return run_main("abs-sim", body, ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""One lockstep run with the plant and the ECU in one process, on python-can's ``virtual`` bus.
+
+The same nodes (:class:`ecu.node.EcuNode`, :class:`plant_emulator.node.PlantNode`), the same
+codec, frames, receive gates and lockstep protocol as the two-process run: only the transport
+and the scheduling differ. The plant's lockstep driver calls ``pump`` after sending each
+cycle's sensor frames; the pump lets the ECU take every frame waiting on its bus (and, with
+``[[bus_fault]]`` rules, moves frames through the fault-injecting gateway's rules engine in
+arrival order, as the gateway node does). ``tests/test_campaign.py`` checks that trace.csv
+and result.json are identical to the two-process run's. For sweeps where process start-up
+dominates (a campaign's ``--in-process``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from pathlib import Path
+
+import can
+
+from abs_common.codec import Codec
+from ecu.node import EcuNode
+from ecu.params import EcuParams, from_settings
+from plant_emulator.cli import plant_result, prepare_out
+from plant_emulator.node import Lockstep, PlantNode
+
+from .injector import Injector
+from .report import results
+from .scenario import Scenario
+
+_channels = itertools.count()
+
+
+def _virtual(channel: str) -> can.BusABC:
+    return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+
+
+def ecu_params(sc: Scenario, controller: str, codec: Codec) -> EcuParams:
+    """What ``abs-ecu`` builds from the flags the harness passes (ecu.params.from_settings)."""
+    return from_settings(codec, controller, sc.slip_setpoint, sc.controller.k, sc.controller.epsilon)
+
+
+def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0) -> dict:
+    """Run ``sc`` with ``controller``; write result.json, trace.csv and bus.asc to ``out``."""
+    codec = Codec(dbc)
+    prepare_out(out)
+    tag = f"abs-inproc-{os.getpid()}-{next(_channels)}"
+    ecu_bus = _virtual(f"{tag}-ecu")
+    plant_bus = _virtual(f"{tag}-plant") if sc.bus_faults else None
+    plant_side = plant_bus or _virtual(f"{tag}-ecu")
+    gw_ecu = _virtual(f"{tag}-ecu") if sc.bus_faults else None
+    injector = Injector(sc.bus_faults, codec, seed) if sc.bus_faults else None
+    ecu = EcuNode(ecu_bus, codec, ecu_params(sc, controller, codec))
+    ecu.idle(time.monotonic())
+
+    def ecu_take() -> None:
+        while (msg := ecu_bus.recv(0.0)) is not None:
+            ecu.handle(msg, time.monotonic())
+        ecu.idle(time.monotonic())
+
+    def forward(source: can.BusABC, direction: str) -> None:
+        """The gateway's loop body: every frame waiting on one side, through the rules."""
+        while (msg := source.recv(0.0)) is not None:
+            for where, frame in injector.process(msg, direction):
+                (gw_ecu if where == "to_ecu" else plant_gw).send(frame)
+                injector.stats.forwarded[where] += 1
+
+    if injector is not None:
+        plant_gw = _virtual(f"{tag}-plant")
+
+        def pump() -> None:
+            forward(plant_gw, "to_ecu")
+            ecu_take()
+            forward(gw_ecu, "to_plant")
+    else:
+        pump = ecu_take
+
+    node = PlantNode(plant_side, codec, sc.plant_config(), out)
+    status, reason = "completed", None
+    try:
+        node.run(Lockstep(0.0, pump=pump))
+    except Exception as error:          # recorded, never lost: the campaign goes on
+        status, reason = "failed", f"{type(error).__name__}: {error}"
+    finally:
+        ecu.shutdown_command()
+        if injector is not None:
+            forward(gw_ecu, "to_plant")
+        for bus in {id(b): b for b in (ecu_bus, plant_side, gw_ecu,
+                                       plant_gw if injector is not None else None) if b}.values():
+            bus.shutdown()
+    result = plant_result(sc, node, codec, False, status, reason)
+    result["nodes"]["ecu"] = {k: v for k, v in ecu.stats.as_dict().items()}
+    if injector is not None:
+        result["nodes"]["injector"] = injector.summary()
+    result["controller"] = result["controller"] or controller
+    results.write(out / "result.json", result)
+    return result

@@ -1,0 +1,1 @@
+"""What a run achieved: metrics from its trace, result.json, figures."""

@@ -1,0 +1,159 @@
+"""report.md of a campaign: the table a person reads first, distance ratio against each axis
+for every controller, a heat map over two axes, the worst runs with the command that reproduces
+each alone, and the runs that failed or did not stop. Plots need the ``plots`` extra
+(matplotlib); without it the report has the tables only."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+try:                                   # the optional [plots] extra
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+except ImportError:                    # pragma: no cover - exercised without the extra
+    plt = None
+
+
+def _ratio(result: dict) -> float | None:
+    value = result.get("distance_ratio")
+    return float(value) if isinstance(value, (int, float)) else None
+
+
+def _label(value) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, (list, dict)):
+        text = json.dumps(value)
+        return text if len(text) <= 40 else f"{text[:37]}..."
+    return str(value)
+
+
+def stats(ratios: list[float | None]) -> dict:
+    done = [r for r in ratios if r is not None]
+    return {"runs": len(ratios), "not_stopped": len(ratios) - len(done),
+            "mean": sum(done) / len(done) if done else None,
+            "within_1.05": sum(r <= 1.05 for r in done) / len(ratios) if ratios else None,
+            "max": max(done) if done else None}
+
+
+def _fmt(value, spec=".3f") -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
+    runs = [(t, found[t.key]) for t in tasks if t.key in found]
+    ok = [(t, r) for t, r in runs if r.get("status") == "completed"]
+    controllers = list(dict.fromkeys(t.controller for t in tasks))
+    lines = [f"# Campaign `{camp.name}`", "",
+             f"From `{source}` on base `{camp.base}`: {len(tasks)} runs "
+             f"({len(runs)} recorded, {len(runs) - len(ok)} failed). Distance ratio = stopping "
+             "distance / the physical limit of the road (1.000 is the best any controller can do).", "",
+             "| controller | runs | did not stop | mean ratio | <= 1.05 | worst |", "|---|---|---|---|---|---|"]
+    for c in controllers:
+        s = stats([_ratio(r) for t, r in ok if t.controller == c])
+        lines.append(f"| {c} | {s['runs']} | {s['not_stopped']} | {_fmt(s['mean'])} | "
+                     f"{_fmt(None if s['within_1.05'] is None else 100 * s['within_1.05'], '.0f')} % | "
+                     f"{_fmt(s['max'])} |")
+    lines.append("")
+    axes = list(camp.axes)
+    if plt is not None:
+        for axis in axes:
+            name = _axis_plot(out, axis, ok, controllers)
+            lines += [f"![distance ratio against {axis}]({name})", ""]
+        pair = camp.heatmap or axes[:2]
+        if len(pair) == 2:
+            for c in controllers:
+                name = _heatmap(out, pair, [(t, r) for t, r in ok if t.controller == c], c)
+                lines += [f"![heat map {pair[0]} x {pair[1]}, {c}]({name})", ""]
+    else:
+        lines += ["(plots skipped: install the `plots` extra)", ""]
+    stopped = sorted(((t, r) for t, r in ok if _ratio(r) is not None), key=lambda tr: -_ratio(tr[1]))
+    lines += ["## Worst runs", "", "| ratio | controller | values | reproduce |", "|---|---|---|---|"]
+    for t, r in stopped[:10]:
+        lines.append(f"| {_ratio(r):.3f} | {t.controller} | {_values(t)} | `{_command(out, t)}` |")
+    bad = [(t, r) for t, r in runs if r.get("status") != "completed" or _ratio(r) is None]
+    lines += ["", "## Did not stop, or failed", ""]
+    if not bad:
+        lines.append("None.")
+    else:
+        lines += ["| what | controller | values | reproduce |", "|---|---|---|---|"]
+        for t, r in bad:
+            what = (f"failed: {r.get('reason')}" if r.get("status") != "completed"
+                    else f"did not stop ({r.get('sim_time_s', 0):.1f} s)")
+            lines.append(f"| {what} | {t.controller} | {_values(t)} | `{_command(out, t)}` |")
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _values(task) -> str:
+    return ", ".join(f"{a} = {_label(v)}" for a, v in task.values.items()).replace("|", "\\|")
+
+
+def _command(out: Path, task) -> str:
+    return f"abs-sim run {out / 'runs' / task.key / 'scenario.toml'} --controller {task.controller}"
+
+
+def _axis_plot(out: Path, axis: str, ok: list, controllers: list[str]) -> str:
+    labels = list(dict.fromkeys(_label(t.values[axis]) for t, _ in ok))
+    fig, ax = plt.subplots(figsize=(7, 3.4))
+    for n, c in enumerate(controllers):
+        xs, ys, miss = [], [], []
+        for t, r in ok:
+            if t.controller != c:
+                continue
+            x = labels.index(_label(t.values[axis])) + (n - (len(controllers) - 1) / 2) * 0.15
+            if _ratio(r) is None:
+                miss.append(x)
+            else:
+                xs.append(x)
+                ys.append(_ratio(r))
+        ax.scatter(xs, ys, s=14, alpha=0.7, label=c)
+        if miss:
+            ax.scatter(miss, [1.0] * len(miss), marker="x", color="red", s=40,
+                       label=f"{c}: did not stop" if n == 0 else None)
+    ax.axhline(1.0, color="k", lw=0.6)
+    ax.axhline(1.05, color="0.5", lw=0.6, ls="--")
+    ax.set_xticks(range(len(labels)), labels, rotation=20 if len(labels) > 4 else 0, fontsize=7)
+    ax.set(xlabel=axis, ylabel="stopping distance / limit", title=f"distance ratio against {axis}")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    name = f"ratio_{_slug(axis)}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def _heatmap(out: Path, pair: list[str], ok: list, controller: str) -> str:
+    xa, ya = pair
+    xl = list(dict.fromkeys(_label(t.values[xa]) for t, _ in ok))
+    yl = list(dict.fromkeys(_label(t.values[ya]) for t, _ in ok))
+    cells: dict[tuple[int, int], list] = {}
+    for t, r in ok:
+        cells.setdefault((yl.index(_label(t.values[ya])), xl.index(_label(t.values[xa]))), []).append(_ratio(r))
+    grid = [[math.nan] * len(xl) for _ in yl]
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    for (i, j), values in cells.items():
+        done = [v for v in values if v is not None]
+        grid[i][j] = max(done) if len(done) == len(values) else math.nan
+        text = "no stop" if len(done) < len(values) else f"{grid[i][j]:.3f}"
+        ax.text(j, i, text, ha="center", va="center", fontsize=6,
+                color="red" if len(done) < len(values) else "k")
+    image = ax.imshow(grid, cmap="viridis_r", aspect="auto", vmin=1.0)
+    fig.colorbar(image, ax=ax, label="worst distance ratio in the cell")
+    ax.set_xticks(range(len(xl)), xl, fontsize=7, rotation=20 if len(xl) > 4 else 0)
+    ax.set_yticks(range(len(yl)), yl, fontsize=7)
+    ax.set(xlabel=xa, ylabel=ya, title=f"{controller}: worst distance ratio")
+    fig.tight_layout()
+    name = f"heatmap_{_slug(xa)}_{_slug(ya)}_{controller}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in text).strip("_")

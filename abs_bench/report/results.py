@@ -1,0 +1,167 @@
+"""result.json: what a run achieved, computed from the trace the plant recorded.
+
+Every run leaves one, whatever happened: ``status`` is ``completed``, ``interrupted`` or
+``failed`` (with ``reason`` and the metrics of what was recorded up to then), and ``verdict``
+says what a user asks first: ``stopped``, ``stopped-degraded`` (the car stopped, but through a
+degraded mode: a warning lamp on a real car) or ``not-stopped``. It is written atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from abs_common.contract import ECU_MODES, PLANT_MODES
+from plant_emulator.node import TRACE_COLUMNS
+
+from ..scenario import Scenario
+from . import metrics
+
+WALL_CLOCK_KEYS = ("wall_time_s", "realtime_factor")
+DEGRADED_MODES = ("ObserverBridge", "FailSafe", "BaseBraking")
+VERDICT_EXIT = {"stopped": 0, "not-stopped": 3, "stopped-degraded": 4}
+STATUS_EXIT = {"interrupted": 130, "failed": 1}
+
+
+def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j: float,
+              controller: str | None, Ts_s: float, wall_time_s: float, nodes: dict,
+              status: str = "completed", reason: str | None = None) -> dict:
+    t = np.asarray(trace["t_s"], dtype=float)
+    v = np.asarray(trace["V_mps"], dtype=float)
+    x = np.asarray(trace["x_m"], dtype=float)
+    lam = np.asarray(trace["slip"], dtype=float)
+    sp = scenario.slip_setpoint
+    distance, stop_time = metrics.stopping(t, v, x)
+    cfg = scenario.plant_config()
+    limit = metrics.limit_distance_along_m(cfg)
+    target = sp if isinstance(sp, (int, float)) else metrics.peak_slip_series(t, v, x, cfg)
+    mae = metrics.slip_mae(t, v, lam, target) if t.size else None
+    sim_time = float(t[-1]) if t.size else 0.0
+    modes = modes_timeline(trace)
+    degraded = sorted({m["mode"] for m in modes if m["mode"] in DEGRADED_MODES and m["t_s"] > 0.01})
+    verdict = ("not-stopped" if distance is None else "stopped-degraded" if degraded else "stopped")
+    return {
+        "scenario": scenario.name,
+        "controller": controller,
+        "status": status,
+        "reason": reason,
+        "verdict": verdict,
+        "stopped": distance is not None,
+        "degraded_modes": degraded,
+        "stopping_distance_m": distance,
+        "stopping_time_s": stop_time,
+        "limit_distance_m": limit,
+        "distance_ratio": None if distance is None else distance / limit,
+        "slip_mae": mae,
+        "recovery_time_s": [metrics.recovery_time(t, v, lam, target, f.start_s) if t.size else None
+                            for f in scenario.faults],
+        "faults": [{k: getattr(f, k) for k in ("target", "kind", "start_s", "end_s", "value")}
+                   for f in scenario.faults],
+        "final_estimates": _estimates(trace, len(trace["t_s"]) - 1),
+        "estimates_at_window_end": _estimates(trace, int(np.searchsorted(t, metrics.slip_window(t, v)[1]))
+                                              if t.size else 0),
+        "regen_energy_j": final_regen_j,
+        "hydraulic_energy_j": final_hyd_j,
+        "modes": modes,
+        "slip_setpoint": sp,
+        "Ts_s": Ts_s,
+        "nodes": nodes,
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_time_s,
+        "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
+    }
+
+
+def modes_timeline(trace: dict) -> list[dict]:
+    """(time, node, mode) at every change: the ECU's as its EcuStatus said, the plant's own."""
+    out = []
+    for column, node, names in (("ecu_mode", "ecu", ECU_MODES), ("plant_mode", "plant", PLANT_MODES)):
+        last = None
+        for t, mode in zip(trace["t_s"], trace[column]):
+            if mode != last and not (node == "ecu" and mode == 0 and last is None):
+                out.append({"t_s": t, "node": node, "mode": names.get(int(mode), str(mode))})
+                last = mode
+    return sorted(out, key=lambda m: (m["t_s"], m["node"]))
+
+
+def _estimates(trace: dict, i: int) -> dict:
+    """What the ECU reported (EcuStatus) at trace row i."""
+    if not trace["t_s"]:
+        return {"t_s": None, "f_ah_hat_nm": None, "f_sv_hat_mps": None}
+    i = min(max(i, 0), len(trace["t_s"]) - 1)
+    return {"t_s": trace["t_s"][i], "f_ah_hat_nm": trace["f_ah_hat_nm"][i],
+            "f_sv_hat_mps": trace["f_sv_hat_mps"][i]}
+
+
+def read_trace(path: Path) -> dict[str, list[float]]:
+    """trace.csv as columns; a missing or partial file gives what it holds."""
+    columns = {name: [] for name in TRACE_COLUMNS}
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError:
+        return columns
+    if not rows:
+        return columns
+    header = rows[0]
+    for r in rows[1:]:
+        if len(r) != len(header):
+            break                      # a row cut short by a dying process
+        for name, value in zip(header, r):
+            columns.setdefault(name, []).append(float(value))
+    return columns
+
+
+def write(path: Path, result: dict) -> None:
+    """Atomically: a temporary file in the same folder, then rename."""
+    text = json.dumps(result, indent=2) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=".result-", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def exit_code(result: dict) -> int:
+    """0 stopped; 3 did not stop; 4 stopped through a degraded mode; 1 failed; 130 interrupted."""
+    if result["status"] != "completed":
+        return STATUS_EXIT[result["status"]]
+    return VERDICT_EXIT[result["verdict"]]
+
+
+def deterministic_part(result: dict) -> dict:
+    """result.json without the wall-clock figures: equal across repeated runs."""
+    return {k: v for k, v in result.items() if k not in WALL_CLOCK_KEYS}
+
+
+def one_line(result: dict) -> str:
+    def f(value, fmt):
+        return "n/a" if value is None else format(value, fmt)
+    rec = ", ".join("never" if r is None else f"{r * 1e3:.0f} ms" for r in result["recovery_time_s"])
+    degraded = {}
+    for change in result.get("modes", []):
+        if change["mode"] in DEGRADED_MODES and change["t_s"] > 0.01:
+            degraded.setdefault(f"{change['node']} {change['mode']}", change["t_s"])
+    modes = "".join(f", {name} from {t:.3f} s" for name, t in degraded.items())
+    if result["status"] != "completed":
+        head = f"{result['status'].upper()} ({result['reason']}); "
+    elif result["verdict"] == "not-stopped":
+        head = "DID NOT STOP; "
+    else:
+        head = ""
+    rt = result.get("realtime_factor")
+    return (f"{result['scenario']} [{result['controller']}]: {head}stop "
+            f"{f(result['stopping_distance_m'], '.2f')} m in {f(result['stopping_time_s'], '.3f')} s "
+            f"({f(result['distance_ratio'], '.3f')} x limit {result['limit_distance_m']:.2f} m), "
+            f"slip MAE {f(result['slip_mae'], '.4f')}, recovery [{rec}], "
+            f"regen {result['regen_energy_j'] / 1e3:.1f} kJ, {f(rt, '.1f')}x real time{modes}")

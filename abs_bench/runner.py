@@ -1,0 +1,231 @@
+"""Running one scenario as processes: the ECU and the plant (and, with bus faults, the
+gateway) as children on a bus of their own, and a result.json whatever happened.
+
+A child that dies is reported by name and the run's result.json says ``failed``; an
+:class:`Interrupted` (SIGINT/SIGTERM reached the caller) stops the children cleanly (the plant
+writes an ``interrupted`` result); no child is left behind: they get SIGKILL if the caller dies.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from abs_common.busopen import BusSpec, resolved_interface
+from abs_common.cli import EXIT_DEGRADED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED
+from abs_common.codec import Codec
+from abs_common.errors import ConfigError
+from abs_common.files import clear_folder
+from abs_common.loopback import fresh_channel
+
+from . import scenario as scenario_mod
+from .report import results
+
+SPIN_US = 300  # busy-poll before sleeping, when the nodes are pinned to a CPU each
+RUN_FILES = ("result.json", "trace.csv", "bus.asc", "ecu_stats.json", "injector.json",
+             "ecu.log", "plant.log", "injector.log")
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached the harness."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def raise_interrupted(signum, _frame) -> None:
+    raise Interrupted(signum)
+
+
+def _child_setup(cpus: set[int] | None):
+    def setup() -> None:  # runs in the child before exec
+        os.setpgrp()     # the terminal's Ctrl-C reaches the harness only; it stops the children
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+    return setup
+
+
+def node_cpus(pin: bool, cpus: list[int] | None = None) -> tuple[int | None, int | None]:
+    """One CPU each for the ECU and the plant when there are two: the lockstep ping-pong is
+    faster and steadier when the scheduler does not migrate the nodes (see README).
+    ``cpus``: the CPUs this run may use (a campaign gives each parallel run its own)."""
+    if cpus is None:
+        cpus = sorted(os.sched_getaffinity(0)) if pin and hasattr(os, "sched_getaffinity") else []
+    if not pin or not cpus:
+        return None, None
+    return (cpus[0], cpus[1]) if len(cpus) >= 2 else (cpus[0], cpus[0])   # one CPU: share it
+
+
+class Child:
+    def __init__(self, name: str, argv: list[str], log_path: Path, cpu: int | None = None) -> None:
+        self.name = name
+        self.log_path = log_path
+        self._log = open(log_path, "w")
+        self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL,
+                                     preexec_fn=_child_setup({cpu} if cpu is not None else None))
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def last_line(self) -> str:
+        self._log.flush()
+        lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
+        return lines[-1] if lines else "(no output)"
+
+    def stop(self, grace_s: float = 5.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+def prepare_run_folder(out: Path) -> None:
+    """Create ``out`` and remove every file an earlier run left there."""
+    clear_folder(out, RUN_FILES)
+
+
+def ecu_args(sc: scenario_mod.Scenario, controller: str) -> list[str]:
+    args = ["--controller", controller]
+    if isinstance(sc.slip_setpoint, float):
+        args += ["--slip-setpoint", repr(sc.slip_setpoint)]
+    else:
+        args += ["--slip-setpoint", str(sc.slip_setpoint)]
+    if sc.controller.k is not None:
+        args += ["--smc-k", repr(sc.controller.k)]
+    if sc.controller.epsilon is not None:
+        args += ["--smc-epsilon", repr(sc.controller.epsilon)]
+    return args
+
+
+def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
+            spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True,
+            realtime: bool = False, plant_extra: tuple[str, ...] = (),
+            cpus: list[int] | None = None) -> dict:
+    """One scenario with one controller as processes; result.json, whatever happened."""
+    prepare_run_folder(out)
+    dbc_args = ["--dbc", dbc] if dbc else []
+    interface = resolved_interface(spec)
+    injector = None
+    plant_spec = spec
+    if sc.bus_faults:       # two segments, the fault-injecting gateway between them
+        if interface != "udp_loopback":
+            raise ConfigError(f"{sc.source}: [[bus_fault]] needs two bus segments; on "
+                              f"{interface} run `abs-sim inject` between two buses")
+        plant_spec = BusSpec("udp_loopback", fresh_channel())
+        injector = Child("abs-sim inject", [sys.executable, "-m", "abs_bench.gateway",
+                                            sc_path, *dbc_args, "--ecu-interface", "udp_loopback",
+                                            "--ecu-channel", spec.channel, "--plant-interface",
+                                            "udp_loopback", "--plant-channel", plant_spec.channel,
+                                            "--stats", str(out / "injector.json")], out / "injector.log")
+    bus_args = spec.args()
+    plant_bus_args = plant_spec.args()
+    ecu_stats = out / "ecu_stats.json"
+    ecu_cpu, plant_cpu = node_cpus(pin, cpus)
+    if ecu_cpu is not None and ecu_cpu != plant_cpu and interface == "udp_loopback" and injector is None:
+        bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
+        plant_bus_args = plant_bus_args + ["--spin-us", str(SPIN_US)]
+    ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
+                            "--schedule", "clock" if realtime else "frame",
+                            "--stats", str(ecu_stats)], out / "ecu.log", ecu_cpu)
+    plant = None
+    failure: str | None = None
+    interrupted: Interrupted | None = None
+    try:
+        plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *plant_bus_args, *dbc_args,
+                                    "--scenario", sc_path, "--out", str(out), "--quiet",
+                                    "--lockstep-timeout", repr(lockstep_timeout_s),
+                                    *(["--realtime"] if realtime else []), *plant_extra],
+                      out / "plant.log", plant_cpu)
+        while True:
+            code = plant.poll()
+            if code is not None:
+                if code not in results.VERDICT_EXIT.values():
+                    failure = f"abs-plant exited with code {code}: {plant.last_line()}"
+                break
+            code = ecu.poll()
+            if code is not None:
+                failure = f"abs-ecu died (exit code {code}): {ecu.last_line()}"
+                break
+            if injector is not None and injector.poll() is not None:
+                failure = f"abs-sim inject died (exit code {injector.poll()}): {injector.last_line()}"
+                break
+            time.sleep(0.02)
+    except Interrupted as signalled:
+        interrupted = signalled
+    finally:
+        if plant is not None:
+            plant.stop()       # SIGTERM: the plant writes its interrupted result and closes its logs
+        code = ecu.stop()
+        if failure is None and interrupted is None and code not in (0, -signal.SIGTERM):
+            failure = f"abs-ecu exited with code {code}: {ecu.last_line()}"
+        if injector is not None:
+            injector.stop()
+    result = _merge(out, sc, controller, ecu_stats, failure, interrupted, Codec(dbc).cycle_s("WheelSpeed"))
+    results.write(out / "result.json", result)
+    if interrupted is not None:
+        raise interrupted
+    return result
+
+
+def _merge(out: Path, sc, controller: str, ecu_stats: Path, failure: str | None,
+           interrupted: Interrupted | None, Ts_s: float) -> dict:
+    """The plant's result.json with the ECU's and the gateway's counts; if the plant left none
+    (it died), one built from the trace it recorded."""
+    path = out / "result.json"
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, ValueError):
+        trace = results.read_trace(out / "trace.csv")
+        result = results.summarise(sc, trace, 0.0, 0.0, controller, Ts_s, 0.0, {"plant": {}},
+                                   "failed", failure or "no result from abs-plant")
+    if failure is not None and result["status"] == "completed":
+        result["status"], result["reason"] = "failed", failure
+    elif failure is not None and result["status"] != "failed":
+        result["status"], result["reason"] = "failed", failure
+    if interrupted is not None and result["status"] == "completed":
+        result["status"], result["reason"] = "interrupted", f"harness got {interrupted}"
+    if (out / "injector.json").exists():
+        try:
+            result["nodes"]["injector"] = json.loads((out / "injector.json").read_text())
+        except ValueError:
+            pass
+    if ecu_stats.exists():
+        try:
+            stats = json.loads(ecu_stats.read_text())
+            result["nodes"]["ecu"] = {k: stats[k] for k in ("sent", "received", "rejected", "lost",
+                                                            "late", "send_errors", "timeouts",
+                                                            "rejected_by_reason") if k in stats}
+            if stats.get("timing"):
+                result.setdefault("timing", {})["ecu"] = stats["timing"]
+        except ValueError:
+            pass
+    result["controller"] = result["controller"] or controller
+    return result
+
+
+def combined_exit(found: list[dict]) -> int:
+    """The worst of several runs: interrupted, failed, not stopped, degraded, fine."""
+    codes = [results.exit_code(r) for r in found]
+    for code in (EXIT_INTERRUPTED, EXIT_FAILED, EXIT_NOT_STOPPED, EXIT_DEGRADED):
+        if code in codes:
+            return code
+    return 0
+
+

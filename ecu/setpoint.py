@@ -1,0 +1,192 @@
+"""Adaptive slip set-point: find and hold the peak of whatever road the tyre is on.
+
+The paper holds slip at a fixed 0.2, the peak of its own road only (PAPER-NOTES: the peak is
+near 0.17 on dry asphalt, 0.11 wet, 0.05 snow, 0.02 ice, and moves with speed). This ECU
+identifies the road from its own estimates while it brakes: each step gives a sample of the
+friction curve, slip lam (from omega_hat, V_hat) against mu_obs = F_x_hat / (m_hat g). The
+curve family is eq (5) itself,
+
+    mu(lam) = (C1 (1 - exp(-C2 lam)) - C3 lam) exp(-C4 lam V),
+
+with C4 the paper's. For a fixed C2 the curve is *linear* in (C1, C3), so for every C2 on a
+log-spaced grid an exponentially forgetting least-squares fit of (C1, C3) costs a 2x2 solve;
+the C2 with the smallest residual wins, and the set-point is the peak of that curve at the
+present speed. A mass error scales mu_obs but not the curve's shape, so the peak's slip does
+not depend on it. Forgetting (tau 0.3 s) lets the fit follow a road that changes mid-stop; a
+small dither of the set-point (+-8 % of it, 5 Hz) keeps samples on both sides of the peak, so
+the curvature stays observable while the slip is held there. Until the fit has enough spread
+in slip, the set-point is ``lam_init``.
+
+Pure: (state, sample, params) -> state, like every other part of the core.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+C2_GRID = tuple(float(c) for c in np.geomspace(6.0, 600.0, 40))
+
+
+@dataclass(frozen=True, slots=True)
+class PeakParams:
+    tau_forget_s: float = 0.3          # memory of the fit: a changed road is followed in ~this
+    lam_init: float = 0.2              # before the fit is trusted: the paper's value
+    lam_min: float = 0.015
+    lam_max: float = 0.25
+    tau_filter_s: float = 0.02         # the set-point follows the fitted peak through this
+    dither: float = 0.03               # relative amplitude of the excitation
+    dither_hz: float = 5.0
+    min_spread: float = 0.004          # slip standard deviation the fit needs
+    min_weight: float = 10.0           # samples (forgotten-weighted) the fit needs
+    V_min_mps: float = 1.0             # below this, slip and force are too noisy to fit
+    refit_every: int = 5               # steps between peak searches (10 ms at Ts = 2 ms)
+    fit_spread: float = 0.015          # slip spread above which the curve fit decides alone
+    tau_esc_s: float = 0.15            # memory of the local slope estimate
+    esc_rate: float = 4.0              # 1/s: d ln(lam)/dt per unit relative slope
+    esc_z: float = 2.0                 # a slope counts when this many standard errors from 0
+    change_residual: float = 0.15      # the road changed: the fitted curve misses by this share
+    change_steps: int = 10             # ... for this many samples in a row
+    probe_s: float = 0.15              # then this long of a wide dither, to see the new curve
+    probe_dither: float = 0.5
+    C2_grid: tuple[float, ...] = field(default=C2_GRID)
+
+
+@dataclass(frozen=True, slots=True)
+class PeakState:
+    S: np.ndarray          # per C2: [sum a a, sum a b, sum b b, sum a y, sum b y], a = 1-exp(-C2 lam), b = -lam
+    Syy: float
+    W: float               # forgotten sample weight
+    S_lam: float
+    S_lam2: float
+    lam_fit: float         # peak slip of the best curve at the last fit
+    lam_ref: float         # the set-point, filtered
+    C: tuple[float, float, float] = (0.0, 0.0, 0.0)   # (C1, C2, C3) of the best curve
+    k: int = 0
+    E: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)   # slope sums: W, l, ll, y, ly, yy
+    lam_base: float = 0.0  # the peak estimate the filter follows
+    misses: int = 0        # consecutive samples the fitted curve missed
+    probe: int = 0         # steps of wide dither left (after a road change)
+
+
+def initial(p: PeakParams) -> PeakState:
+    return PeakState(np.zeros((len(p.C2_grid), 5)), 0.0, 0.0, 0.0, 0.0, p.lam_init, p.lam_init,
+                     lam_base=p.lam_init)
+
+
+def local_slope(E: tuple[float, ...], C4V: float, z: float) -> float | None:
+    """The relative slope (d mu/d lam) / mu of the actual curve (speed term included) at the
+    recent samples' mean slip, or None unless it is ``z`` standard errors from zero."""
+    W, l, ll, y, ly, yy = E
+    if W < 10.0:
+        return None
+    lm, ym = l / W, y / W
+    var_l = ll / W - lm * lm
+    if var_l <= 1e-10 or ym <= 0.0:
+        return None
+    b = (ly / W - lm * ym) / var_l                      # static slope
+    resid = max(yy / W - ym * ym - b * b * var_l, 0.0)
+    se = math.sqrt(resid / (W * var_l))
+    slope = b - C4V * ym                                # e^(-C4 V lam) factor differentiated
+    if abs(slope) < z * se:
+        return None
+    return slope / ym
+
+
+def peak_of(C1: float, C2: float, C3: float, C4V: float, lo: float = 0.003, hi: float = 0.5) -> float:
+    """The slip where (C1 (1 - e^-C2 lam) - C3 lam) e^(-C4V lam) peaks: its derivative
+    C1 C2 e^-C2 lam - C3 - C4V (C1 (1 - e^-C2 lam) - C3 lam) falls through zero once; bisection."""
+    def slope(lam: float) -> float:
+        e = math.exp(-C2 * lam)
+        return C1 * C2 * e - C3 - C4V * (C1 * (1.0 - e) - C3 * lam)
+    if slope(hi) > 0.0:
+        return hi
+    if slope(lo) < 0.0:
+        return lo
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if slope(mid) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, float, float]] | None:
+    """The best curve of the grid and its peak slip, or None while the data cannot tell."""
+    if s.W < p.min_weight:
+        return None
+    mean = s.S_lam / s.W
+    if s.S_lam2 / s.W - mean * mean < p.min_spread ** 2:
+        return None
+    aa, ab, bb, ay, by = s.S[:, 0], s.S[:, 1], s.S[:, 2], s.S[:, 3], s.S[:, 4]
+    det = aa * bb - ab * ab
+    safe = np.where(np.abs(det) > 1e-12, det, np.inf)
+    C1 = (bb * ay - ab * by) / safe
+    C3 = (aa * by - ab * ay) / safe
+    neg = C3 < 0.0                          # the curve may not rise for ever: C3 >= 0
+    C1 = np.where(neg, ay / np.maximum(aa, 1e-12), C1)
+    C3 = np.where(neg, 0.0, C3)
+    resid = s.Syy - 2.0 * (C1 * ay + C3 * by) + (C1 * C1 * aa + 2.0 * C1 * C3 * ab + C3 * C3 * bb)
+    resid = np.where(C1 > 0.0, resid, np.inf)
+    j = int(np.argmin(resid))
+    if not math.isfinite(float(resid[j])):
+        return None
+    C = (float(C1[j]), p.C2_grid[j], float(C3[j]))
+    return peak_of(C[0], C[1], C[2], C4V), C
+
+
+def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
+         p: PeakParams, C4: float, Ts_s: float) -> PeakState:
+    """One sample of the friction curve (``sample_ok``: the estimates are usable), one step
+    of the set-point."""
+    S, Syy, W, S_lam, S_lam2, E = s.S, s.Syy, s.W, s.S_lam, s.S_lam2, s.E
+    misses, probe = s.misses, max(s.probe - 1, 0)
+    if sample_ok and V_mps > p.V_min_mps and 0.002 < lam < 0.8 and mu_obs > 0.0:
+        beta = math.exp(-Ts_s / p.tau_forget_s)
+        y = mu_obs * math.exp(C4 * lam * V_mps)       # the speed term divided out
+        C1, C2, C3 = s.C
+        if C1 > 0.0:                                  # does the road still fit the curve?
+            fit_y = C1 * (1.0 - math.exp(-C2 * lam)) - C3 * lam
+            misses = misses + 1 if abs(y - fit_y) > p.change_residual * max(fit_y, 1e-3) else 0
+        if misses >= p.change_steps:                  # a new road: forget the old, look around
+            S, Syy, W, S_lam, S_lam2 = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0
+            E, misses, probe = (0.0,) * 6, 0, round(p.probe_s / Ts_s)
+            s = PeakState(S, Syy, W, S_lam, S_lam2, s.lam_fit, s.lam_ref, (0.0, 0.0, 0.0), s.k,
+                          E, s.lam_base, 0, probe)
+        a = 1.0 - np.exp(-np.asarray(p.C2_grid) * lam)
+        b = -lam
+        S = beta * S + np.stack([a * a, a * b, np.full_like(a, b * b), a * y, np.full_like(a, b * y)], axis=1)
+        Syy, W = beta * Syy + y * y, beta * W + 1.0
+        S_lam, S_lam2 = beta * S_lam + lam, beta * S_lam2 + lam * lam
+        e = math.exp(-Ts_s / p.tau_esc_s)
+        E = tuple(e * old + new for old, new in zip(E, (1.0, lam, lam * lam, y, lam * y, y * y)))
+    lam_fit, C = s.lam_fit, s.C
+    C4V = C4 * max(V_mps, 0.0)
+    if s.k % p.refit_every == 0:
+        fitted = _fit(PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, s.lam_ref, C), p, C4V)
+        if fitted is not None:
+            lam_fit, C = fitted
+    # where the samples spread widely (onset, a road change) the curve fit knows the peak;
+    # held near it, the curvature is not observable and the local slope leads (extremum
+    # seeking: climb the measured curve until its slope is zero)
+    spread = math.sqrt(max(S_lam2 / W - (S_lam / W) ** 2, 0.0)) if W > 0 else 0.0
+    base = s.lam_base
+    if spread > p.fit_spread and lam_fit != s.lam_fit or (spread > p.fit_spread and s.k % p.refit_every == 0):
+        base = lam_fit
+    else:
+        g = local_slope(E, C4V, p.esc_z)
+        if g is not None:
+            base *= math.exp(Ts_s * p.esc_rate * min(max(g, -1.0), 1.0))
+    base = min(max(base, p.lam_min), p.lam_max)
+    gain = 1.0 - math.exp(-Ts_s / p.tau_filter_s)
+    lam_ref = s.lam_ref + gain * (base - s.lam_ref)
+    return PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, lam_ref, C, s.k + 1, E, base, misses, probe)
+
+
+def command(s: PeakState, p: PeakParams, Ts_s: float) -> float:
+    """The set-point the SMC holds this step: the filtered peak with the excitation dither."""
+    amplitude = p.probe_dither if s.probe else p.dither
+    return s.lam_ref * (1.0 + amplitude * math.sin(2.0 * math.pi * p.dither_hz * s.k * Ts_s))

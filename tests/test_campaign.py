@@ -1,0 +1,139 @@
+"""Campaigns: the product of the axes runs, resumes, records failures, and gives the same
+runs.csv on the local pool, in one process and on a Dask cluster; an in-process run is the
+two-process lockstep run, byte for byte."""
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from abs_bench import campaign, inprocess, scenario
+from abs_bench.report.results import deterministic_part
+from abs_bench.runner import run_one
+from abs_common.busopen import BusSpec
+from abs_common.codec import Codec
+from abs_common.errors import ConfigError
+from abs_common.loopback import fresh_channel
+
+pytestmark = pytest.mark.process
+
+SMALL = """
+name = "small"
+base = "paper-fig8"
+controllers = ["smc", "aftsmc"]
+[axes]
+"vehicle.initial_speed_mps" = [10.0, 14.0]
+"fault[0].value" = { start = -100.0, stop = -300.0, num = 2 }
+"""
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return sorted(csv.DictReader(f), key=lambda r: r["key"])
+
+
+@pytest.fixture
+def small(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(SMALL)
+    return path
+
+
+def test_small_campaign_completes_and_a_rerun_executes_nothing(tmp_path, small):
+    out = tmp_path / "out"
+    first = campaign.run_campaign(str(small), out, workers=2, in_process=True, progress=False)
+    assert (first.total, first.executed, first.reused, first.failed) == (8, 8, 0, 0)
+    assert first.line().startswith("8 runs: 8 executed, 0 reused, 0 failed")
+    rows = _rows(out / "runs.csv")
+    assert len(rows) == 8 and {r["controller"] for r in rows} == {"smc", "aftsmc"}
+    assert all(r["verdict"] == "stopped" and float(r["distance_ratio"]) < 1.05
+               for r in rows if r["controller"] == "aftsmc")
+    assert all(r["verdict"] == "not-stopped" for r in rows if r["controller"] == "smc")
+    assert first.not_stopped == 4 and first.exit_code == 3      # the SMC does not stop: said
+    report = (out / "report.md").read_text()
+    assert "## Worst runs" in report and "abs-sim run " in report and "did not stop" in report
+    assert (out / "ratio_vehicle_initial_speed_mps.png").read_bytes()[:4] == b"\x89PNG"
+    again = campaign.run_campaign(str(small), out, workers=2, in_process=True, progress=False)
+    assert (again.executed, again.reused) == (0, 8)
+    assert _rows(out / "runs.csv") == rows
+
+
+def test_every_run_is_validated_before_the_first_starts(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SMALL.replace("[10.0, 14.0]", "[10.0, 99.0]"))
+    with pytest.raises(ConfigError) as info:
+        campaign.load(str(bad), Codec())
+    text = str(info.value)
+    assert str(bad) in text and "vehicle.initial_speed_mps = 99.0" in text
+    bad.write_text(SMALL.replace('"fault[0].value"', '"fault[5].value"'))
+    with pytest.raises(ConfigError, match="no fault.5."):
+        campaign.load(str(bad), Codec())
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, small, monkeypatch):
+    real = inprocess.run
+
+    def sometimes(sc, controller, out, dbc=None, seed=0):
+        if controller == "smc" and sc.vehicle.initial_speed_mps == 14.0:
+            raise RuntimeError("injected failure")
+        return real(sc, controller, out, dbc, seed)
+
+    monkeypatch.setattr(inprocess, "run", sometimes)
+    out = tmp_path / "out"
+    summary = campaign.run_campaign(str(small), out, workers=1, in_process=True, progress=False)
+    assert (summary.executed, summary.failed) == (8, 2) and summary.exit_code == 1
+    failed = [r for r in _rows(out / "runs.csv") if r["status"] == "failed"]
+    assert len(failed) == 2 and all("injected failure" in r["reason"] for r in failed)
+    assert "injected failure" in (out / "report.md").read_text()
+    monkeypatch.setattr(inprocess, "run", real)          # fixed: the rerun does only those two
+    again = campaign.run_campaign(str(small), out, workers=1, in_process=True, progress=False)
+    assert (again.executed, again.reused, again.failed) == (2, 6, 0)
+
+
+def test_killed_midway_a_rerun_completes_only_the_rest(tmp_path):
+    path = tmp_path / "mid.toml"
+    path.write_text(SMALL.replace("[10.0, 14.0]", "[10.0, 12.0, 14.0, 16.0]"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from abs_bench.harness import main; "
+                             "sys.exit(main())", "campaign", str(path), "--out", str(out),
+                             "--workers", "1", "--in-process", "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((out / "runs").glob("[0-9a-f]*"))) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stdout
+    done = len(list((out / "runs").glob("[0-9a-f]*")))
+    assert 3 <= done < 16 and "interrupted" in stdout
+    again = campaign.run_campaign(str(path), out, workers=2, in_process=True, progress=False)
+    assert again.reused == done and again.executed == 16 - done and again.failed == 0
+
+
+def test_in_process_equals_the_two_process_lockstep_run(tmp_path):
+    for name in ("paper-fig8", "nominal"):
+        sc = scenario.load(name)
+        a, b = tmp_path / f"{name}-inproc", tmp_path / f"{name}-procs"
+        inprocess.run(sc, "aftsmc", a)
+        run_one(str(scenario.resolve_path(name)), sc, "aftsmc", b,
+                BusSpec("udp_loopback", fresh_channel()), None, 0.25)
+        assert (a / "trace.csv").read_bytes() == (b / "trace.csv").read_bytes()
+        ra, rb = (deterministic_part(json.loads((d / "result.json").read_text())) for d in (a, b))
+        assert ra == rb
+
+
+def test_a_dask_cluster_gives_the_same_runs_csv_as_the_local_pool(tmp_path, small):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None, processes=True) as cluster:
+        on_dask = campaign.run_campaign(str(small), tmp_path / "dask", scheduler=cluster.scheduler_address,
+                                        in_process=True, progress=False)
+    local = campaign.run_campaign(str(small), tmp_path / "local", workers=2, in_process=True,
+                                  progress=False)
+    assert on_dask.executed == local.executed == 8
+    assert _rows(tmp_path / "dask" / "runs.csv") == _rows(tmp_path / "local" / "runs.csv")

@@ -1,0 +1,185 @@
+"""The car always stops: each mechanism beyond the paper, shown on the pure ECU core against the
+plant's own pure tick (the same frames' quantisation), and the bus-side ones over the bus.
+
+Tolerances are stated in each test; the campaign (`abs-sim campaign robustness`) measures the
+whole class."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from abs_bench.report import metrics
+from abs_common.codec import Codec
+from ecu import core, degrade, observers, setpoint
+from ecu.params import from_settings
+from plant_emulator import physics
+from plant_emulator.config import PlantConfig, RoadSegment
+from plant_emulator.faults import Fault
+from plant_emulator.node import Command, observe, tick
+
+CODEC = Codec()
+Q_OMEGA, Q_V = 0.002, 0.001          # the DBC's resolutions of WheelOmega and VehicleSpeed
+
+
+def drive(road="paper-dry", V0=16.7, m=342.5, faults=(), setpoint_="adaptive", changes=(),
+          lose_wheel_from_s=None, duration_s=40.0):
+    """A stop with the ECU core in the loop; returns (trace dict, final ECU state)."""
+    p = replace(physics.PlantParams(), m_kg=m, tyre=physics.ROAD_PRESETS[road])
+    cfg = PlantConfig(p, initial_speed_mps=V0, faults=tuple(faults),
+                      road=(RoadSegment(p.tyre),) + tuple(changes) if changes else ())
+    params = from_settings(CODEC, "aftsmc", setpoint_)
+    gains = observers.design(params.Ts_s, params.model)
+    Ts = params.Ts_s
+    s, es, ds = physics.PlantState.rolling(V0, p), None, degrade.DegradeState()
+    rows = []
+    for n in range(int(duration_s / Ts)):
+        t = n * Ts
+        if s.V_mps <= 0.3:
+            break
+        f, meas = observe(s, cfg, t)
+        omega_ok = lose_wheel_from_s is None or t < lose_wheel_from_s
+        ds = degrade.step(ds, degrade.Health(omega_ok, True, True), Ts, degrade.DegradeParams())
+        u = core.EcuInputs(min(max(round(meas.omega_radps / Q_OMEGA) * Q_OMEGA, 0.0), 130.0),
+                           min(max(round(meas.V_mps / Q_V) * Q_V, 0.0), 65.0), meas.T_h_nm,
+                           meas.T_m_nm, meas.soc, omega_ok=omega_ok, degraded=ds.mode,
+                           driver_demand_nm=1500.0)
+        es = es or core.initial_state(u, params)
+        es, out = core.step(es, u, params, gains)
+        here = cfg.params_at(t, s.x_m)
+        rows.append((t, s.V_mps, s.x_m, physics.slip(s.V_mps, s.omega_radps, p), out.lam_ref,
+                     float(metrics.peak_mu(np.array([s.V_mps]), here.tyre)[1][0]),
+                     out.f_sv_hat_mps, out.f_ah_hat_nm, out.f_am_hat_nm, out.mode))
+        s, _ = tick(s, Command(out.T_mf_nm, out.T_hf_nm, out.mode), False, cfg, t, Ts)
+    names = ("t", "V", "x", "lam", "lam_ref", "lam_star", "f_sv", "f_ah", "f_am", "mode")
+    trace = {k: np.array(v) for k, v in zip(names, zip(*rows))}
+    d, _ = metrics.stopping(trace["t"], trace["V"], trace["x"])
+    trace["ratio"] = None if d is None else d / metrics.limit_distance_along_m(cfg)
+    return trace, es
+
+
+def window(tr, t0, t1):
+    return (tr["t"] >= t0) & (tr["t"] < t1) & (tr["V"] > 2.0)
+
+
+@pytest.mark.parametrize("road, tol", [("paper-dry", 0.03), ("dry-asphalt", 0.04),
+                                       ("wet-asphalt", 0.03), ("wet-cobblestone", 0.03),
+                                       ("snow", 0.015), ("ice", 0.02)])
+def test_the_set_point_finds_the_peak_of_every_road(road, tol):
+    tr, _ = drive(road, V0=16.7 if road != "ice" else 8.0)
+    mask = window(tr, 0.3, 60.0)
+    err = np.mean(np.abs(tr["lam_ref"][mask] - tr["lam_star"][mask]))
+    assert err < tol, f"mean |lam_ref - lam*| {err:.4f}"
+    assert tr["ratio"] is not None and tr["ratio"] < 1.025
+
+
+def test_a_road_that_changes_is_followed_within_half_a_second():
+    tr, _ = drive("dry-asphalt", V0=25.0, changes=[RoadSegment(physics.ROAD_PRESETS["snow"], at_m=8.0)])
+    change_t = tr["t"][np.argmax(tr["x"] >= 8.0)]
+    late = window(tr, change_t + 0.5, change_t + 3.0)
+    assert np.mean(np.abs(tr["lam_ref"][late] - tr["lam_star"][late])) < 0.02
+    assert tr["ratio"] is not None and tr["ratio"] < 1.05
+
+
+def test_a_fixed_set_point_is_the_papers_mode():
+    tr, _ = drive("wet-asphalt", setpoint_=0.2)
+    assert np.all(tr["lam_ref"] == 0.2)
+    adaptive, _ = drive("wet-asphalt")
+    assert adaptive["ratio"] < tr["ratio"] - 0.02      # the peak is worth > 2 % on wet
+
+
+@pytest.mark.parametrize("start_s", [0.0, 0.05])
+def test_a_speed_sensor_bias_at_or_just_after_onset_is_estimated(start_s):
+    tr, _ = drive(faults=[Fault("vehicle_speed_sensor", "bias", start_s, None, 3.0)])
+    later = tr["t"] > 0.3
+    assert np.all(np.abs(tr["f_sv"][later] - 3.0) < 0.05)
+    assert tr["ratio"] is not None and tr["ratio"] < 1.02
+
+
+def test_a_wheel_speed_sensor_step_does_not_stop_the_stop():
+    tr, es = drive(faults=[Fault("wheel_speed_sensor", "bias", 0.2, None, -3.0)])
+    assert es.observers.wheel.f_sw_hat == pytest.approx(-3.0, abs=0.05)
+    assert tr["ratio"] is not None and tr["ratio"] < 1.03
+
+
+def test_a_motor_bias_is_compensated_like_the_hydraulic_one():
+    tr, _ = drive(faults=[Fault("motor_actuator", "bias", 0.3, None, -100.0)])
+    est = tr["f_am"][(tr["t"] >= 0.4) & (tr["V"] > 5.0)]           # while the motor regenerates
+    assert np.all(np.abs(est + 100.0) < 10.0)                      # found within 0.1 s
+    mask = window(tr, 0.3, 60.0)              # slip back on the ECU's own set-point
+    rec = metrics.recovery_time(tr["t"][mask], tr["V"][mask], tr["lam"][mask], tr["lam_ref"][mask], 0.3)
+    assert rec is not None and rec <= 0.1
+
+
+def test_a_slow_speed_sensor_drift_goes_to_the_fault_estimate_not_the_speed():
+    tr, _ = drive(faults=[Fault("vehicle_speed_sensor", "drift", 0.3, None, 1.0)])
+    assert tr["ratio"] is not None and tr["ratio"] < 1.03
+    end = tr["t"] > 1.0
+    assert np.all(np.abs(tr["f_sv"][end] - (tr["t"][end] - 0.3)) < 0.25)
+
+
+def test_ice_from_8_mps_stops_without_creeping():
+    tr, _ = drive("ice", V0=8.0, m=290.0)
+    assert tr["ratio"] is not None and tr["ratio"] < 1.02
+    assert tr["t"][-1] < 20.0             # reached standstill (0.3 m/s) well inside the 40 s
+
+
+def test_failsafe_with_one_good_speed_signal_does_not_lock_the_wheel():
+    tr, _ = drive(lose_wheel_from_s=0.5)
+    assert tr["mode"][-1] == core.MODE_FAILSAFE
+    braking = (tr["t"] > 0.6) & (tr["V"] > 2.0)
+    assert np.max(tr["lam"][braking]) < 0.5                          # never locked
+    assert tr["ratio"] is not None and tr["ratio"] < 1.3
+
+
+def test_a_coasting_wheel_is_not_stuck_a_frozen_reading_while_slowing_is():
+    p = degrade.DegradeParams()
+    coast = degrade.StuckState()
+    for n in range(50):                               # same quantised value, speed steady
+        coast = degrade.stuck_step(coast, 40.0, 13.2 - 1e-4 * n, p)
+    assert not coast.stuck
+    frozen = degrade.StuckState()
+    for n in range(50):                               # same value while the car slows
+        frozen = degrade.stuck_step(frozen, 40.0, 13.2 - 0.02 * n, p)
+    assert frozen.stuck
+
+
+def test_brake_onset_loses_little():
+    """Equivalent lag of the first 0.15 s: integral of (1 - a / a*) dt, a* the peak
+    deceleration. The paper's SMC alone loses 11 ms; the actuator lead (pre-fill) 8-9 ms."""
+    tr, _ = drive()
+    V = tr["V"][tr["t"] <= 0.15]
+    a = -np.diff(V) / 0.002
+    p = physics.PlantParams()
+    a_star = metrics.peak_mu(V[:-1], p.tyre)[0] * p.g_mps2 + p.c_a * V[:-1] ** 2 / p.m_kg
+    lag_ms = 1e3 * float(np.sum(1.0 - a / a_star) * 0.002)
+    assert lag_ms < 9.5
+
+
+def test_the_peak_search_finds_a_curve_it_is_shown():
+    """The estimator alone, fed samples of a known road across slip: its peak within 10 %."""
+    pp = setpoint.PeakParams()
+    for road in ("paper-dry", "wet-asphalt", "snow", "ice"):
+        t = physics.ROAD_PRESETS[road]
+        s = setpoint.initial(pp)
+        lam_true = float(metrics.peak_mu(np.array([10.0]), t)[1][0])
+        for k in range(300):
+            lam = 0.01 + 0.29 * (k % 60) / 59
+            s = setpoint.step(s, lam, physics.mu(lam, 10.0, t), 10.0, True, pp, 0.03, 0.002)
+        assert s.lam_fit == pytest.approx(lam_true, rel=0.1), road
+
+
+@pytest.mark.process
+def test_an_outage_mid_stop_does_not_wipe_the_estimates(abs_sim):
+    """Every sensor frame lost for 40 ms mid-stop (in lockstep with bus faults that is a
+    second of wall time, which used to start a new drive): the ECU resumes with what it
+    learnt, the hydraulic fault estimate stays, the car stops."""
+    rules = [{"frame": f, "action": "drop", "start_s": 0.6, "end_s": 0.64}
+             for f in ("WheelSpeed", "VehicleSpeed", "BrakeFeedback")]
+    result = abs_sim.run("paper-fig8", "aftsmc", bus_faults=rules)
+    assert result["status"] == "completed" and result["stopped"], result["reason"]
+    assert result["estimates_at_window_end"]["f_ah_hat_nm"] == pytest.approx(-200.0, rel=0.1)
+    assert result["distance_ratio"] < 1.05
+    stats = json.loads((abs_sim.folder / f"run-{abs_sim.runs}" / "ecu_stats.json").read_text())
+    assert stats["drives"] == 1

@@ -94,7 +94,7 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
     o = s.observers
     wheel, vehicle, hydraulic, motor = o.wheel, o.vehicle, o.hydraulic, o.motor
     if u.omega_ok:
-        wheel = obs.WheelState(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0), wheel.F_x_hat, wheel.f_sw_hat)
+        wheel = obs.WheelState(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0), wheel.F_x_hat, wheel.f_sw_hat, 0.0)
     if u.V_ok:
         V = max(u.V_meas_mps - vehicle.f_sv_hat, 0.0)
         vehicle = obs.VehicleState(u.V_meas_mps, V, vehicle.f_sv_hat, u.V_meas_mps, vehicle.theta_hat,

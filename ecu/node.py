@@ -26,6 +26,7 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 from __future__ import annotations
 
 import gc
+from dataclasses import replace
 import logging
 import time
 
@@ -295,6 +296,10 @@ class EcuNode:
         """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""
         Ts = self.params.Ts_s
         self.clock_schedule = True
+        # the actuator lead inverts the lags on torques measured this cycle; on the clock
+        # schedule the data are up to a period old and jittered, and the lead turned that
+        # into oscillation (tests/test_realtime.py): off here
+        self.params = replace(self.params, lag_speedup=1.0)
         self.idle(time.monotonic())
         # The control step makes no reference cycles; the cyclic collector's pauses are pure
         # jitter here, so it is off while the loop runs (refcounting still frees everything).

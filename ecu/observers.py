@@ -48,6 +48,7 @@ class WheelState:
     omega_hat: float
     F_x_hat: float
     f_sw_hat: float = 0.0    # wheel-speed sensor offset (steps), our extension
+    pending: float = 0.0     # an unexplained innovation waiting for its confirmation
 
 
 def wheel_predictor_gains(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> tuple[float, float]:
@@ -82,8 +83,12 @@ def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: Whee
     e = omega_meas - s.f_sw_hat - omega_bar
     f_sw = s.f_sw_hat
     if abs(e) > g.jump_radps and omega_meas > 0.0:     # 0 is a locked wheel, read honestly
-        f_sw, e = f_sw + e, 0.0
-    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw)
+        # a step is confirmed by the next sample (a stale or late frame is not): until then
+        # this sample is not used
+        if s.pending and abs(e - s.pending) < 0.3 * abs(e):
+            return WheelState(omega_bar, s.F_x_hat, f_sw + e, 0.0)
+        return WheelState(omega_bar, s.F_x_hat, f_sw, e)
+    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw, 0.0)
 
 
 def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.ndarray:

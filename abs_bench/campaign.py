@@ -37,8 +37,8 @@ from typing import Annotated, Any
 
 import msgspec
 import tomli_w
-from tqdm import tqdm
 from msgspec import Meta
+from tqdm import tqdm
 
 from abs_common.busopen import BusSpec
 from abs_common.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, version
@@ -50,6 +50,8 @@ from abs_common.loopback import fresh_channel
 from . import inprocess, scenario as scenario_mod
 from .report import campaign_report
 from .runner import run_one
+
+tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
 
 class Linspace(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     start: float
@@ -349,7 +351,11 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
 
 
 def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished) -> None:
-    ctx = multiprocessing.get_context("spawn")
+    # fork: a worker starts as a copy of this process, with numpy, cantools, python-can and the
+    # nodes already imported (spawning re-imports them in every worker: about a second each,
+    # which dominated short campaigns). tqdm's monitor thread is off, so no thread is forked
+    # mid-lock; elsewhere than Linux, spawn.
+    ctx = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     slots = ctx.Queue()
     for slot in cpu_slots(workers):
         slots.put(slot)

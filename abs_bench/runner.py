@@ -62,9 +62,12 @@ def node_cpus(pin: bool, cpus: list[int] | None = None) -> tuple[int | None, int
     ``cpus``: the CPUs this run may use (a campaign gives each parallel run its own)."""
     if cpus is None:
         cpus = sorted(os.sched_getaffinity(0)) if pin and hasattr(os, "sched_getaffinity") else []
-    if not pin or not cpus:
+    if not pin or len(cpus) < 2:
+        # one CPU for the run (a campaign worker's slice): pinning both nodes onto it would
+        # serialise their start-up; the scheduler spreads them, and no run is pinned onto
+        # another's CPUs
         return None, None
-    return (cpus[0], cpus[1]) if len(cpus) >= 2 else (cpus[0], cpus[0])   # one CPU: share it
+    return cpus[0], cpus[1]
 
 
 class Child:

@@ -183,3 +183,13 @@ def test_an_outage_mid_stop_does_not_wipe_the_estimates(abs_sim):
     assert result["distance_ratio"] < 1.05
     stats = json.loads((abs_sim.folder / f"run-{abs_sim.runs}" / "ecu_stats.json").read_text())
     assert stats["drives"] == 1
+
+
+def test_a_brake_stuck_above_the_tyres_torque_reaches_the_locked_wheel_bound():
+    """+400 N m of hydraulic bias on snow, where the tyre carries about 207 N m at its peak: no
+    request can take braking below 400 N m and the motor only regenerates, so the wheel locks
+    and the best any controller can do is the locked wheel's slide. The ECU finds the bias,
+    asks for nothing, and the car stops (1.82 x the limit; sliding from the onset: 1.90 x)."""
+    tr, _ = drive("snow", faults=[Fault("hydraulic_actuator", "bias", 0.3, None, 400.0)], duration_s=60.0)
+    assert tr["f_ah"][-1] == pytest.approx(400.0, rel=0.1)
+    assert tr["ratio"] is not None and tr["ratio"] < 1.9

@@ -48,6 +48,8 @@ class EcuInputs:
     brake_ok: bool = True
     degraded: str = "normal"       # ecu.degrade mode: normal | bridge | failsafe
     driver_demand_nm: float = 0.0  # the base-brake demand FAILSAFE hands the brake back to
+    omega_fresh: bool = True       # the wheel speed is new since the last step (the clock
+                                   # schedule can step on a frame it already used)
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,7 +121,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         T_b_meas = u.T_h_meas_nm + u.T_m_meas_nm                 # (7), as measured
     else:                                                        # (7), as predicted
         T_b_meas = o.hydraulic.T_h_hat + o.motor.T_h_hat
-    wheel = obs.wheel_step(o.wheel, u.omega_meas_radps if u.omega_ok else None,
+    wheel = obs.wheel_step(o.wheel, u.omega_meas_radps if u.omega_ok and u.omega_fresh else None,
                            0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, Ts)
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
                                wheel.F_x_hat, gains.vehicle, m, Ts)
@@ -140,7 +142,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # torque: unlike F_x_hat it does not lag a fast transient; its slip is the step's midpoint
     lam_hat = (V_hat_now - wheel.omega_hat * m.R_m) / max(V_hat_now, p.smc.v_floor_mps)
     omega_now = u.omega_meas_radps - wheel.f_sw_hat
-    sample_ok = u.omega_ok and u.V_ok and u.brake_ok and s.k > 2 and s.omega_prev is not None
+    sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
+                 and s.omega_prev is not None)
     mu_obs, lam_mid = 0.0, lam_hat
     if sample_ok:
         F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / Ts) / m.R_m
@@ -187,7 +190,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
     state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
-                     omega_now if u.omega_ok else None, V_hat_now, free)
+                     omega_now if u.omega_ok and u.omega_fresh else None, V_hat_now, free)
     return state, out
 
 

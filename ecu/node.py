@@ -26,6 +26,7 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 from __future__ import annotations
 
 import gc
+import math
 from dataclasses import replace
 import logging
 import time
@@ -66,6 +67,8 @@ class EcuNode:
         self.resumes = 0                   # outages mid-stop the ECU came back from
         self.clock_schedule = False
         self._step_counter: int | None = None
+        self._ws_accepted = 0              # WheelSpeed frames accepted, and used by a step
+        self._ws_used = -1
         self.resyncs = 0
         self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
@@ -125,6 +128,7 @@ class EcuNode:
             if stuck.stuck:
                 self.stats.reject("stuck")
         if decoded.name == "WheelSpeed":
+            self._ws_accepted += 1
             self._last_ws_wall = now
             self._last_ws_counter = decoded.counter
             if trigger:
@@ -199,10 +203,12 @@ class EcuNode:
         self.degrade_state = degrade.step(self.degrade_state, health, self.params.Ts_s,
                                           self.degrade_params)
         ws, vs, bf = (self.latest[n] for n in SENSOR_FRAMES)
+        fresh = self._ws_accepted != self._ws_used
+        self._ws_used = self._ws_accepted
         inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
                                 bf["MotorTorque"], bf["StateOfCharge"], health.wheel_speed,
                                 health.vehicle_speed, health.brake_feedback,
-                                self.degrade_state.mode, bf["DriverBrakeDemand"])
+                                self.degrade_state.mode, bf["DriverBrakeDemand"], fresh)
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
@@ -300,6 +306,10 @@ class EcuNode:
         # schedule the data are up to a period old and jittered, and the lead turned that
         # into oscillation (tests/test_realtime.py): off here
         self.params = replace(self.params, lag_speedup=1.0)
+        # likewise the wheel-speed sensor-step test: it compares one sample with a one-step
+        # prediction, and a frame sent up to a jitter late during the fast onset deceleration
+        # passed it twice in a row (a false step); off here, on in lockstep
+        self.gains = replace(self.gains, wheel=replace(self.gains.wheel, jump_radps=math.inf))
         self.idle(time.monotonic())
         # The control step makes no reference cycles; the cyclic collector's pauses are pure
         # jitter here, so it is off while the loop runs (refcounting still frees everything).

@@ -325,8 +325,11 @@ def onset_offset_mps(omega_meas: float, V_meas: float, model: VehicleModel) -> f
 def initial(omega_meas: float, V_meas: float, T_h_meas: float, model: VehicleModel,
             T_m_meas: float = 0.0) -> ObserverState:
     """At brake onset: the wheel free-rolling (a vehicle-speed offset is seen directly), the
-    tyre force not yet known, the mass the mean of its range (18)."""
-    f_sv = onset_offset_mps(omega_meas, V_meas, model)
+    tyre force not yet known, the mass the mean of its range (18). Only a wheel with no brake
+    torque on it is known to roll freely: an ECU that joins a stop already braking (real
+    time, a late start) takes the sensors as they are."""
+    free = T_h_meas + T_m_meas < model.free_torque_nm
+    f_sv = onset_offset_mps(omega_meas, V_meas, model) if free else 0.0
     V = V_meas - f_sv
     return ObserverState(WheelState(omega_meas, 0.0),
                          VehicleState(V_meas, V, f_sv, V_meas, 1.0 / model.m_hat_kg, 0.0, 0, 0, V_meas),

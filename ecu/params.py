@@ -30,6 +30,7 @@ class VehicleModel:
     mu_peak_max: float = 1.2      # no road's peak friction is above this (dry asphalt: 1.17)
     C4_s_per_m: float = 0.03      # the speed term of eq (5), the paper's, for the peak search
     onset_tolerance: float = 0.02  # rolling slip of a free wheel: omega R within 2 % of V
+    free_torque_nm: float = 20.0   # below this brake torque a wheel at onset rolls freely
 
     @property
     def m_hat_kg(self) -> float:

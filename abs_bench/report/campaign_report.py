@@ -140,10 +140,12 @@ def _heatmap(out: Path, pair: list[str], ok: list, controller: str) -> str:
     for (i, j), values in cells.items():
         done = [v for v in values if v is not None]
         grid[i][j] = max(done) if len(done) == len(values) else math.nan
-        text = "no stop" if len(done) < len(values) else f"{grid[i][j]:.3f}"
-        ax.text(j, i, text, ha="center", va="center", fontsize=6,
-                color="red" if len(done) < len(values) else "k")
     image = ax.imshow(grid, cmap="viridis_r", aspect="auto", vmin=1.0)
+    for (i, j), values in cells.items():
+        stopped = all(v is not None for v in values)
+        dark = stopped and image.norm(grid[i][j]) > 0.55         # light text on dark cells
+        ax.text(j, i, f"{grid[i][j]:.3f}" if stopped else "no stop", ha="center", va="center",
+                fontsize=6, color="red" if not stopped else "white" if dark else "k")
     fig.colorbar(image, ax=ax, label="worst distance ratio in the cell")
     ax.set_xticks(range(len(xl)), xl, fontsize=7, rotation=20 if len(xl) > 4 else 0)
     ax.set_yticks(range(len(yl)), yl, fontsize=7)

@@ -271,8 +271,11 @@ def main() -> int:
             "run of the two node processes over udp_loopback; lockstep runs are deterministic, so "
             "the numbers repeat exactly. Stop: distance from brake onset until the true speed "
             "falls to 0.5 m/s (n/a: not stopped within the scenario's time). Slip MAE: mean "
-            "|slip - 0.2| from 0.1 s until the speed falls below 2 m/s. Recovery: per fault, "
-            "from onset until slip re-enters and stays within +-0.02 (0: it never left). "
+            "|slip - reference| from 0.1 s until the speed falls below 2 m/s; the reference is "
+            "the scenario's fixed set-point (0.2 in the paper's scenarios), or, for rows without "
+            "one (adaptive set-point), the true peak slip of the road. Recovery: per fault, "
+            "from onset until slip re-enters and stays within +-0.02 of that reference (0: it "
+            "never left). "
             "Estimates: the EcuStatus on the bus when the speed first falls below 2 m/s (the end "
             "of the slip window; below that a speed sensor biased negative clips at 0 m/s and the "
             "final estimate follows the clipped reading).", ""]

@@ -198,9 +198,7 @@ def _merge(out: Path, sc, controller: str, ecu_stats: Path, failure: str | None,
         trace = results.read_trace(out / "trace.csv")
         result = results.summarise(sc, trace, 0.0, 0.0, controller, Ts_s, 0.0, {"plant": {}},
                                    "failed", failure or "no result from abs-plant")
-    if failure is not None and result["status"] == "completed":
-        result["status"], result["reason"] = "failed", failure
-    elif failure is not None and result["status"] != "failed":
+    if failure is not None and result["status"] != "failed":
         result["status"], result["reason"] = "failed", failure
     if interrupted is not None and result["status"] == "completed":
         result["status"], result["reason"] = "interrupted", f"harness got {interrupted}"

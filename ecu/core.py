@@ -176,7 +176,6 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         else:
             T_breq = min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm)   # the driver's base brake
         lam, F_x = lam_hat, wheel.F_x_hat
-        T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     else:
         if p.kind == "aftsmc" or u.degraded == "bridge":
             mode = MODE_AFTSMC if u.degraded == "normal" else MODE_BRIDGE
@@ -186,7 +185,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         T_breq, _, lam = smc_torque_nm(omega, V, F_x, m, p.smc, setpoint=lam_ref)
         if V < p.smc.v_floor_mps:              # walking pace: slip is undefined, finish the stop
             T_breq = max(T_breq, p.stop_torque_nm, min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm))
-        T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
+    T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
     state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
@@ -201,8 +200,8 @@ def _peak_force_n(peak: setpoint.PeakState, vehicle: obs.VehicleState, V_mps: fl
     C1, C2, C3 = peak.C
     if C1 <= 0.0:
         return mean_friction_force_n(p.model)
-    lam = setpoint.peak_of(C1, C2, C3, p.model.C4_s_per_m * V_mps)
-    mu = (C1 * (1.0 - math.exp(-C2 * lam)) - C3 * lam) * math.exp(-p.model.C4_s_per_m * lam * V_mps)
+    C4V = p.model.C4_s_per_m * V_mps
+    mu = setpoint.curve(C1, C2, C3, C4V, setpoint.peak_of(C1, C2, C3, C4V))
     return max(mu, 0.0) * p.model.g_mps2 / vehicle.theta_hat
 
 

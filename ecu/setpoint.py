@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -71,6 +72,12 @@ class PeakState:
     probe: int = 0         # steps of wide dither left (after a road change)
 
 
+@lru_cache(maxsize=8)
+def _grid(C2_grid: tuple[float, ...]) -> np.ndarray:
+    """The C2 grid as an array, made once (not on every step of the ECU)."""
+    return np.asarray(C2_grid)
+
+
 def initial(p: PeakParams) -> PeakState:
     return PeakState(np.zeros((len(p.C2_grid), 5)), 0.0, 0.0, 0.0, 0.0, p.lam_init, p.lam_init,
                      lam_base=p.lam_init)
@@ -93,6 +100,11 @@ def local_slope(E: tuple[float, ...], C4V: float, z: float) -> float | None:
     if abs(slope) < z * se:
         return None
     return slope / ym
+
+
+def curve(C1: float, C2: float, C3: float, C4V: float, lam: float) -> float:
+    """Eq (5) at slip ``lam``, with C4V = C4 V (0: the curve with the speed term divided out)."""
+    return (C1 * (1.0 - math.exp(-C2 * lam)) - C3 * lam) * math.exp(-C4V * lam)
 
 
 def peak_of(C1: float, C2: float, C3: float, C4V: float, lo: float = 0.003, hi: float = 0.5) -> float:
@@ -149,14 +161,14 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
         y = mu_obs * math.exp(C4 * lam * V_mps)       # the speed term divided out
         C1, C2, C3 = s.C
         if C1 > 0.0:                                  # does the road still fit the curve?
-            fit_y = C1 * (1.0 - math.exp(-C2 * lam)) - C3 * lam
+            fit_y = curve(C1, C2, C3, 0.0, lam)
             misses = misses + 1 if abs(y - fit_y) > p.change_residual * max(fit_y, 1e-3) else 0
         if misses >= p.change_steps:                  # a new road: forget the old, look around
             S, Syy, W, S_lam, S_lam2 = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0
             E, misses, probe = (0.0,) * 6, 0, round(p.probe_s / Ts_s)
             s = PeakState(S, Syy, W, S_lam, S_lam2, s.lam_fit, s.lam_ref, (0.0, 0.0, 0.0), s.k,
                           E, s.lam_base, 0, probe)
-        a = 1.0 - np.exp(-np.asarray(p.C2_grid) * lam)
+        a = 1.0 - np.exp(-_grid(p.C2_grid) * lam)
         b = -lam
         S = beta * S + np.stack([a * a, a * b, np.full_like(a, b * b), a * y, np.full_like(a, b * y)], axis=1)
         Syy, W = beta * Syy + y * y, beta * W + 1.0
@@ -174,7 +186,7 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
     # seeking: climb the measured curve until its slope is zero)
     spread = math.sqrt(max(S_lam2 / W - (S_lam / W) ** 2, 0.0)) if W > 0 else 0.0
     base = s.lam_base
-    if spread > p.fit_spread and lam_fit != s.lam_fit or (spread > p.fit_spread and s.k % p.refit_every == 0):
+    if spread > p.fit_spread and s.k % p.refit_every == 0:     # a fit ran this step
         base = lam_fit
     else:
         g = local_slope(E, C4V, p.esc_z)

@@ -82,37 +82,16 @@ def test_core_step_is_pure_and_respects_limits():
 
 
 def closed_loop(kind, k, faults=True, m_true=342.5):
-    """The pure core against the plant's own pure tick (no bus), the Fig. 8 faults;
-    returns (ratio, mae)."""
-    import numpy as np
-    from dataclasses import replace
+    """The pure core against the plant's own pure tick (no bus), the Fig. 8 faults, the
+    paper's fixed set-point; returns (ratio, mae)."""
+    from abs_bench.closed_loop import drive
     from abs_bench.report import metrics
-    from plant_emulator import physics
-    from plant_emulator.config import PlantConfig
     from plant_emulator.faults import Fault
-    from plant_emulator.node import Command, observe, tick
-    p = replace(PlantParams(), m_kg=m_true)
-    cfg = PlantConfig(p, faults=(Fault("hydraulic_actuator", "bias", 0.3, None, -200.0),
-                                 Fault("vehicle_speed_sensor", "bias", 0.4, None, 2.0)) if faults else ())
     params = EcuParams(kind=kind, smc=SmcParams(k=k), adaptive_setpoint=False)   # the paper's mode
-    gains = observers.design(params.Ts_s, params.model)
-    s = physics.PlantState.rolling(16.7, p)
-    es = None
-    t, rows = 0.0, []
-    for n in range(3000):
-        t = n * params.Ts_s
-        if s.V_mps <= 0.3:
-            break
-        rows.append((t, s.V_mps, s.x_m, physics.slip(s.V_mps, s.omega_radps, p)))
-        _, m = observe(s, cfg, t)
-        u = core.EcuInputs(m.omega_radps, m.V_mps, m.T_h_nm, m.T_m_nm, m.soc)
-        es = es or core.initial_state(u, params)
-        es, out = core.step(es, u, params, gains)
-        s, _ = tick(s, Command(out.T_mf_nm, out.T_hf_nm, out.mode), False, cfg, t, params.Ts_s)
-    T, V, X, L = (np.array(c) for c in zip(*rows))
-    distance, _ = metrics.stopping(T, V, X)
-    ratio = None if distance is None else distance / metrics.limit_distance_m(16.7, p)
-    return ratio, metrics.slip_mae(T, V, L, 0.2)
+    tr, _ = drive(m=m_true, params=params, quantise=False, duration_s=6.0, faults=(
+        Fault("hydraulic_actuator", "bias", 0.3, None, -200.0),
+        Fault("vehicle_speed_sensor", "bias", 0.4, None, 2.0)) if faults else ())
+    return tr["ratio"], metrics.slip_mae(tr["t"], tr["V"], tr["lam"], 0.2)
 
 
 def test_paper_gain_k20_reaches_too_slowly_for_the_distance_target():

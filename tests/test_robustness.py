@@ -5,59 +5,16 @@ Tolerances are stated in each test; the campaign (`abs-sim campaign robustness`)
 whole class."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from abs_bench.closed_loop import drive, onset_lag_ms
 from abs_bench.report import metrics
-from abs_common.codec import Codec
-from ecu import core, degrade, observers, setpoint
-from ecu.params import from_settings
+from ecu import core, degrade, setpoint
 from plant_emulator import physics
-from plant_emulator.config import PlantConfig, RoadSegment
+from plant_emulator.config import RoadSegment
 from plant_emulator.faults import Fault
-from plant_emulator.node import Command, observe, tick
-
-CODEC = Codec()
-Q_OMEGA, Q_V = 0.002, 0.001          # the DBC's resolutions of WheelOmega and VehicleSpeed
-
-
-def drive(road="paper-dry", V0=16.7, m=342.5, faults=(), setpoint_="adaptive", changes=(),
-          lose_wheel_from_s=None, duration_s=40.0):
-    """A stop with the ECU core in the loop; returns (trace dict, final ECU state)."""
-    p = replace(physics.PlantParams(), m_kg=m, tyre=physics.ROAD_PRESETS[road])
-    cfg = PlantConfig(p, initial_speed_mps=V0, faults=tuple(faults),
-                      road=(RoadSegment(p.tyre),) + tuple(changes) if changes else ())
-    params = from_settings(CODEC, "aftsmc", setpoint_)
-    gains = observers.design(params.Ts_s, params.model)
-    Ts = params.Ts_s
-    s, es, ds = physics.PlantState.rolling(V0, p), None, degrade.DegradeState()
-    rows = []
-    for n in range(int(duration_s / Ts)):
-        t = n * Ts
-        if s.V_mps <= 0.3:
-            break
-        f, meas = observe(s, cfg, t)
-        omega_ok = lose_wheel_from_s is None or t < lose_wheel_from_s
-        ds = degrade.step(ds, degrade.Health(omega_ok, True, True), Ts, degrade.DegradeParams())
-        u = core.EcuInputs(min(max(round(meas.omega_radps / Q_OMEGA) * Q_OMEGA, 0.0), 130.0),
-                           min(max(round(meas.V_mps / Q_V) * Q_V, 0.0), 65.0), meas.T_h_nm,
-                           meas.T_m_nm, meas.soc, omega_ok=omega_ok, degraded=ds.mode,
-                           driver_demand_nm=1500.0)
-        es = es or core.initial_state(u, params)
-        es, out = core.step(es, u, params, gains)
-        here = cfg.params_at(t, s.x_m)
-        rows.append((t, s.V_mps, s.x_m, physics.slip(s.V_mps, s.omega_radps, p), out.lam_ref,
-                     float(metrics.peak_mu(np.array([s.V_mps]), here.tyre)[1][0]),
-                     out.f_sv_hat_mps, out.f_ah_hat_nm, out.f_am_hat_nm, out.mode))
-        s, _ = tick(s, Command(out.T_mf_nm, out.T_hf_nm, out.mode), False, cfg, t, Ts)
-    names = ("t", "V", "x", "lam", "lam_ref", "lam_star", "f_sv", "f_ah", "f_am", "mode")
-    trace = {k: np.array(v) for k, v in zip(names, zip(*rows))}
-    d, _ = metrics.stopping(trace["t"], trace["V"], trace["x"])
-    trace["ratio"] = None if d is None else d / metrics.limit_distance_along_m(cfg)
-    return trace, es
-
 
 def window(tr, t0, t1):
     return (tr["t"] >= t0) & (tr["t"] < t1) & (tr["V"] > 2.0)
@@ -83,7 +40,7 @@ def test_a_road_that_changes_is_followed_within_half_a_second():
 
 
 def test_a_fixed_set_point_is_the_papers_mode():
-    tr, _ = drive("wet-asphalt", setpoint_=0.2)
+    tr, _ = drive("wet-asphalt", setpoint=0.2)
     assert np.all(tr["lam_ref"] == 0.2)
     adaptive, _ = drive("wet-asphalt")
     assert adaptive["ratio"] < tr["ratio"] - 0.02      # the peak is worth > 2 % on wet
@@ -149,12 +106,7 @@ def test_brake_onset_loses_little():
     """Equivalent lag of the first 0.15 s: integral of (1 - a / a*) dt, a* the peak
     deceleration. The paper's SMC alone loses 11 ms; the actuator lead (pre-fill) 8-9 ms."""
     tr, _ = drive()
-    V = tr["V"][tr["t"] <= 0.15]
-    a = -np.diff(V) / 0.002
-    p = physics.PlantParams()
-    a_star = metrics.peak_mu(V[:-1], p.tyre)[0] * p.g_mps2 + p.c_a * V[:-1] ** 2 / p.m_kg
-    lag_ms = 1e3 * float(np.sum(1.0 - a / a_star) * 0.002)
-    assert lag_ms < 9.5
+    assert onset_lag_ms(tr) < 9.5
 
 
 def test_the_peak_search_finds_a_curve_it_is_shown():

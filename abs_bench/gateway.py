@@ -13,6 +13,7 @@ from pathlib import Path
 
 import can
 
+from abs_common import secoc
 from abs_common.busopen import BusSpec, open_bus
 from abs_common.cli import StopFlag, number, parser as make_parser, run_main
 from abs_common.codec import Codec
@@ -41,24 +42,31 @@ class Gateway:
                 break
         while not should_stop():
             if filenos:
-                ready, _, _ = select.select(list(filenos), [], [], 0.05)
-                directions = [filenos[fd] for fd in ready]
-            else:
-                directions = list(self.buses)
-            for direction in directions:
-                while True:
-                    try:
-                        msg = self.buses[direction].recv(timeout=0.0 if filenos else 0.001)
-                    except can.CanError:
-                        break
-                    if msg is None:
-                        break
-                    for target, frame in self.injector.process(msg, direction):
-                        try:
-                            self.targets[target].send(frame)
-                            self.injector.stats.forwarded[target] += 1
-                        except can.CanError:
-                            self.send_errors += 1
+                select.select(list(filenos), [], [], 0.05)
+            # one frame from each side in turn until neither has one: a flood on one side
+            # delays the other by at most one frame per frame of its own, never starves it
+            moved = True
+            while moved:
+                moved = False
+                for direction in self.buses:
+                    msg = self._take(direction, 0.0 if filenos else 0.001)
+                    if msg is not None:
+                        self.forward(msg, direction)
+                        moved = True
+
+    def _take(self, direction: str, timeout: float) -> can.Message | None:
+        try:
+            return self.buses[direction].recv(timeout=timeout)
+        except can.CanError:
+            return None
+
+    def forward(self, msg: can.Message, direction: str) -> None:
+        for target, frame in self.injector.process(msg, direction):
+            try:
+                self.targets[target].send(frame)
+                self.injector.stats.forwarded[target] += 1
+            except can.CanError:
+                self.send_errors += 1
 
 
 DESCRIPTION = ("Fault-injecting gateway between the ECU's bus and the plant's: forwards every "
@@ -84,10 +92,20 @@ def add_inject_arguments(parser: argparse.ArgumentParser) -> None:
                         help="for rules with a probability")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--stats", help="write what each rule did as JSON here on exit")
+    parser.add_argument("--key-file", metavar="FILE", help="the bus key, for rules that model a "
+                        f"sender's own faults (default: ${secoc.KEY_ENV}; none: they cannot sign)")
 
 
 def inject_main(ns: argparse.Namespace) -> int:
-    codec = Codec(ns.dbc)
+    # a key only models a faulty sender that still signs (freeze/offset/set with keep_e2e);
+    # without one those rules forward frames that fail their MAC, like any foreign node's
+    try:
+        key = secoc.load_key(ns.key_file)
+    except ConfigError:
+        if ns.key_file:
+            raise
+        key = None
+    codec = Codec(ns.dbc, key=key)
     rules = load_rules(ns.rules, codec)
     if ns.ecu_channel == ns.plant_channel and ns.ecu_interface == ns.plant_interface:
         raise ConfigError("--ecu-channel and --plant-channel: the two segments must differ")

@@ -11,16 +11,22 @@ Actions:
   drop      the frame is not forwarded
   delay     forwarded ``delay_cycles`` (or ``delay_s``) WheelSpeed cycles later
   freeze    the last good payload (before the window) instead: with ``keep_e2e`` (default)
-            re-encoded with the current counter and CRC (a stuck sensor that still signs),
-            without it the old bytes as they were (REPEATED counter)
+            re-encoded with the current counter and freshness and signed (a stuck sensor that
+            still signs: the gateway needs the bus key), without it the old bytes as they
+            were (a replay)
   offset    ``signal`` + ``value``; ``set``: ``signal`` = ``value``; re-encoded with a valid
-            counter and CRC (``keep_e2e``, a faulty sender) or keeping the old CRC byte (a
-            corrupted line)
+            counter and signature (``keep_e2e``, a faulty sender: needs the key) or keeping
+            the old CRC or MAC bytes (a corrupted line)
   corrupt   ``bits`` random bit flips in the raw payload
   replay    forwarded, and the same frame from ``delay_cycles`` (default 50) cycles earlier
             sent again after it
   spoof     forwarded, and a foreign node's frame of that ID after it, with ``signal`` =
-            ``value``: next counter, and a CRC over the wrong data ID unless ``keep_e2e``
+            ``value`` and the next counter and freshness: an authenticated frame signed with a
+            key of the attacker's own (it never has the bus key); an E2E frame with a CRC over
+            the wrong data ID unless ``keep_e2e`` (E2E is public: that one passes)
+
+Without the bus key (``Injector(..., codec)`` whose codec has none) the rules that re-sign
+sign with a foreign key: their frames fail the MAC like any forgery.
   flood     a babbling node: ``rate_hz`` frames a second of random bytes at the frame's ID
             (or ``frame_id``), towards ``direction``. (udp_loopback has no arbitration: a flood
             loads the receivers' gates but cannot starve other frames; use drop for that.)
@@ -33,6 +39,8 @@ is the scenario's (abs_bench.scenario.Rule).
 
 from __future__ import annotations
 
+import copy
+import os
 import random
 from collections import deque
 from dataclasses import dataclass, field
@@ -41,7 +49,8 @@ import can
 import msgspec
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 
-from abs_common.codec import COUNTER_MODULO, Codec
+from abs_common.codec import Codec
+from abs_common.secoc import Authenticator, nearest
 
 from .scenario import Rule
 
@@ -67,6 +76,10 @@ class Injector:
         self.history: dict[str, deque] = {n: deque(maxlen=1024) for n in codec.frames}
         self.held: list[tuple[int, str, can.Message]] = []   # (release cycle, direction, frame)
         self.stats = InjectorStats(applied=[0] * len(rules))
+        self.foreign = copy.copy(codec)              # what a node without the key signs with
+        self.foreign.auth = Authenticator(os.urandom(16))
+        self.signer = codec if codec.auth is not None else self.foreign
+        self.fv_ref: dict[str, int] = {}              # newest FV seen per sender
 
     def time_s(self, name: str | None, direction: str) -> float:
         cycle = self.ws_count if direction == "to_ecu" else max(self.ws_count - 1, 0)
@@ -82,6 +95,7 @@ class Injector:
             out += self._flood(t)
         frames = [msg]
         if name is not None:
+            self._track(name, msg)
             for n, rule in enumerate(self.rules):
                 if rule.frame != name or (rule.direction or self.natural[name]) != direction \
                         or not rule.active(t) or rule.action == "flood":
@@ -113,14 +127,18 @@ class Injector:
             if rule.keep_e2e is False:
                 return [self._copy(good)]
             values = self._decode(good)
-            return [self.codec.encode(name, values, self._counter(msg))]
+            return [self.signer.encode(name, values, self._counter(msg))]
         if action in ("offset", "set"):
             values = self._decode(msg)
             values[rule.signal] = (values[rule.signal] + rule.value) if action == "offset" else rule.value
-            fresh = self.codec.encode(name, values, self._counter(msg))
-            if rule.keep_e2e is False:
+            fresh = self.signer.encode(name, values, self._counter(msg))
+            if rule.keep_e2e is False:                      # the old CRC or MAC: a corrupted line
+                spec = self.codec.frames[name]
                 data = bytearray(fresh.data)
-                data[0] = msg.data[0]                       # the old CRC: a corrupted line
+                if spec.auth:
+                    data[spec.mac_offset:] = msg.data[spec.mac_offset:]
+                else:
+                    data[0] = msg.data[0]
                 fresh = self._copy(fresh, data)
             return [fresh]
         if action == "corrupt":
@@ -141,9 +159,8 @@ class Injector:
         if action == "spoof":
             values = self._decode(msg)
             values[rule.signal] = rule.value
-            counter = (self._counter(msg) + 1) % COUNTER_MODULO
-            fake = self.codec.encode(name, values, counter)
-            if not rule.keep_e2e:                      # a foreign node does not know the data ID
+            fake = self.foreign.encode(name, values, self._counter(msg) + 1)
+            if not rule.keep_e2e and not self.codec.frames[name].auth:   # nor the data ID
                 data = bytearray(fake.data)
                 e2e_p01_protect(data, self.codec.frames[name].data_id ^ 0x5A5A,
                                 data_id_mode=E2E_P01_DATAID_BOTH, length=len(data),
@@ -179,12 +196,26 @@ class Injector:
     def _decode(self, msg: can.Message) -> dict:
         message = self.codec.db.get_message_by_frame_id(msg.arbitration_id)
         values = message.decode(bytes(msg.data), decode_choices=False, scaling=True)
-        values.pop("CRC", None)
-        values.pop("Counter", None)
+        for field_name in ("CRC", "Counter", "FreshnessHigh", "MAC"):
+            values.pop(field_name, None)
         return values
 
+    def _track(self, name: str, msg: can.Message) -> None:
+        spec = self.codec.frames[name]
+        if spec.auth and len(msg.data) == spec.dlc:
+            truncated = self.codec.truncated_fv(spec, bytes(msg.data))
+            ref = self.fv_ref.get(spec.sender, truncated)
+            self.fv_ref[spec.sender] = max(ref, nearest(truncated, spec.fv_modulus, ref))
+
     def _counter(self, msg: can.Message) -> int:
-        return msg.data[1] & 0x0F if len(msg.data) > 1 else 0
+        """The frame's full freshness value (authenticated) or its E2E counter."""
+        spec = self.codec.frames[self.by_id[msg.arbitration_id]]
+        if len(msg.data) != spec.dlc:
+            return 0
+        truncated = self.codec.truncated_fv(spec, bytes(msg.data)) if spec.auth else msg.data[1] & 0x0F
+        if not spec.auth:
+            return truncated
+        return nearest(truncated, spec.fv_modulus, self.fv_ref.get(spec.sender, truncated))
 
     @staticmethod
     def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:

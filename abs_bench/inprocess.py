@@ -20,6 +20,7 @@ from pathlib import Path
 import can
 
 from abs_common.codec import Codec
+from abs_common.secoc import new_key
 from ecu.node import EcuNode
 from ecu.params import EcuParams, from_settings
 from plant_emulator.cli import plant_result, prepare_out
@@ -43,7 +44,7 @@ def ecu_params(sc: Scenario, controller: str, codec: Codec) -> EcuParams:
 
 def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0) -> dict:
     """Run ``sc`` with ``controller``; write result.json, trace.csv and bus.asc to ``out``."""
-    codec = Codec(dbc)
+    codec = Codec(dbc, key=new_key())    # a fresh key per run, as the harness gives its nodes
     prepare_out(out)
     tag = f"abs-inproc-{os.getpid()}-{next(_channels)}"
     ecu_bus = _virtual(f"{tag}-ecu")

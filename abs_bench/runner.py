@@ -14,9 +14,11 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
+from abs_common import secoc
 from abs_common.busopen import BusSpec, resolved_interface
 from abs_common.cli import EXIT_DEGRADED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED
 from abs_common.codec import Codec
@@ -71,12 +73,13 @@ def node_cpus(pin: bool, cpus: list[int] | None = None) -> tuple[int | None, int
 
 
 class Child:
-    def __init__(self, name: str, argv: list[str], log_path: Path, cpu: int | None = None) -> None:
+    def __init__(self, name: str, argv: list[str], log_path: Path, cpu: int | None = None,
+                 env: dict | None = None) -> None:
         self.name = name
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL,
+                                     stdin=subprocess.DEVNULL, env=env,
                                      preexec_fn=_child_setup({cpu} if cpu is not None else None))
 
     def poll(self) -> int | None:
@@ -121,8 +124,19 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
             spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True,
             realtime: bool = False, plant_extra: tuple[str, ...] = (),
             cpus: list[int] | None = None) -> dict:
-    """One scenario with one controller as processes; result.json, whatever happened."""
+    """One scenario with one controller as processes; result.json, whatever happened. The
+    nodes share a fresh SecOC key (in their environment, never in a file) and keep their
+    freshness in a folder of the run's own, removed afterwards."""
     prepare_run_folder(out)
+    with tempfile.TemporaryDirectory(prefix="abs-secoc-") as state:
+        env = {**os.environ, secoc.KEY_ENV: secoc.new_key().hex()}
+        env.pop(secoc.KEY_FILE_ENV, None)
+        return _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
+                          realtime, plant_extra, cpus, env, Path(state))
+
+
+def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin, realtime,
+               plant_extra, cpus, env: dict, state: Path) -> dict:
     dbc_args = ["--dbc", dbc] if dbc else []
     interface = resolved_interface(spec)
     injector = None
@@ -136,7 +150,8 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
                                             sc_path, *dbc_args, "--ecu-interface", "udp_loopback",
                                             "--ecu-channel", spec.channel, "--plant-interface",
                                             "udp_loopback", "--plant-channel", plant_spec.channel,
-                                            "--stats", str(out / "injector.json")], out / "injector.log")
+                                            "--stats", str(out / "injector.json")], out / "injector.log",
+                         env=env)
     bus_args = spec.args()
     plant_bus_args = plant_spec.args()
     ecu_stats = out / "ecu_stats.json"
@@ -146,7 +161,8 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
         plant_bus_args = plant_bus_args + ["--spin-us", str(SPIN_US)]
     ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
                             "--schedule", "clock" if realtime else "frame",
-                            "--stats", str(ecu_stats)], out / "ecu.log", ecu_cpu)
+                            "--stats", str(ecu_stats), "--secoc-state", str(state / "ecu.fv")],
+                out / "ecu.log", ecu_cpu, env)
     plant = None
     failure: str | None = None
     interrupted: Interrupted | None = None
@@ -154,8 +170,9 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
         plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *plant_bus_args, *dbc_args,
                                     "--scenario", sc_path, "--out", str(out), "--quiet",
                                     "--lockstep-timeout", repr(lockstep_timeout_s),
+                                    "--secoc-state", str(state / "plant.fv"),
                                     *(["--realtime"] if realtime else []), *plant_extra],
-                      out / "plant.log", plant_cpu)
+                      out / "plant.log", plant_cpu, env)
         while True:
             code = plant.poll()
             if code is not None:

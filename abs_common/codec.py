@@ -1,9 +1,16 @@
 """The DBC read once into a codec: nodes speak message and signal names, never bits.
 
-Every frame carries AUTOSAR E2E Profile 01 protection (``E2EProfile`` attribute ``"P01"``):
-CRC-8 SAE J1850 over the data ID (``E2EDataID`` attribute, mode BOTH) and bytes 1..DLC-1, in
-byte 0; a 4-bit alive counter 0..14 in the low nibble of byte 1. The CRC itself comes from
-the ``autosar-e2e`` package.
+Every frame has a data ID (``E2EDataID`` attribute) and a 4-bit alive ``Counter`` 0..14, and
+one of two protections:
+
+* authenticated (a ``MAC`` signal, ``SecOCProfile`` attribute): SecOC on classic CAN
+  (abs_common.secoc). ``Counter`` and the optional ``FreshnessHigh`` carry the truncated
+  freshness value; the ``MAC`` is the last 3 bytes. ``encode`` takes the full freshness value
+  and signs with the codec's key; the receive gate rebuilds the FV and calls ``authentic``.
+* E2E only (a ``CRC`` signal, ``E2EProfile`` ``"P01"``): AUTOSAR E2E Profile 01, CRC-8 SAE
+  J1850 over the data ID (mode BOTH) and bytes 1..DLC-1 in byte 0, the counter in the low
+  nibble of byte 1 (the ``autosar-e2e`` package). For frames nothing acts on (EcuStatus):
+  any tool can check them without the key.
 
 Encoding saturates each physical value to the DBC's [min, max] (a sensor or an actuator
 request clips, it does not wrap) and rounds to the signal's resolution. Decoding checks, in
@@ -27,6 +34,7 @@ from dbc import DBC_PATH
 from .contract import check_value_tables
 from .errors import ConfigError, FrameError
 from .files import read_limited
+from .secoc import FV_MODULO_LOW, Authenticator
 
 MAX_DBC_BYTES = 1 << 20
 
@@ -59,7 +67,8 @@ def load_dbc(path: Path):
 
 
 REASONS = ("unknown_id", "bad_dlc", "bad_crc", "decode", "out_of_range")
-COUNTER_MODULO = 15  # P01 counter runs 0..14
+COUNTER_MODULO = FV_MODULO_LOW  # P01 counter runs 0..14
+SECOC_FIELDS = ("Counter", "FreshnessHigh", "MAC")
 
 
 @dataclass(frozen=True)
@@ -70,6 +79,11 @@ class FrameSpec:
     cycle_s: float
     data_id: int
     sender: str
+    auth: bool = False          # SecOC-authenticated (a MAC signal), else E2E P01
+    fv_modulus: int = COUNTER_MODULO   # the frame carries FV mod this
+    mac_offset: int = 0         # the MAC's first byte; the bytes before it are signed
+    high_start: int = 0         # FreshnessHigh's start bit (little-endian), if any
+    high_bits: int = 0
 
 
 @dataclass(frozen=True)
@@ -82,10 +96,11 @@ class Decoded:
 class Codec:
     """Encode and decode this project's frames from a DBC file."""
 
-    def __init__(self, dbc_path: str | Path | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None, key: bytes | None = None) -> None:
         path = Path(dbc_path) if dbc_path else DBC_PATH
         self.db = load_dbc(path)
         self.path = path
+        self.auth = Authenticator(key) if key is not None else None
         self.frames: dict[str, FrameSpec] = {}
         self._by_id: dict[int, tuple[FrameSpec, object, dict]] = {}
         self._messages: dict[str, object] = {}
@@ -95,14 +110,10 @@ class Codec:
             cycle_ms = message.cycle_time
             if not cycle_ms:
                 raise ConfigError(f"{path}: message {message.name} has no GenMsgCycleTime")
-            if "E2EDataID" not in attrs or {"CRC", "Counter"} - {s.name for s in message.signals}:
-                raise ConfigError(f"{path}: message {message.name} lacks E2E data ID, CRC or Counter")
-            spec = FrameSpec(message.name, message.frame_id, message.length, cycle_ms / 1000.0,
-                             int(attrs["E2EDataID"].value),
-                             message.senders[0] if message.senders else "")
+            spec = _frame_spec(path, message, attrs, cycle_ms)
             ranges = {}
             for sig in message.signals:
-                if sig.name in ("CRC", "Counter"):
+                if sig.name in ("CRC",) + SECOC_FIELDS:
                     continue
                 if sig.minimum is None or sig.maximum is None:
                     raise ConfigError(f"{path}: signal {message.name}.{sig.name} has no [min|max] range")
@@ -116,7 +127,8 @@ class Codec:
         except (KeyError, AttributeError, TypeError, ValueError):
             raise ConfigError(f"{path}: no Baudrate attribute") from None
         check_value_tables(self.db, path)
-        for name in ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "EcuStatus"):
+        for name in ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
+                     "EcuStatus"):
             if name not in self.frames:
                 raise ConfigError(f"{path}: frame {name} is missing (the bus contract needs it)")
 
@@ -126,48 +138,123 @@ class Codec:
     def signal_names(self, name: str) -> list[str]:
         return list(self._ranges[name])
 
+    def resolution(self, name: str, signal: str) -> float:
+        """The DBC's scale of a signal: one step of its raw value, physical units."""
+        return float(self._messages[name].get_signal_by_name(signal).scale)
+
     def signal_range(self, name: str, signal: str) -> tuple[float, float]:
         """The DBC's [minimum, maximum] of a signal, physical units."""
         return self._ranges[name][signal]
 
+    def _authenticator(self) -> Authenticator:
+        if self.auth is None:
+            raise ConfigError("no SecOC key given to the codec (authenticated frames need one)")
+        return self.auth
+
     def encode(self, name: str, values: dict, counter: int, timestamp: float = 0.0) -> can.Message:
-        """A protected frame: values saturated and scaled, counter set, CRC computed."""
+        """A protected frame: values saturated and scaled; ``counter``: the full freshness
+        value of an authenticated frame (truncated into it, MAC computed with the codec's
+        key), or the E2E counter of an E2E frame (mod 15, CRC computed)."""
         spec = self.frames[name]
         ranges = self._ranges[name]
-        physical = {"CRC": 0, "Counter": counter % COUNTER_MODULO}
+        physical = {"Counter": counter % COUNTER_MODULO}
+        if spec.auth:
+            physical["MAC"] = 0
+            if spec.high_bits:
+                physical["FreshnessHigh"] = (counter // COUNTER_MODULO) % (1 << spec.high_bits)
+        else:
+            physical["CRC"] = 0
         for signal, (low, high) in ranges.items():
             value = values.get(signal, 0.0)
             if value != value:  # NaN never goes on the bus
                 raise ValueError(f"{name}.{signal} is NaN")
             physical[signal] = low if value < low else high if value > high else value
         data = bytearray(self._messages[name].encode(physical, scaling=True, strict=False))
-        e2e_p01_protect(data, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
-                        length=spec.dlc, increment_counter=False)
+        if spec.auth:
+            m = spec.mac_offset
+            data[m:] = self._authenticator().mac(spec.data_id, data[:m], counter, spec.dlc - m)
+        else:
+            e2e_p01_protect(data, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
+                            length=spec.dlc, increment_counter=False)
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data,
                            dlc=spec.dlc, timestamp=timestamp)
 
+    def spec_of(self, msg: can.Message) -> FrameSpec | None:
+        entry = self._by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
+        return entry[0] if entry is not None else None
+
+    @staticmethod
+    def truncated_fv(spec: FrameSpec, data: bytes) -> int:
+        """FV mod ``spec.fv_modulus`` as an authenticated frame carries it."""
+        value = data[0] & 0x0F
+        if spec.high_bits:
+            high = (int.from_bytes(data, "little") >> spec.high_start) & ((1 << spec.high_bits) - 1)
+            value += COUNTER_MODULO * high
+        return value
+
+    def authentic(self, spec: FrameSpec, data: bytes, fv: int) -> bool:
+        """The frame's MAC matches its bytes under data ID and the full freshness ``fv``."""
+        m = spec.mac_offset
+        return self._authenticator().verify(spec.data_id, data[:m], fv, data[m:])
+
     def decode(self, msg: can.Message) -> Decoded:
-        """Check and decode a received frame; raise FrameError(reason) if it fails a check."""
+        """Check and decode a received frame; raise FrameError(reason) if it fails a check.
+        An authenticated frame's MAC is not checked here (the gate does, with the freshness
+        it rebuilt); its ``counter`` is then the truncated freshness value."""
         entry = self._by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
         if entry is None or msg.is_error_frame or msg.is_remote_frame:
             raise FrameError("unknown_id", f"0x{msg.arbitration_id:X}")
         spec, message, ranges = entry
         if msg.dlc != spec.dlc or len(msg.data) != spec.dlc:
             raise FrameError("bad_dlc", f"{spec.name} DLC {len(msg.data)} != {spec.dlc}")
-        data = bytearray(msg.data)
-        if not e2e_p01_check(data, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH, length=spec.dlc):
+        data = bytes(msg.data)
+        if not spec.auth and not e2e_p01_check(bytearray(data), spec.data_id,
+                                               data_id_mode=E2E_P01_DATAID_BOTH, length=spec.dlc):
             raise FrameError("bad_crc", spec.name)
         try:
-            values = message.decode(bytes(data), decode_choices=False, scaling=True)
+            values = message.decode(data, decode_choices=False, scaling=True)
         except Exception as error:
             raise FrameError("decode", f"{spec.name}: {error}") from None
-        values.pop("CRC")
-        counter = int(values.pop("Counter"))
+        for field in ("CRC", "FreshnessHigh", "MAC"):
+            values.pop(field, None)
+        counter = self.truncated_fv(spec, data) if spec.auth else int(values.pop("Counter"))
+        values.pop("Counter", None)
         for signal, (low, high) in ranges.items():
             value = values[signal]
             if not (low <= value <= high) or (isinstance(value, float) and math.isnan(value)):
                 raise FrameError("out_of_range", f"{spec.name}.{signal}={value}")
         return Decoded(spec.name, values, counter)
+
+
+def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:
+    """The protection a frame's signals and attributes declare, checked for what the codec
+    relies on: a 4-bit little-endian Counter at bit 0 (SecOC) or bit 8 (E2E P01, CRC byte 0),
+    a byte-aligned MAC that ends the frame, a little-endian FreshnessHigh."""
+    signals = {s.name: s for s in message.signals}
+    if "E2EDataID" not in attrs or "Counter" not in signals:
+        raise ConfigError(f"{path}: message {message.name} lacks a data ID (E2EDataID) or Counter")
+    sender = message.senders[0] if message.senders else ""
+    common = (message.name, message.frame_id, message.length, cycle_ms / 1000.0,
+              int(attrs["E2EDataID"].value), sender)
+    counter = signals["Counter"]
+    if "MAC" not in signals:
+        if "CRC" not in signals or (signals["CRC"].start, signals["CRC"].length) != (0, 8) \
+                or (counter.start, counter.length) != (8, 4):
+            raise ConfigError(f"{path}: message {message.name}: an E2E P01 frame needs CRC at "
+                              "bits 0..7 and Counter at 8..11 (or a SecOC MAC)")
+        return FrameSpec(*common)
+    mac = signals["MAC"]
+    offset = message.length - mac.length // 8
+    if mac.byte_order != "big_endian" or mac.length % 8 or mac.start != 8 * offset + 7 \
+            or mac.length < 16 or (counter.start, counter.length) != (0, 4):
+        raise ConfigError(f"{path}: message {message.name}: a SecOC frame needs Counter at bits "
+                          "0..3 and a big-endian MAC of whole bytes (>= 16 bits) ending the frame")
+    high = signals.get("FreshnessHigh")
+    if high is not None and high.byte_order != "little_endian":
+        raise ConfigError(f"{path}: message {message.name}: FreshnessHigh must be little-endian")
+    bits = high.length if high is not None else 0
+    return FrameSpec(*common, auth=True, fv_modulus=COUNTER_MODULO << bits, mac_offset=offset,
+                     high_start=high.start if high is not None else 0, high_bits=bits)
 
 
 CONTROL_FRAMES = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback")

@@ -12,7 +12,7 @@ from dbc import DBC_PATH
 from .errors import ConfigError
 
 TABLES = (("EcuStatus", "EcuMode"), ("TorqueCommand", "CommandMode"),
-          ("BrakeFeedback", "PlantMode"), ("EcuStatus", "ControllerKind"))
+          ("VehicleStatus", "PlantMode"), ("EcuStatus", "ControllerKind"))
 
 
 def value_table(db, frame: str, signal: str) -> dict[int, str]:
@@ -22,7 +22,7 @@ def value_table(db, frame: str, signal: str) -> dict[int, str]:
 
 _DB = cantools.database.load_file(str(DBC_PATH), strict=True)
 ECU_MODES: dict[int, str] = value_table(_DB, "EcuStatus", "EcuMode")         # 0 Standby ...
-PLANT_MODES: dict[int, str] = value_table(_DB, "BrakeFeedback", "PlantMode")  # 0 Normal ...
+PLANT_MODES: dict[int, str] = value_table(_DB, "VehicleStatus", "PlantMode")  # 0 Normal ...
 CONTROLLER_KINDS: dict[int, str] = {v: n for v, n in value_table(_DB, "EcuStatus", "ControllerKind").items()
                                     if v != 0}                             # 1 smc, 2 aftsmc
 

@@ -1,37 +1,56 @@
 """The receive gate: every check a frame passes before anything touches its data.
 
 Per received frame, in order: ID whitelist (the DBC frames this node receives), exact DLC,
-AUTOSAR E2E Profile 01 CRC, counter classification, guarded decode, physical range check;
-then the E2E state machine decides whether the data may be used. Deadline monitoring feeds
-NONEWDATA into the state machine once a frame is ``timeout_cycles`` of the receiver's own
-cycles late (derived from the DBC cycle time, 3 cycles by default). Every rejected frame is
+then the frame's protection:
+
+* authenticated (SecOC, abs_common.secoc): the full freshness value (FV) rebuilt from the
+  truncated one, above the last one accepted for this frame (else ``replayed``), and the MAC
+  (else ``bad_mac``); then guarded decode and range check;
+* E2E Profile 01: the CRC (else ``bad_crc``), guarded decode, range check, the 4-bit counter.
+
+Then an optional plausibility check of the values (the ECU's: physics bounds the change of
+a speed, ecu.plausibility): a genuine frame that fails it is an ERROR. Then the E2E state
+machine decides whether the data may be used. Every rejected frame is
 counted by reason. The gate never raises on a frame.
 
-Counter classification (AUTOSAR E2E_PCheckStatusType, P01's counter 0..14):
-delta = (counter - last) mod 15: 0 REPEATED; 1..max_delta_counter OK (delta > 1: frames
-lost, counted); beyond that WRONGSEQUENCE. A bad CRC or an out-of-range value is ERROR.
+Noise and errors. A frame that fails its CRC or MAC, has the wrong length, or repeats or
+replays an old one did not come from the sender's stream: it is noise, counted and dropped,
+and it does not count against a genuine stream that keeps arriving on time (a flood must not
+deny the data). Only when the frame is due and no good one came in the receiver's cycle does
+the noise count as one ERROR for the state machine. An authentic frame whose value is out of
+range (a faulty sender) is an ERROR at once.
 
-State machine (AUTOSAR E2E_SM, a window of the last ``window`` statuses):
-NODATA -> INIT on the first frame; INIT -> VALID with >= min_ok_init OK and <= max_err_init
-errors; VALID -> INVALID when errors exceed max_err_valid or OKs fall below min_ok_valid;
-INVALID -> VALID only with min_ok_invalid OK and max_err_invalid errors in the window: with
-the defaults, five consecutive good frames. Data is used only while the state is VALID.
+Sequence (AUTOSAR E2E_PCheckStatusType): delta = steps since the last accepted frame (FV
+difference over the frame's FV step, or the P01 counter difference mod 15); 1..max_delta_counter
+OK (delta > 1: frames lost, counted); beyond that WRONGSEQUENCE, and the sequence follows the
+new value (for an E2E frame only forward: an old counter behind is a replay).
+
+State machine (AUTOSAR E2E_SM, a window of the last ``window`` statuses): NODATA -> INIT on
+the first frame; INIT -> VALID with >= min_ok_init OK and <= max_err_init errors; VALID ->
+INVALID when errors exceed max_err_valid or OKs fall below min_ok_valid; INVALID -> VALID only
+with min_ok_invalid OK and max_err_invalid errors in the window: with the defaults, five
+consecutive good frames. Deadline monitoring feeds NONEWDATA once a frame is
+``timeout_cycles`` of the receiver's cycles late (3 of its DBC cycles). Data is used only
+while the state is VALID and in time.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 
-from .codec import COUNTER_MODULO, Codec, Decoded
+from .codec import COUNTER_MODULO, Codec, Decoded, FrameSpec
 from .errors import FrameError
+from .secoc import FreshnessStore, candidates
 from .stats import FrameStats
 
 OK, REPEATED, WRONGSEQUENCE, ERROR, NONEWDATA = "OK", "REPEATED", "WRONGSEQUENCE", "ERROR", "NONEWDATA"
 NODATA, INIT, VALID, INVALID = "NODATA", "INIT", "VALID", "INVALID"
+NOISE = ("bad_dlc", "bad_crc", "bad_mac", "replayed", "repeated", "decode")
 
 
 @dataclass(frozen=True)
@@ -45,34 +64,33 @@ class GateConfig:
     min_ok_invalid: int = 5
     max_err_invalid: int = 0
     timeout_factor: float = 3.0      # deadline: this many of the frame's DBC cycles
+    scan_frames: int = 1024          # a lost short-FV stream: look this far ahead for its FV
+    scan_max: int = 70               # ... with at most this many MACs per frame
 
 
 class FrameMonitor:
-    """Counter, state machine and deadline of one received frame."""
+    """Sequence, state machine and deadline of one received frame."""
 
-    def __init__(self, name: str, timeout_cycles: int, config: GateConfig) -> None:
+    def __init__(self, name: str, timeout_cycles: int, config: GateConfig, period_cycles: int = 1) -> None:
         self.name, self.config, self.timeout_cycles = name, config, timeout_cycles
+        self.period_cycles = period_cycles
         self.state = NODATA
         self.last_counter: int | None = None
         self.window: deque[str] = deque(maxlen=config.window)
         self.cycles_since_new = 0
         self.lost = 0
+        self.noise = False            # noise seen since the last tick
 
-    def classify(self, counter: int) -> str:
+    def classify(self, delta: int) -> str:
+        """Status of a frame ``delta`` steps after the last accepted one."""
         if self.last_counter is None or self.cycles_since_new > self.timeout_cycles:
             return OK         # first data, or after a timeout: a new sequence starts here
-        delta = (counter - self.last_counter) % COUNTER_MODULO
-        if delta == 0:
+        if delta <= 0:
             return REPEATED
         if delta > self.config.max_delta_counter:
             return WRONGSEQUENCE
         self.lost += delta - 1
         return OK
-
-    def jumped_forward(self, counter: int) -> bool:
-        """A WRONGSEQUENCE ahead of the last counter (frames lost: follow it), not behind it
-        (an old frame replayed or delayed: keep the sequence we have)."""
-        return self.last_counter is None or (counter - self.last_counter) % COUNTER_MODULO < 8
 
     def update(self, status: str) -> str:
         c = self.config
@@ -99,7 +117,11 @@ class FrameMonitor:
         return self.state
 
     def tick(self) -> None:
-        """One of the receiver's cycles has passed."""
+        """One of the receiver's cycles has passed. Noise in a cycle where a good frame was
+        due and none came is one ERROR."""
+        if self.noise and self.cycles_since_new >= self.period_cycles:
+            self.update(ERROR)
+        self.noise = False
         self.cycles_since_new += 1
         if self.cycles_since_new > self.timeout_cycles:
             self.update(NONEWDATA)
@@ -109,24 +131,61 @@ class FrameMonitor:
         return self.state == VALID and self.cycles_since_new <= self.timeout_cycles
 
 
+class RxFreshness:
+    """The freshness a receiver has accepted, per authenticated frame (the last FV) and per
+    sender (the newest FV). It outlives the gate (a new drive keeps it: replays of an
+    earlier drive stay replays) and, with a store file, the process."""
+
+    def __init__(self, codec: Codec, node: str, store: FreshnessStore | None = None) -> None:
+        self.names = [m.name for m in codec.db.messages
+                      if node in m.receivers and codec.frames[m.name].auth]
+        self.store = store
+        self.last: dict[str, int | None] = {n: None for n in self.names}
+        self.sender_of = {n: codec.frames[n].sender for n in self.names}
+        if store is not None:
+            for n in self.names:
+                value = store.get(n)
+                self.last[n] = value - 1 if value else None   # stored as FV + 1; 0: none yet
+
+    def reference(self, name: str) -> int | None:
+        sender = self.sender_of[name]
+        values = [v for n, v in self.last.items() if v is not None and self.sender_of[n] == sender]
+        return max(values) if values else None
+
+    def accept(self, name: str, fv: int) -> None:
+        self.last[name] = fv
+        if self.store is not None:
+            self.store.set(name, fv + 1)
+
+
 class ReceiveGate:
     """All the checks for one node: which frames it takes, and their health as data."""
 
     def __init__(self, codec: Codec, node: str, cycle_s: float, stats: FrameStats,
-                 config: GateConfig | None = None) -> None:
+                 config: GateConfig | None = None, freshness: RxFreshness | None = None,
+                 plausible: Callable[[str, dict, int], bool] | None = None) -> None:
         self.codec, self.stats = codec, stats
+        self.plausible = plausible      # (name, values, counter) -> bool, for genuine frames
         self.config = config or GateConfig()
         names = [m.name for m in codec.db.messages if node in m.receivers]
         self.accepts = {codec.frames[n].frame_id: n for n in names}
+        self.freshness = freshness or RxFreshness(codec, node)
         self.last_checked: tuple[str, int] | None = None
         self.monitors = {n: FrameMonitor(n, max(1, math.ceil(
-            self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9)), self.config)
-            for n in names}
+            self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9)), self.config,
+            max(1, round(codec.cycle_s(n) / cycle_s))) for n in names}
+        # an FV counts the sender's fastest cycle; this frame's FV advances this much per frame
+        fastest = {}
+        for spec in codec.frames.values():
+            fastest[spec.sender] = min(fastest.get(spec.sender, math.inf), spec.cycle_s)
+        self.fv_step = {n: max(1, round(codec.cycle_s(n) / fastest[codec.frames[n].sender]))
+                        for n in names}
 
     def receive(self, msg: can.Message) -> Decoded | None:
         """The decoded frame if it passed every check and its state machine is VALID; else
         None, with the reason counted. Never raises. ``last_checked`` is then (name, counter)
-        if the frame was at least intact (CRC and range), else None."""
+        if the frame was genuine (authentic or CRC-intact, in range, not a repeat) whether or
+        not its data may be used; its counter is the full FV of an authenticated frame."""
         self.last_checked = None
         try:
             return self._receive(msg)
@@ -134,35 +193,92 @@ class ReceiveGate:
             self.stats.reject("internal")
             return None
 
+    def _noise(self, monitor: FrameMonitor, reason: str) -> None:
+        self.stats.reject(reason)
+        monitor.noise = True
+
     def _receive(self, msg: can.Message) -> Decoded | None:
         name = None if msg.is_extended_id else self.accepts.get(msg.arbitration_id)
         if name is None:
             self.stats.reject("not_accepted")
             return None
         monitor = self.monitors[name]
+        spec = self.codec.frames[name]
+        if msg.is_error_frame or msg.is_remote_frame or msg.dlc != spec.dlc or len(msg.data) != spec.dlc:
+            self._noise(monitor, "bad_dlc")
+            return None
+        fv = None
+        if spec.auth:
+            fv = self._authenticate(name, spec, monitor, bytes(msg.data))
+            if fv is None:
+                return None
         try:
             decoded = self.codec.decode(msg)
         except FrameError as error:
-            self.stats.reject(error.reason)
-            if error.reason in ("bad_crc", "out_of_range", "decode"):
+            if error.reason == "out_of_range" and spec.auth:   # authentic: the sender is faulty
+                self.stats.reject(error.reason)
                 monitor.update(ERROR)
+            else:
+                self._noise(monitor, error.reason)
             return None
-        lost_before = monitor.lost
-        status = monitor.classify(decoded.counter)
-        self.stats.lost += monitor.lost - lost_before
-        self.last_checked = (name, decoded.counter)   # passed CRC and range, used or not
-        if status != OK:
+        if fv is None:
+            status = self._sequence_e2e(monitor, decoded.counter)
+            if status is None:
+                return None
+        else:
+            last = self.freshness.last[name]
+            step = self.fv_step[name]
+            delta = math.inf if last is None else -(-(fv - last) // step)
+            lost_before = monitor.lost
+            status = monitor.classify(delta)
+            self.stats.lost += monitor.lost - lost_before
+            self.freshness.accept(name, fv)
+            monitor.last_counter = fv
+            decoded = Decoded(decoded.name, decoded.values, fv)
+        self.last_checked = (name, decoded.counter)
+        if self.plausible is not None and not self.plausible(name, decoded.values, decoded.counter):
+            self.stats.reject("implausible")           # genuine but impossible: the sender is faulty
+            monitor.update(ERROR)
+            return None
+        if status != OK:                               # frames lost: the sequence follows
             self.stats.reject(status.lower())
             monitor.update(status)
-            if status == WRONGSEQUENCE and monitor.jumped_forward(decoded.counter):
-                monitor.last_counter = decoded.counter   # resynchronise on the new sequence
             return None
-        monitor.last_counter = decoded.counter
         if monitor.update(OK) != VALID:
             self.stats.reject("e2e_not_valid")
             return None
         self.stats.received += 1
         return decoded
+
+    def _authenticate(self, name: str, spec: FrameSpec, monitor: FrameMonitor, data: bytes) -> int | None:
+        """The full FV of an authentic, fresh frame; else None (noise, counted)."""
+        truncated = self.codec.truncated_fv(spec, data)
+        last = self.freshness.last[name]
+        reference = self.freshness.reference(name)
+        # a stream not in use (never heard, lost, or recovering): its FV may be further on
+        # than the nearest value says, so a short FV is also looked for ahead
+        lost = reference is None or not monitor.usable
+        scan = (min(self.config.scan_max, self.config.scan_frames // spec.fv_modulus)
+                if lost and spec.fv_modulus < self.config.scan_frames else 0)
+        tried = candidates(truncated, spec.fv_modulus, truncated if reference is None else reference,
+                           -1 if last is None else last, scan)
+        for fv in tried:
+            if self.codec.authentic(spec, data, fv):
+                return fv
+        self._noise(monitor, "bad_mac" if tried else "replayed")
+        return None
+
+    def _sequence_e2e(self, monitor: FrameMonitor, counter: int) -> str | None:
+        """The P01 counter's status; None for a repeat or a replay (noise)."""
+        delta = (counter - monitor.last_counter) % COUNTER_MODULO if monitor.last_counter is not None else 1
+        lost_before = monitor.lost
+        status = monitor.classify(delta)
+        self.stats.lost += monitor.lost - lost_before
+        if status == REPEATED or (status == WRONGSEQUENCE and delta >= 8):   # behind: a replay
+            self._noise(monitor, "repeated" if status == REPEATED else "replayed")
+            return None
+        monitor.last_counter = counter
+        return status
 
     def tick(self) -> None:
         for monitor in self.monitors.values():

@@ -10,13 +10,14 @@ from pathlib import Path
 
 import can
 
+from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
 from abs_common.cli import StopFlag, number, parser as make_parser, run_main
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
 from .core import KINDS, MODE_NAMES
-from .node import EcuNode
+from .node import EcuNode, store_names
 from .params import EcuParams, SmcParams, from_settings
 
 log = logging.getLogger("abs-ecu")
@@ -31,6 +32,7 @@ def setpoint_arg(text: str) -> float | str:
 def build_parser():
     parser = make_parser("abs-ecu", "Regenerative ABS ECU node. Runs until SIGINT/SIGTERM.")
     add_bus_arguments(parser)
+    secoc.add_arguments(parser)
     parser.add_argument("--controller", default="aftsmc", choices=KINDS,
                         help="aftsmc: the product, the paper's fault-tolerant SMC; smc: the "
                         "paper's baseline")
@@ -63,11 +65,12 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        codec = Codec(ns.dbc)
+        key, store = secoc.from_args(ns, "ecu", store_names(Codec(ns.dbc)))
+        codec = Codec(ns.dbc, key=key)
         params = params_from_args(ns, codec)
         stop = StopFlag()
         bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
-        node = EcuNode(bus, codec, params)
+        node = EcuNode(bus, codec, params, store=store)
         if ns.log:
             try:
                 node.bus_log = can.Logger(ns.log)
@@ -76,8 +79,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--log {ns.log}: {error}") from None
         if not ns.quiet:
             node.status_printer = lambda line: print(line, file=sys.stderr, flush=True)
+            auth = "UNAUTHENTICATED (--no-auth)" if codec.auth.public else f"key {codec.auth.fingerprint[:8]}"
             print(f"abs-ecu: {params.kind.upper()} at Ts {params.Ts_s * 1e3:g} ms, {ns.schedule} "
-                  f"schedule, on {bus.channel_info}; Ctrl-C stops", file=sys.stderr, flush=True)
+                  f"schedule, on {bus.channel_info}, SecOC {auth}; Ctrl-C stops", file=sys.stderr, flush=True)
         try:
             if ns.schedule == "clock":
                 node.run_clock(stop, spin_s=ns.clock_spin_us * 1e-6)

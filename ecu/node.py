@@ -35,27 +35,43 @@ import can
 
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import kind_number
-from abs_common.gate import GateConfig, ReceiveGate
+from abs_common.gate import GateConfig, ReceiveGate, RxFreshness
+from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
 
-from . import core, degrade, observers
+from . import core, degrade, observers, plausibility
 from .params import EcuParams
 
 log = logging.getLogger(__name__)
 
-SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback")
+SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
+SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
+
+
+def store_names(codec: Codec) -> tuple[str, ...]:
+    """The ECU's freshness slots: its own TorqueCommand FV, then the last FV per frame heard."""
+    return ("tx",) + tuple(RxFreshness(codec, "ABS_ECU").names)
 
 
 class EcuNode:
     def __init__(self, bus: can.BusABC, codec: Codec, params: EcuParams,
                  reset_gap_s: float = 1.0, announce_period_s: float = 0.1,
                  gate_config: GateConfig | None = None,
-                 degrade_params: degrade.DegradeParams | None = None) -> None:
+                 degrade_params: degrade.DegradeParams | None = None,
+                 store: FreshnessStore | None = None) -> None:
         self.bus, self.codec, self.params = bus, codec, params
         self.stats = FrameStats()
         self.gate_config = gate_config or GateConfig()
-        self.gate = ReceiveGate(codec, "ABS_ECU", params.Ts_s, self.stats, self.gate_config)
+        self.store = store or FreshnessStore(None, store_names(codec), "")
+        self.rx_freshness = RxFreshness(codec, "ABS_ECU", self.store)
+        self._tx_fv = self.store.get("tx")          # the next TorqueCommand freshness value
+        self.plausibility = plausibility.params_from(
+            params.model, codec.signal_range("BrakeFeedback", "HydraulicTorque")[1]
+            + codec.signal_range("BrakeFeedback", "MotorTorque")[1],
+            codec.resolution("WheelSpeed", "WheelOmega"), codec.resolution("VehicleSpeed", "VehicleSpeed"))
+        self._samples: dict[str, plausibility.Sample | None] = dict.fromkeys(SPEED_SIGNALS)
+        self.gate = self._new_gate()
         self.degrade_params = degrade_params or degrade.DegradeParams()
         self.degrade_state = degrade.DegradeState()
         self._stuck = {"WheelSpeed": degrade.StuckState(), "VehicleSpeed": degrade.StuckState()}
@@ -81,7 +97,6 @@ class EcuNode:
         self.last_out: core.EcuOutputs | None = None
         self.drives = 0
         self.heartbeats = 0     # status frames sent between drives (not in stats.sent)
-        self._tx_counter = {"TorqueCommand": 0, "EcuStatus": 0}
         self._last_ws_counter: int | None = None
         self._last_ws_wall = -1e9
         self._last_announce = -1e9
@@ -155,10 +170,22 @@ class EcuNode:
         next step re-synchronises the speed and torque states on the measurements, keeping
         the fault, force and mass estimates."""
         self.resumes += 1
-        self.gate = ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config)
+        self.gate = self._new_gate()
         self._stuck = {n: degrade.StuckState() for n in self._stuck}
         self.latest.clear()
         self._resync = True
+
+    def _new_gate(self) -> ReceiveGate:
+        return ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config,
+                           self.rx_freshness, self._plausible)
+
+    def _plausible(self, name: str, values: dict, fv: int) -> bool:
+        signal = SPEED_SIGNALS.get(name)
+        if signal is None:
+            return True
+        self._samples[name], ok = plausibility.check(self._samples[name], name, values[signal], fv,
+                                                     self.params.Ts_s, self.plausibility)
+        return ok
 
     def _gap(self) -> bool:
         """Cycles missed since the last step, beyond what the observers bridge by prediction:
@@ -169,8 +196,7 @@ class EcuNode:
             return self._last_step_wall is not None and time.monotonic() - self._last_step_wall > self.resync_gap_s
         if self._step_counter is None or self._last_ws_counter is None:
             return False
-        delta = (self._last_ws_counter - self._step_counter) % COUNTER_MODULO
-        return delta > self.gate_config.max_delta_counter
+        return self._last_ws_counter - self._step_counter > self.gate_config.max_delta_counter
 
     def _new_drive(self) -> None:
         self.state = None
@@ -179,7 +205,8 @@ class EcuNode:
         self._step_counter = None
         self._resync = False
         self.latest.clear()
-        self.gate = ReceiveGate(self.codec, "ABS_ECU", self.params.Ts_s, self.stats, self.gate_config)
+        self._samples = dict.fromkeys(SPEED_SIGNALS)
+        self.gate = self._new_gate()
         self.degrade_state = degrade.DegradeState()
         self._stuck = {n: degrade.StuckState() for n in self._stuck}
 
@@ -199,16 +226,17 @@ class EcuNode:
             self.gate.tick()                 # deadline monitoring, in this node's cycles
         ok = {n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
               for n in SENSOR_FRAMES}
-        health = degrade.Health(ok["WheelSpeed"], ok["VehicleSpeed"], ok["BrakeFeedback"])
+        health = degrade.Health(ok["WheelSpeed"], ok["VehicleSpeed"],
+                                ok["BrakeFeedback"] and ok["VehicleStatus"])
         self.degrade_state = degrade.step(self.degrade_state, health, self.params.Ts_s,
                                           self.degrade_params)
-        ws, vs, bf = (self.latest[n] for n in SENSOR_FRAMES)
+        ws, vs, bf, vst = (self.latest[n] for n in SENSOR_FRAMES)
         fresh = self._ws_accepted != self._ws_used
         self._ws_used = self._ws_accepted
         inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
-                                bf["MotorTorque"], bf["StateOfCharge"], health.wheel_speed,
+                                bf["MotorTorque"], vst["StateOfCharge"], health.wheel_speed,
                                 health.vehicle_speed, health.brake_feedback,
-                                self.degrade_state.mode, bf["DriverBrakeDemand"], fresh)
+                                self.degrade_state.mode, vst["DriverBrakeDemand"], fresh)
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
@@ -220,18 +248,25 @@ class EcuNode:
         self._step_counter = self._last_ws_counter
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
-        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter,
+        fv = self._next_fv()                 # one freshness value per step, for both frames
+        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter % COUNTER_MODULO,
                                      "MotorTorqueRequest": out.T_mf_nm,
                                      "HydraulicTorqueRequest": out.T_hf_nm,
-                                     "CommandMode": out.mode})
+                                     "CommandMode": out.mode}, fv)
         if self.state.k % self.status_every == 1 or self.status_every == 1:
-            self._send_status(out)
+            self._send_status(out, fv)
         return True
 
     # --- transmit ------------------------------------------------------------------
-    def _send(self, name: str, values: dict, heartbeat: bool = False) -> None:
-        msg = self.codec.encode(name, values, self._tx_counter[name])
-        self._tx_counter[name] = (self._tx_counter[name] + 1) % COUNTER_MODULO
+    def _next_fv(self) -> int:
+        """A fresh freshness value, on file before any frame carrying it leaves."""
+        fv = self._tx_fv
+        self._tx_fv += 1
+        self.store.set("tx", self._tx_fv)
+        return fv
+
+    def _send(self, name: str, values: dict, fv: int, heartbeat: bool = False) -> None:
+        msg = self.codec.encode(name, values, fv)
         try:
             self.bus.send(msg)
             if self.bus_log is not None:
@@ -247,22 +282,20 @@ class EcuNode:
             if self.stats.send_errors in (1, 10, 100, 1000):
                 log.warning("ECU: send %s failed (%d so far): %s", name, self.stats.send_errors, error)
 
-    def _send_status(self, out: core.EcuOutputs | None, heartbeat: bool = False) -> None:
+    def _send_status(self, out: core.EcuOutputs | None, fv: int, heartbeat: bool = False) -> None:
         values = {"EcuMode": core.MODE_STANDBY, "ControllerKind": self._kind}
         if out is not None:
             values = {"EcuMode": out.mode, "SlipEstimate": out.lam, "ControllerKind": self._kind,
                       "WarningLamp": int(out.mode in (core.MODE_FAILSAFE, core.MODE_BRIDGE)),
                       "HydraulicFaultEstimate": out.f_ah_hat_nm,
-                      "SpeedSensorFaultEstimate": out.f_sv_hat_mps,
-                      "SensorFault": int(abs(out.f_sv_hat_mps) > 0.5),
-                      "ActuatorFault": int(abs(out.f_ah_hat_nm) > 50.0)}
-        self._send("EcuStatus", values, heartbeat)
+                      "SpeedSensorFaultEstimate": out.f_sv_hat_mps}
+        self._send("EcuStatus", values, fv, heartbeat)
 
     def idle(self, now: float) -> None:
         """Called when no frame came for a while: announce presence between drives."""
         if now - self._last_ws_wall > self.reset_gap_s and now - self._last_announce >= self.announce_period_s:
             self._last_announce = now
-            self._send_status(None, heartbeat=True)
+            self._send_status(None, self._next_fv(), heartbeat=True)
 
     # --- loops ---------------------------------------------------------------------
     def _receive_one(self, timeout: float, trigger: bool) -> None:
@@ -363,6 +396,8 @@ class EcuNode:
         """On SIGINT/SIGTERM: leave the brakes to the base system: zero torque, Standby."""
         if self._last_ws_counter is None:
             return
-        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter, "MotorTorqueRequest": 0.0,
-                                     "HydraulicTorqueRequest": 0.0, "CommandMode": core.MODE_STANDBY})
-        self._send_status(None)
+        fv = self._next_fv()
+        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter % COUNTER_MODULO,
+                                     "MotorTorqueRequest": 0.0, "HydraulicTorqueRequest": 0.0,
+                                     "CommandMode": core.MODE_STANDBY}, fv)
+        self._send_status(None, fv)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from abs_bench import scenario as scenario_mod
 from abs_bench.report import results
+from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
 from abs_common.cli import StopFlag, number, parser as make_parser, run_main
 from abs_common.codec import Codec, bus_load
@@ -20,7 +21,7 @@ from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
 from abs_common.files import clear_folder
 
-from .node import Lockstep, PlantNode, Realtime
+from .node import Lockstep, PlantNode, Realtime, store_names
 
 OWN_FILES = ("result.json", "trace.csv", "bus.asc")   # cleared at start: never an old run's
 
@@ -29,6 +30,7 @@ def build_parser():
     parser = make_parser("abs-plant", "Quarter-car plant emulator node: plays one scenario "
                          "against an ECU on the bus (lockstep by default).")
     add_bus_arguments(parser)
+    secoc.add_arguments(parser)
     parser.add_argument("--scenario", default="paper-fig8", help="bundled name or path to a TOML file")
     parser.add_argument("--out", help="write result.json, trace.csv and bus.asc here")
     parser.add_argument("--log", help="record the bus here instead of OUT/bus.asc (.asc, .blf, "
@@ -60,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        codec = Codec(ns.dbc)
+        key, store = secoc.from_args(ns, "plant", store_names(Codec(ns.dbc)))
+        codec = Codec(ns.dbc, key=key)
         sc = scenario_mod.load(ns.scenario, codec)
         if ns.send_jitter_us and not ns.realtime:
             raise ConfigError(f"--send-jitter-us {ns.send_jitter_us:g}: needs --realtime")
@@ -71,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
         try:
             node = PlantNode(bus, codec, sc.plant_config(), out, startup_timeout_s=ns.startup_timeout,
-                             log_path=Path(ns.log) if ns.log else None)
+                             log_path=Path(ns.log) if ns.log else None, store=store)
         except Exception as error:
             bus.shutdown()
             raise ConfigError(f"--log {ns.log or out}: {error}") from None

@@ -3,9 +3,10 @@
 * :func:`observe` and :func:`tick` are pure: what the sensors show at t, and the plant one Ts
   on with a command applied (base braking when the command is not usable). Tests and the
   in-process bench drive them directly.
-* :class:`Lockstep` (default): at step k the plant sends VehicleSpeed, BrakeFeedback and,
-  last, WheelSpeed with counter c_k = k mod 15, then waits for the TorqueCommand whose
-  SyncCounter is c_k. Other TorqueCommands are stale answers (counted ``late``, dropped). No
+* :class:`Lockstep` (default): at step k the plant sends VehicleSpeed, BrakeFeedback, every
+  fifth step VehicleStatus, and last WheelSpeed, all with the freshness value FV_k (one per
+  step, persisted: abs_common.secoc) and counter c_k = FV_k mod 15, then waits for the
+  TorqueCommand whose SyncCounter is c_k. Other TorqueCommands are stale answers (counted ``late``, dropped). No
   answer within ``timeout_s`` counts as a ``timeout``: the actuators hold the last accepted
   request and the plant advances, so a lost or late frame never hangs or shifts the run.
 * :class:`Realtime`: a tick every Ts on the wall clock (sleep-then-spin); each tick applies the
@@ -34,7 +35,8 @@ import can
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import PLANT_MODES, mode_number
 from abs_common.errors import NodeError
-from abs_common.gate import ReceiveGate
+from abs_common.gate import ReceiveGate, RxFreshness
+from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
 
@@ -51,6 +53,11 @@ TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm
                  "fault_ah_nm", "fault_sv_mps", "plant_mode")
 PLANT_NORMAL, PLANT_BASE_BRAKING = mode_number("Normal", PLANT_MODES), mode_number("BaseBraking", PLANT_MODES)
 STANDBY = 0      # CommandMode Standby: the ECU hands the brake back
+
+
+def store_names(codec: Codec) -> tuple[str, ...]:
+    """The plant's freshness slots: the next FV of its frames, then the last FV per frame heard."""
+    return ("tx",) + tuple(RxFreshness(codec, "PLANT").names)
 
 
 @dataclass(frozen=True)
@@ -220,15 +227,20 @@ class Realtime:
 class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, cfg: PlantConfig,
                  out_dir: Path | None = None, startup_timeout_s: float = 30.0,
-                 silent_abort_s: float = 10.0, log_path: Path | None = None) -> None:
+                 silent_abort_s: float = 10.0, log_path: Path | None = None,
+                 store: FreshnessStore | None = None) -> None:
         self.bus, self.codec, self.cfg = bus, codec, cfg
         self.Ts = codec.cycle_s("WheelSpeed")
+        self.store = store or FreshnessStore(None, store_names(codec), "")
+        self.rx_freshness = RxFreshness(codec, "PLANT", self.store)
+        self.fv_base = self.store.get("tx")     # FV of step 0: freshness goes on across runs
+        self.status_every = max(1, round(codec.cycle_s("VehicleStatus") / self.Ts))
         self.out_dir = out_dir
         self.startup_timeout_s = startup_timeout_s
         self.silent_abort_s = silent_abort_s
         self._last_heard = time.monotonic()
         self.stats = FrameStats()
-        self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats)
+        self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats, freshness=self.rx_freshness)
         self.ecu_status: dict = {}
         self.sink_errors = SinkErrors()
         self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors)
@@ -305,12 +317,17 @@ class PlantNode:
                 return decoded.values
             self.stats.late += 1
 
-    def send_sensors(self, m: Measurements, plant_mode: int, counter: int) -> tuple[can.Message, ...]:
-        return (self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, counter),
-                self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm, "MotorTorque": m.T_m_nm,
-                                             "StateOfCharge": m.soc, "PlantMode": plant_mode,
-                                             "DriverBrakeDemand": self.cfg.driver_demand_nm}, counter),
-                self._send("WheelSpeed", {"WheelOmega": m.omega_radps}, counter))
+    def send_sensors(self, m: Measurements, plant_mode: int, k: int) -> tuple[can.Message, ...]:
+        """Step k's sensor frames, all with FV_k (on file before they leave)."""
+        fv = self.fv_base + k
+        self.store.set("tx", fv + 1)
+        sent = [self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, fv),
+                self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm, "MotorTorque": m.T_m_nm}, fv)]
+        if k % self.status_every == 0:
+            sent.append(self._send("VehicleStatus", {"StateOfCharge": m.soc, "PlantMode": plant_mode,
+                                                     "DriverBrakeDemand": self.cfg.driver_demand_nm}, fv))
+        sent.append(self._send("WheelSpeed", {"WheelOmega": m.omega_radps}, fv))
+        return tuple(sent)
 
     # --- the run ---------------------------------------------------------------
     def run(self, driver: Lockstep | Realtime, should_stop=lambda: False) -> dict:
@@ -321,7 +338,7 @@ class PlantNode:
             self.wait_for_ecu(should_stop, getattr(driver, "pump", None))
             self._last_heard = time.monotonic()
             self.stats = FrameStats()          # count the run itself, not the handshake
-            self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats)
+            self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats, freshness=self.rx_freshness)
             self._loop(driver, should_stop, cfg, Ts)
         finally:
             self._flush_heard()
@@ -344,11 +361,11 @@ class PlantNode:
                 done = state.V_mps <= cfg.end_speed_mps or k == n_steps or should_stop()
                 cmd_ok = 0
                 if not done:
-                    counter = k % COUNTER_MODULO
+                    counter = (self.fv_base + k) % COUNTER_MODULO
                     mode_now = plant_mode
 
                     def send() -> None:
-                        sent = self.send_sensors(m, mode_now, counter)
+                        sent = self.send_sensors(m, mode_now, k)
                         self._flush_heard()  # book-keeping while the ECU computes
                         for msg in sent:
                             self.buslog.record(msg, t, is_rx=False)

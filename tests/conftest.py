@@ -4,6 +4,18 @@ import sys
 import pytest
 
 from abs_common.loopback import fresh_channel
+from abs_common.secoc import KEY_ENV, KEY_FILE_ENV, new_key
+
+
+@pytest.fixture(autouse=True)
+def secoc_key(monkeypatch, tmp_path_factory):
+    """Every test's processes get a key of their own (as the harness gives each run) and a
+    freshness-state folder of their own."""
+    key = new_key()
+    monkeypatch.setenv(KEY_ENV, key.hex())
+    monkeypatch.delenv(KEY_FILE_ENV, raising=False)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path_factory.mktemp("state")))
+    return key
 
 
 def run_cli(*args, timeout=120, **kwargs):

@@ -70,10 +70,10 @@ def test_frozen_wheel_speed_that_still_signs_fails_safe(abs_sim):
     assert result["stopping_distance_m"] is not None             # the base brake stops it
 
 
-def test_replayed_frames_fail_the_counter_check(abs_sim):
+def test_replayed_frames_fail_the_freshness_check(abs_sim):
     result = abs_sim.run("paper-fig8", "aftsmc", [
         {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "end_s": 0.6, "keep_e2e": False}])
-    assert ecu_rejected(result, "repeated") >= applied(result) - 1
+    assert ecu_rejected(result, "replayed") >= applied(result) - 1 > 40
     assert result["stopping_distance_m"] is not None
 
 
@@ -82,21 +82,23 @@ def test_offset_speed_as_faulty_sender_or_corrupted_line(abs_sim, keep_e2e):
     result = abs_sim.run("nominal", "aftsmc", [
         {"frame": "VehicleSpeed", "action": "offset", "signal": "VehicleSpeed", "value": 2.0,
          "start_s": 0.4, "keep_e2e": keep_e2e}])
-    if keep_e2e:      # valid E2E: the frame is used; the observer takes it for a sensor bias
-        assert ecu_rejected(result, "bad_crc") == 0
+    if keep_e2e:      # signed by the sender: the frame is used; the observer takes it for a bias
+        assert ecu_rejected(result, "bad_mac") == 0
+        assert ecu_rejected(result, "implausible") == 1      # the 2 m/s jump, once
         assert result["estimates_at_window_end"]["f_sv_hat_mps"] == pytest.approx(2.0, abs=0.2)
         assert result["slip_mae"] < 0.01
-    else:             # the old CRC: every offset frame rejected, the ECU bridges on V_hat
-        assert ecu_rejected(result, "bad_crc") == applied(result)
+    else:             # the old MAC: every offset frame rejected, the ECU bridges on V_hat
+        assert ecu_rejected(result, "bad_mac") == applied(result)
         assert abs_sim.first_mode(result, "ecu", "ObserverBridge", after_s=0.4) <= 0.4 + 10 * TS
     assert result["distance_ratio"] <= 1.05
 
 
-def test_corrupted_wheel_speed_bits_are_caught_by_the_crc(abs_sim):
+def test_corrupted_wheel_speed_bits_are_caught_by_the_mac(abs_sim):
     result = abs_sim.run("paper-fig8", "aftsmc", [
         {"frame": "WheelSpeed", "action": "corrupt", "bits": 1, "probability": 0.05,
          "start_s": 0.3, "end_s": 1.0}])
-    assert ecu_rejected(result, "bad_crc") == applied(result) > 10
+    # a flip in the freshness bits can rebuild an FV below the last: "replayed"
+    assert ecu_rejected(result, "bad_mac") + ecu_rejected(result, "replayed") == applied(result) > 10
     assert result["distance_ratio"] <= 1.05
 
 
@@ -116,9 +118,11 @@ def test_spoofed_torque_commands_are_never_accepted(abs_sim):
         {"frame": "TorqueCommand", "action": "spoof", "signal": "HydraulicTorqueRequest",
          "value": 0.0, "start_s": 0.3, "end_s": 0.6}])
     spoofed = result["nodes"]["injector"]["injected"]
-    assert spoofed > 100 and plant_rejected(result, "bad_crc") == spoofed
+    assert spoofed > 100 and plant_rejected(result, "bad_mac") == spoofed
     rows = trace(result)
     assert not any(float(r["T_hf_cmd_nm"]) == 0.0 and 0.3 <= float(r["t_s"]) < 0.6 for r in rows)
+    assert abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.01) is None   # noise only
+    assert result["distance_ratio"] <= 1.05
 
 
 def test_replayed_torque_commands_are_never_accepted(abs_sim):
@@ -126,18 +130,32 @@ def test_replayed_torque_commands_are_never_accepted(abs_sim):
         {"frame": "TorqueCommand", "action": "replay", "delay_cycles": 50, "start_s": 0.4,
          "end_s": 0.6}], lockstep_timeout_s=0.02)
     replayed = result["nodes"]["injector"]["injected"]
-    counter_rejects = plant_rejected(result, "wrongsequence") + plant_rejected(result, "repeated")
-    assert replayed > 50 and counter_rejects >= replayed
-    # replays break the sequence, so the plant drops to base braking: denial, not takeover
-    assert abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.4) is not None
-    assert result["stopping_distance_m"] is not None
+    rejects = plant_rejected(result, "replayed") + plant_rejected(result, "bad_mac")
+    assert replayed > 50 and rejects == replayed
+    # replays are noise against a genuine stream: no denial, no takeover
+    assert abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.01) is None
+    assert result["distance_ratio"] <= 1.05
+
+
+@pytest.mark.parametrize("frame, signal, value", [("WheelSpeed", "WheelOmega", 0.0),
+                                                  ("VehicleSpeed", "VehicleSpeed", 40.0)])
+def test_forged_sensor_frames_are_never_accepted_and_never_step_the_ecu(abs_sim, frame, signal, value):
+    result = abs_sim.run("paper-fig8", "aftsmc", [
+        {"frame": frame, "action": "spoof", "signal": signal, "value": value, "keep_e2e": True,
+         "probability": 0.25, "start_s": 0.05}])
+    forged = result["nodes"]["injector"]["injected"]
+    assert forged > 100 and ecu_rejected(result, "bad_mac") == forged
+    assert result["nodes"]["plant"]["late"] == 0          # one command per step, never an extra
+    assert result["nodes"]["ecu"]["sent"] <= len(trace(result)) + 1 + len(trace(result)) // 5
+    assert abs_sim.first_mode(result, "ecu", "ObserverBridge", after_s=0.01) is None
+    assert result["distance_ratio"] <= 1.05
 
 
 def test_set_torque_request_on_a_corrupted_line_is_rejected(abs_sim):
     result = abs_sim.run("paper-fig8", "aftsmc", [
         {"frame": "TorqueCommand", "action": "set", "signal": "HydraulicTorqueRequest",
          "value": 2500.0, "start_s": 0.5, "end_s": 0.52, "keep_e2e": False}], lockstep_timeout_s=0.02)
-    assert plant_rejected(result, "bad_crc") == applied(result) > 0
+    assert plant_rejected(result, "bad_mac") == applied(result) > 0
     assert abs_sim.first_mode(result, "plant", "BaseBraking", after_s=0.5) <= 0.5 + 4 * TS
     assert not any(float(r["T_hf_cmd_nm"]) == 2500.0 for r in trace(result))   # never applied
 

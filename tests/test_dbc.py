@@ -1,4 +1,5 @@
-"""The bus contract: strict load, round trips, E2E protection, and the bus-load budget."""
+"""The bus contract: strict load, round trips, the SecOC and E2E layouts, and the bus-load
+budget."""
 
 import cantools
 import can
@@ -7,19 +8,21 @@ import pytest
 from abs_common.codec import Codec, bus_load, frame_bits_worst_case
 from abs_common.errors import FrameError
 from dbc import DBC_PATH
+from testkeys import TEST_KEY
 
-CODEC = Codec()
+CODEC = Codec(key=TEST_KEY)
+AUTHENTICATED = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
+                 "EcuStatus")
 
 SAMPLES = {
     "WheelSpeed": {"WheelOmega": 50.6060606},
     "VehicleSpeed": {"VehicleSpeed": 16.7},
-    "BrakeFeedback": {"PlantMode": 0, "HydraulicTorque": 1234.56, "MotorTorque": 647.36,
-                      "StateOfCharge": 0.5},
+    "BrakeFeedback": {"HydraulicTorque": 1234.56, "MotorTorque": 647.36},
+    "VehicleStatus": {"PlantMode": 1, "StateOfCharge": 0.5, "DriverBrakeDemand": 1500.0},
     "TorqueCommand": {"SyncCounter": 7, "MotorTorqueRequest": 321.23,
                       "HydraulicTorqueRequest": 987.65, "CommandMode": 2},
     "EcuStatus": {"EcuMode": 2, "SlipEstimate": 0.2013, "HydraulicFaultEstimate": -199.87,
-                  "SpeedSensorFaultEstimate": 1.987, "WarningLamp": 0, "SensorFault": 1,
-                  "ActuatorFault": 1},
+                  "SpeedSensorFaultEstimate": 1.987, "WarningLamp": 1, "ControllerKind": 2},
 }
 
 
@@ -28,8 +31,11 @@ def test_dbc_loads_strictly_and_every_frame_has_cycle_e2e_and_units():
     assert {m.name for m in db.messages} == set(SAMPLES)
     for m in db.messages:
         assert m.cycle_time, m.name
-        assert m.dbc.attributes["E2EProfile"].value == "P01"
-        assert m.get_signal_by_name("CRC").start == 0 and m.get_signal_by_name("Counter").length == 4
+        assert m.get_signal_by_name("Counter").length == 4 and "E2EDataID" in m.dbc.attributes
+        assert m.name in AUTHENTICATED  # every frame: SecOC, a 24-bit MAC last
+        assert m.dbc.attributes["SecOCProfile"].value == "CMAC24-FV"
+        mac = m.get_signal_by_name("MAC")
+        assert (mac.length, mac.start, m.length) == (24, 47, 8)
     units = {s.name: s.unit for m in db.messages for s in m.signals}
     assert units["WheelOmega"] == "rad/s" and units["VehicleSpeed"] == "m/s"
     assert units["HydraulicTorqueRequest"] == "N.m"
@@ -53,20 +59,23 @@ def test_encode_saturates_to_dbc_range_instead_of_wrapping():
     assert decoded.values["HydraulicTorqueRequest"] == 3000.0
 
 
-def test_counter_wraps_at_15():
-    assert CODEC.decode(CODEC.encode("WheelSpeed", {"WheelOmega": 1.0}, 15)).counter == 0
-    assert CODEC.decode(CODEC.encode("WheelSpeed", {"WheelOmega": 1.0}, 14)).counter == 14
+def test_the_truncated_freshness_wraps_at_its_modulus():
+    for name, modulus in (("WheelSpeed", 15 << 16), ("BrakeFeedback", 15 << 4), ("TorqueCommand", 15),
+                          ("EcuStatus", 15)):
+        assert CODEC.frames[name].fv_modulus == modulus
+        msg = CODEC.encode(name, {}, 5 * modulus + 7)
+        assert CODEC.decode(msg).counter == 7 and msg.data[0] & 0x0F == 7
+        assert CODEC.authentic(CODEC.frames[name], bytes(msg.data), 5 * modulus + 7)
+        assert not CODEC.authentic(CODEC.frames[name], bytes(msg.data), 4 * modulus + 7)
 
 
 @pytest.mark.parametrize("mutate, reason", [
     (lambda m: can.Message(arbitration_id=0x7FF, data=m.data, is_extended_id=False), "unknown_id"),
     (lambda m: can.Message(arbitration_id=m.arbitration_id, data=m.data[:3], is_extended_id=False),
      "bad_dlc"),
-    (lambda m: can.Message(arbitration_id=m.arbitration_id, is_extended_id=False,
-                           data=bytes([m.data[0], m.data[1], m.data[2] ^ 0x01, m.data[3]])), "bad_crc"),
 ])
 def test_receive_checks_name_the_reason(mutate, reason):
-    good = CODEC.encode("WheelSpeed", {"WheelOmega": 12.0}, 3)
+    good = CODEC.encode("EcuStatus", {"EcuMode": 2}, 3)
     with pytest.raises(FrameError) as info:
         CODEC.decode(mutate(good))
     assert info.value.reason == reason
@@ -74,10 +83,11 @@ def test_receive_checks_name_the_reason(mutate, reason):
 
 def test_out_of_range_value_with_valid_crc_is_rejected():
     # a raw value above the DBC maximum (130 rad/s), correctly protected: caught by the range check
-    from e2e.p01 import e2e_p01_protect
     spec = CODEC.frames["WheelSpeed"]
-    data = bytearray([0, 3, 0xFF, 0xFF])             # raw 65535 -> 131.07 rad/s
-    e2e_p01_protect(data, spec.data_id, length=4, increment_counter=False)
+    data = bytearray(CODEC.encode("WheelSpeed", {"WheelOmega": 1.0}, 3).data)
+    data[1:3] = b"\xff\xff"                          # raw 65535 -> 131.07 rad/s
+    data[5:] = CODEC.auth.mac(spec.data_id, data[:5], 3, 3)
+    assert CODEC.authentic(spec, bytes(data), 3)
     with pytest.raises(FrameError) as info:
         CODEC.decode(can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False))
     assert info.value.reason == "out_of_range"
@@ -92,8 +102,11 @@ def test_worst_case_frame_bits():
 
 
 def test_bus_load_at_nominal_bitrate_is_at_most_half():
-    assert CODEC.bitrate == 500_000
+    # authenticated, the four 2 ms frames are 8 bytes each: 54 % of 500 kbit/s before the
+    # status frames, so the bus runs at 1 Mbit/s (README, "Authentication")
+    assert CODEC.bitrate == 1_000_000
     assert CODEC.cycle_s("TorqueCommand") == 0.002 == CODEC.cycle_s("WheelSpeed")
     load = bus_load(CODEC)
     assert load <= 0.50
-    assert load == pytest.approx((95 + 95 + 135 + 135) / 0.002 / 500e3 + 135 / 0.010 / 500e3)
+    assert load == pytest.approx(4 * 135 / 0.002 / 1e6 + 2 * 135 / 0.010 / 1e6)   # 29.7 %
+    assert 4 * 135 / 0.002 / 500e3 > 0.5

@@ -1,0 +1,211 @@
+"""SecOC-style authentication on classic CAN: AES-128-CMAC, truncated MAC and freshness.
+
+A frame the DBC gives a ``MAC`` signal is an authentic PDU (AUTOSAR SecOC):
+
+* the MAC is the first ``MAC``-length bits of AES-128-CMAC (``cryptography``) over
+  data ID (2 bytes, big-endian) | the frame's bytes before the MAC | the full freshness value
+  (8 bytes, big-endian): truncation keeps the most significant bits, as SecOC does;
+* the freshness value (FV) is a 64-bit counter of the sending node, one step per cycle of its
+  fastest frame, shared by all of its authentic frames (one SecOC freshness value ID per
+  sender). The frame carries it truncated: the E2E alive ``Counter`` is FV mod 15 and the
+  optional ``FreshnessHigh`` signal (h bits) is (FV // 15) mod 2^h, so the frame carries
+  FV mod 15 * 2^h.
+
+The receiver rebuilds the full FV as the value with that residue nearest to the newest FV it
+accepted from the sender, accepts only an FV above the last accepted one of that frame
+(replay protection) and only with a matching MAC. Where a stream has been lost long enough
+that the nearest value may be wrong (short FVs: the torque command's 15), it also scans ahead
+(``scan`` candidates at most, each one CMAC). State survives a restart in a
+:class:`FreshnessStore` file; it is kept per key (a new key starts a new freshness space).
+
+Keys: 16 bytes from ``--key-file FILE`` (32 hex digits, or 16 raw bytes) or the environment:
+``ABS_SECOC_KEY`` (32 hex digits) or ``ABS_SECOC_KEY_FILE``. ``--no-auth`` uses the public
+all-zero key: frames are still integrity-checked by the CMAC but anyone can forge them.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import hmac
+import mmap
+import os
+import struct
+from pathlib import Path
+
+from cryptography.hazmat.primitives import cmac
+from cryptography.hazmat.primitives.ciphers import algorithms
+
+from .errors import ConfigError
+
+KEY_ENV = "ABS_SECOC_KEY"
+KEY_FILE_ENV = "ABS_SECOC_KEY_FILE"
+KEY_BYTES = 16
+NO_AUTH_KEY = bytes(KEY_BYTES)       # --no-auth: public, integrity only
+FV_MODULO_LOW = 15                   # the E2E P01 counter carries FV mod 15
+
+
+class Authenticator:
+    """AES-128-CMAC with one keyed context copied per frame (about 0.5 us)."""
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) != KEY_BYTES:
+            raise ConfigError(f"SecOC key: {len(key)} bytes, AES-128 needs {KEY_BYTES}")
+        self._base = cmac.CMAC(algorithms.AES(key))
+        self.fingerprint = hashlib.sha256(b"abs-secoc-key" + key).hexdigest()[:16]
+        self.public = key == NO_AUTH_KEY
+
+    def cmac(self, message: bytes) -> bytes:
+        c = self._base.copy()
+        c.update(message)
+        return c.finalize()
+
+    def mac(self, data_id: int, pdu: bytes, fv: int, length: int) -> bytes:
+        """The truncated MAC (``length`` bytes) of ``pdu`` under data ID and full FV."""
+        return self.cmac(data_id.to_bytes(2, "big") + bytes(pdu) + fv.to_bytes(8, "big"))[:length]
+
+    def verify(self, data_id: int, pdu: bytes, fv: int, tag: bytes) -> bool:
+        return hmac.compare_digest(self.mac(data_id, pdu, fv, len(tag)), bytes(tag))
+
+
+def parse_key(text: bytes, what: str) -> bytes:
+    """16 raw bytes, or 32 hex digits (surrounding white space allowed)."""
+    stripped = text.strip()
+    if len(text) == KEY_BYTES and len(stripped) != 2 * KEY_BYTES:
+        return bytes(text)
+    try:
+        key = bytes.fromhex(stripped.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != KEY_BYTES:
+        raise ConfigError(f"{what}: not an AES-128 key (32 hex digits or 16 raw bytes)")
+    return key
+
+
+def load_key(key_file: str | None, no_auth: bool = False, environ=os.environ) -> bytes:
+    """The node's key: ``--key-file``, else ABS_SECOC_KEY, else ABS_SECOC_KEY_FILE; or one
+    ConfigError line naming what is missing."""
+    if no_auth:
+        return NO_AUTH_KEY
+    if key_file:
+        return _read_key_file(key_file, "--key-file")
+    if environ.get(KEY_ENV):
+        return parse_key(environ[KEY_ENV].encode(), KEY_ENV)
+    if environ.get(KEY_FILE_ENV):
+        return _read_key_file(environ[KEY_FILE_ENV], KEY_FILE_ENV)
+    raise ConfigError(f"no SecOC key: set {KEY_ENV} (32 hex digits) or {KEY_FILE_ENV}, pass "
+                      "--key-file FILE, or run unauthenticated with --no-auth")
+
+
+def _read_key_file(path: str, what: str) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(256)
+    except OSError as error:
+        raise ConfigError(f"{what} {path}: {error.strerror or error}") from None
+    return parse_key(raw, f"{what} {path}")
+
+
+def new_key() -> bytes:
+    return os.urandom(KEY_BYTES)
+
+
+# --- freshness -----------------------------------------------------------------------------
+def nearest(truncated: int, modulus: int, reference: int) -> int:
+    """The value congruent to ``truncated`` (mod ``modulus``) in (reference - m/2, reference + m/2]."""
+    d = (truncated - reference) % modulus
+    if d > modulus // 2:
+        d -= modulus
+    return reference + d
+
+
+def candidates(truncated: int, modulus: int, reference: int, last: int, scan: int) -> list[int]:
+    """Full FVs to try for a frame, nearest first, all above ``last``: the one nearest the
+    sender's newest FV, then (``scan`` > 0: a lost stream) the next ``scan`` values above
+    ``last`` with this residue."""
+    out = []
+    first = nearest(truncated, modulus, reference)
+    if first > last:
+        out.append(first)
+    if scan > 0:
+        value = last + 1 + (truncated - (last + 1)) % modulus
+        for _ in range(scan):
+            if value not in out:
+                out.append(value)
+            value += modulus
+    return out
+
+
+class FreshnessStore:
+    """Named 64-bit counters that survive a restart: a small file mapped into memory, so a
+    value is on the file as soon as it is stored, also if the process is killed. The file
+    belongs to one key (its fingerprint is in the header: another key's file starts from 0)
+    and to one process at a time (an exclusive lock; a second node gets a ConfigError).
+    ``path`` None: in memory only (tests, the in-process bench)."""
+
+    MAGIC = b"ABSFV001"
+    HEADER = 32                     # magic, fingerprint (16 hex bytes), 8 spare
+
+    def __init__(self, path: Path | None, names: tuple[str, ...], fingerprint: str) -> None:
+        self.names = {n: i for i, n in enumerate(names)}
+        size = self.HEADER + 8 * len(names)
+        self.path, self._file = path, None
+        if path is None:
+            self._map = bytearray(size)
+            return
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+        except OSError as error:
+            raise ConfigError(f"--secoc-state {path}: {error.strerror or error}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise ConfigError(f"--secoc-state {path}: in use by another node (one file per node)") from None
+        header = os.pread(fd, self.HEADER, 0)
+        mine = self.MAGIC + fingerprint.encode()[:16].ljust(16, b"0")
+        if header[:24] != mine or os.fstat(fd).st_size != size:
+            os.ftruncate(fd, 0)
+            os.ftruncate(fd, size)
+            os.pwrite(fd, mine, 0)
+        self._file = fd
+        self._map = mmap.mmap(fd, size)
+
+    def get(self, name: str) -> int:
+        return struct.unpack_from("<Q", self._map, self.HEADER + 8 * self.names[name])[0]
+
+    def set(self, name: str, value: int) -> None:
+        struct.pack_into("<Q", self._map, self.HEADER + 8 * self.names[name], value)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._map.close()
+            os.close(self._file)
+            self._file = None
+
+
+def default_state_path(fingerprint: str, node: str) -> Path:
+    """Where a node keeps its freshness for a key when --secoc-state is not given."""
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    return base / "abs-sim" / f"{fingerprint}.{node}.fv"
+
+
+# --- command line --------------------------------------------------------------------------
+def add_arguments(parser) -> None:
+    group = parser.add_argument_group("authentication (SecOC, on by default)")
+    group.add_argument("--key-file", metavar="FILE", help=f"the bus's AES-128 key: 32 hex digits "
+                       f"or 16 raw bytes (default: ${KEY_ENV}, or the file ${KEY_FILE_ENV} names)")
+    group.add_argument("--no-auth", action="store_true", help="use the public all-zero key: "
+                       "integrity checks only, anyone can forge frames (never on a vehicle)")
+    group.add_argument("--secoc-state", metavar="FILE", help="where this node keeps its "
+                       "freshness values across restarts (default: one file per key and node "
+                       "under $XDG_STATE_HOME/abs-sim)")
+
+
+def from_args(ns, node: str, names: tuple[str, ...]) -> tuple[bytes, FreshnessStore]:
+    """The key and this node's freshness store from its flags and environment."""
+    key = load_key(ns.key_file, ns.no_auth)
+    fingerprint = Authenticator(key).fingerprint
+    path = Path(ns.secoc_state) if ns.secoc_state else default_state_path(fingerprint, node)
+    return key, FreshnessStore(path, names, fingerprint)

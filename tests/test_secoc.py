@@ -1,0 +1,153 @@
+"""SecOC building blocks: AES-CMAC against RFC 4493, the MAC's input and truncation, keys,
+freshness reconstruction, and the freshness file that survives a kill."""
+
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from hypothesis import given, strategies as st
+
+from abs_common import secoc
+from abs_common.errors import ConfigError
+from testkeys import TEST_KEY
+
+RFC4493 = [  # (message, AES-CMAC) for the key 2b7e1516 28aed2a6 abf71588 09cf4f3c
+    ("", "bb1d6929e95937287fa37d129b756746"),
+    ("6bc1bee22e409f96e93d7e117393172a", "070a16b46b4d4144f79bdd9dd04a287c"),
+    ("6bc1bee22e409f96e93d7e117393172aae2d8a571e03ac9c9eb76fac45af8e5130c81c46a35ce411",
+     "dfa66747de9ae63030ca32611497c827"),
+    ("6bc1bee22e409f96e93d7e117393172aae2d8a571e03ac9c9eb76fac45af8e51"
+     "30c81c46a35ce411e5fbc1191a0a52eff69f2445df4f9b17ad2b417be66c3710",
+     "51f0bebf7e3b9d92fc49741779363cfe"),
+]
+
+
+@pytest.mark.parametrize("message, tag", RFC4493)
+def test_aes_cmac_matches_rfc4493(message, tag):
+    assert secoc.Authenticator(TEST_KEY).cmac(bytes.fromhex(message)).hex() == tag
+
+
+def test_the_mac_is_the_truncated_cmac_of_data_id_pdu_and_full_freshness():
+    auth = secoc.Authenticator(TEST_KEY)
+    pdu = bytes.fromhex("0342a10011")
+    full = auth.cmac(bytes.fromhex("1110") + pdu + (123456789).to_bytes(8, "big"))
+    assert auth.mac(0x1110, pdu, 123456789, 3) == full[:3]          # most significant bits
+    assert auth.verify(0x1110, pdu, 123456789, full[:3])
+    assert not auth.verify(0x1111, pdu, 123456789, full[:3])        # another frame's data ID
+    assert not auth.verify(0x1110, pdu, 123456789 + 15, full[:3])   # same truncated FV, other FV
+    assert not auth.verify(0x1110, pdu[:-1] + b"\x10", 123456789, full[:3])
+
+
+def test_keys_are_16_bytes():
+    with pytest.raises(ConfigError, match="AES-128 needs 16"):
+        secoc.Authenticator(b"short")
+    assert secoc.Authenticator(secoc.NO_AUTH_KEY).public
+    assert not secoc.Authenticator(TEST_KEY).public
+    assert secoc.Authenticator(TEST_KEY).fingerprint != secoc.Authenticator(bytes(range(16))).fingerprint
+
+
+@pytest.mark.parametrize("text", [TEST_KEY.hex().encode(), b"  " + TEST_KEY.hex().upper().encode() + b"\n",
+                                  TEST_KEY])
+def test_a_key_is_hex_or_raw(text):
+    assert secoc.parse_key(text, "k") == TEST_KEY
+
+
+@pytest.mark.parametrize("text", [b"", b"00" * 15, b"00" * 17, b"zz" * 16, "é".encode() * 16, b"1" * 15])
+def test_a_bad_key_is_one_line_naming_it(text):
+    with pytest.raises(ConfigError, match="^KEYNAME: not an AES-128 key"):
+        secoc.parse_key(text, "KEYNAME")
+
+
+def test_key_sources_in_order_and_the_error_names_every_way(tmp_path):
+    path = tmp_path / "k"
+    path.write_text(TEST_KEY.hex())
+    other = bytes(range(16))
+    env = {secoc.KEY_ENV: other.hex(), secoc.KEY_FILE_ENV: "/nonexistent"}
+    assert secoc.load_key(str(path), environ=env) == TEST_KEY          # the flag first
+    assert secoc.load_key(None, environ=env) == other                  # then the variable
+    assert secoc.load_key(None, environ={secoc.KEY_FILE_ENV: str(path)}) == TEST_KEY
+    assert secoc.load_key(None, no_auth=True, environ=env) == secoc.NO_AUTH_KEY
+    with pytest.raises(ConfigError) as info:
+        secoc.load_key(None, environ={})
+    message = str(info.value)
+    for what in (secoc.KEY_ENV, secoc.KEY_FILE_ENV, "--key-file", "--no-auth"):
+        assert what in message
+    with pytest.raises(ConfigError, match="^--key-file /nonexistent/k: No such file"):
+        secoc.load_key("/nonexistent/k", environ={})
+    with pytest.raises(ConfigError, match=f"^{secoc.KEY_FILE_ENV} /nonexistent:"):
+        secoc.load_key(None, environ={secoc.KEY_FILE_ENV: "/nonexistent"})
+
+
+def test_new_keys_differ():
+    assert len({secoc.new_key() for _ in range(20)}) == 20
+
+
+@given(st.integers(0, 2**40), st.sampled_from([15, 240, 15 << 16]), st.integers(-7, 7))
+def test_the_nearest_value_is_the_one_sent(fv, modulus, offset):
+    reference = max(0, fv + offset * (modulus // 15))
+    if abs(fv - reference) <= modulus // 2:
+        assert secoc.nearest(fv % modulus, modulus, reference) == fv
+
+
+@given(st.integers(0, 14), st.integers(-1, 10**6), st.integers(0, 70))
+def test_candidates_are_above_the_last_congruent_and_nearest_first(truncated, last, scan):
+    reference = max(last, 0)
+    found = secoc.candidates(truncated, 15, reference, last, scan)
+    assert all(v > last and v % 15 == truncated for v in found)
+    assert len(found) == len(set(found)) <= scan + 1
+    nearest = secoc.nearest(truncated, 15, reference)
+    if nearest > last:
+        assert found[0] == nearest
+    if scan:
+        assert min(found) == last + 1 + (truncated - last - 1) % 15     # the first one above last
+
+
+def test_nearest_window_edges():
+    assert secoc.nearest(7, 15, 0) == 7 and secoc.nearest(8, 15, 0) == -7
+    assert secoc.candidates(8, 15, 0, 0, 0) == []                      # behind: nothing to try
+    assert secoc.candidates(8, 15, 0, -1, 2) == [8, 23]
+
+
+def test_the_freshness_file_keeps_values_per_key(tmp_path):
+    path = tmp_path / "sub" / "ecu.fv"
+    store = secoc.FreshnessStore(path, ("tx", "WheelSpeed"), "a" * 16)
+    assert store.get("tx") == 0 and store.get("WheelSpeed") == 0
+    store.set("tx", 2**40 + 5)
+    store.set("WheelSpeed", 17)
+    with pytest.raises(ConfigError, match="in use by another node"):
+        secoc.FreshnessStore(path, ("tx", "WheelSpeed"), "a" * 16)
+    store.close()
+    store.close()                                                      # idempotent
+    again = secoc.FreshnessStore(path, ("tx", "WheelSpeed"), "a" * 16)
+    assert (again.get("tx"), again.get("WheelSpeed")) == (2**40 + 5, 17)
+    again.close()
+    other_key = secoc.FreshnessStore(path, ("tx", "WheelSpeed"), "b" * 16)
+    assert other_key.get("tx") == 0                                    # a new key starts at 0
+    other_key.close()
+    resized = secoc.FreshnessStore(path, ("tx",), "b" * 16)
+    assert resized.get("tx") == 0
+    resized.close()
+    with pytest.raises(ConfigError, match="^--secoc-state"):
+        secoc.FreshnessStore(tmp_path / "sub" / "ecu.fv" / "x", ("tx",), "a" * 16)
+
+
+def test_the_freshness_file_survives_a_kill(tmp_path):
+    path = tmp_path / "fv"
+    code = ("import os, signal; from abs_common.secoc import FreshnessStore; "
+            f"s = FreshnessStore({str(path)!r}, ('tx',), 'c' * 16); s.set('tx', 4242); "
+            "os.kill(os.getpid(), signal.SIGKILL)")
+    proc = subprocess.run([sys.executable, "-c", code])
+    assert proc.returncode == -signal.SIGKILL
+    store = secoc.FreshnessStore(path, ("tx",), "c" * 16)
+    assert store.get("tx") == 4242
+    store.close()
+
+
+def test_the_default_state_path_is_per_key_and_node(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    assert secoc.default_state_path("abc", "ecu") == tmp_path / "abs-sim" / "abc.ecu.fv"
+    monkeypatch.delenv("XDG_STATE_HOME")
+    assert secoc.default_state_path("abc", "plant").parts[-4:] == (".local", "state", "abs-sim", "abc.plant.fv")
+    assert os.path.isabs(secoc.default_state_path("abc", "plant"))

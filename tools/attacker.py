@@ -1,0 +1,159 @@
+"""A hostile node that knows only the DBC and the bus: what it forges, nobody may act on.
+
+It listens to the bus, keeps every frame it hears, and each time it hears a frame it attacks
+that frame's ID (at most ``--rate`` attacks a second in all), cycling through:
+
+  replay     a frame of that ID recorded ``--replay-age`` frames earlier, byte for byte
+  counter    the newest frame with the payload changed to ``--value`` (the DBC's encoding) and
+             the counter advanced by one, MAC or CRC bytes kept
+  random     the payload changed, the counter advanced, random MAC bytes
+  e2e        for frames with a CRC: a correct E2E P01 CRC over the changed payload (E2E is
+             public: this one an E2E-only receiver takes)
+
+With ``--takeover`` it also sends its own TorqueCommand sequence (counter 0, 1, 2 ...) at the
+frame's cycle once it has not heard a TorqueCommand for 50 ms: the ECU is gone, and it tries
+to command the brakes. On SIGINT/SIGTERM it prints what it sent as JSON.
+
+    python tools/attacker.py --channel 239.1.2.3:4000 --frames WheelSpeed TorqueCommand
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import sys
+import time
+from collections import defaultdict, deque
+from pathlib import Path
+
+import can
+import cantools
+from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from abs_common.loopback import UdpLoopbackBus  # noqa: E402  (the transport only)
+
+TARGET_VALUES = {"WheelOmega": 0.0, "VehicleSpeed": 40.0, "HydraulicTorqueRequest": 2999.0,
+                 "MotorTorqueRequest": 0.0, "HydraulicTorque": 0.0, "DriverBrakeDemand": 0.0}
+
+
+class Attacker:
+    def __init__(self, db, frames: list[str], rate_hz: float, replay_age: int, seed: int) -> None:
+        self.db = db
+        self.targets = {db.get_message_by_name(n).frame_id: db.get_message_by_name(n) for n in frames}
+        self.period_s = 1.0 / rate_hz
+        self.replay_age = replay_age
+        self.rng = random.Random(seed)
+        self.heard: dict[int, deque] = defaultdict(lambda: deque(maxlen=4096))
+        self.sent: dict[str, int] = defaultdict(int)
+        self.next_attack = 0.0
+        self.kind = 0
+
+    def forge(self, message, newest: bytes) -> tuple[str, bytes] | None:
+        kinds = ["replay", "counter", "random"] + (["e2e"] if "CRC" in message.signal_tree else [])
+        kind = kinds[self.kind % len(kinds)]
+        self.kind += 1
+        history = self.heard[message.frame_id]
+        if kind == "replay":
+            if len(history) <= self.replay_age:
+                return None
+            return kind, history[-1 - self.replay_age]
+        values = message.decode(newest, decode_choices=False)
+        for name in values:
+            if name in TARGET_VALUES:
+                values[name] = TARGET_VALUES[name]
+        values["Counter"] = (values["Counter"] + 1) % 15
+        data = bytearray(message.encode(values, strict=False))
+        mac = message.signal_tree and "MAC" in message.signal_tree
+        if kind == "random" and mac:
+            data[-3:] = bytes(self.rng.randrange(256) for _ in range(3))
+        elif kind == "counter" and mac:
+            data[-3:] = newest[-3:]
+        elif "CRC" in message.signal_tree:
+            if kind == "e2e":
+                data_id = int(message.dbc.attributes["E2EDataID"].value)
+                e2e_p01_protect(data, data_id, data_id_mode=E2E_P01_DATAID_BOTH,
+                                length=len(data), increment_counter=False)
+            else:
+                data[0] = newest[0]
+        return kind, bytes(data)
+
+    def on_frame(self, bus: can.BusABC, msg: can.Message, now: float) -> None:
+        self.heard[msg.arbitration_id].append(bytes(msg.data))
+        message = self.targets.get(msg.arbitration_id)
+        if message is None or now < self.next_attack or len(msg.data) != message.length:
+            return
+        self.next_attack = now + self.period_s
+        try:
+            forged = self.forge(message, bytes(msg.data))
+        except Exception:
+            return
+        if forged is not None:
+            kind, data = forged
+            self._send(bus, message, data, kind)
+
+    def takeover(self, bus: can.BusABC, counter: int) -> None:
+        message = self.db.get_message_by_name("TorqueCommand")
+        values = {s.name: 0 for s in message.signals}
+        values.update(Counter=counter % 15, SyncCounter=counter % 15, CommandMode=2,
+                      HydraulicTorqueRequest=TARGET_VALUES["HydraulicTorqueRequest"])
+        data = bytearray(message.encode(values, strict=False))
+        data[-3:] = bytes(self.rng.randrange(256) for _ in range(3))
+        self._send(bus, message, bytes(data), "takeover")
+
+    def _send(self, bus, message, data: bytes, kind: str) -> None:
+        try:
+            bus.send(can.Message(arbitration_id=message.frame_id, is_extended_id=False, data=data))
+            self.sent[f"{message.name}:{kind}"] += 1
+        except can.CanError:
+            self.sent["send_errors"] += 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--channel", required=True, help="udp_loopback channel GROUP:PORT")
+    parser.add_argument("--dbc", default=str(ROOT / "dbc" / "abs.dbc"))
+    parser.add_argument("--frames", nargs="+", default=["WheelSpeed", "TorqueCommand"])
+    parser.add_argument("--rate", type=float, default=250.0, help="attacks per second in all")
+    parser.add_argument("--replay-age", type=int, default=50)
+    parser.add_argument("--takeover", action="store_true")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--stats", help="write the counts here as JSON on exit")
+    ns = parser.parse_args(argv)
+    db = cantools.database.load_file(ns.dbc)
+    attacker = Attacker(db, ns.frames, ns.rate, ns.replay_age, ns.seed)
+    stop = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.append(1))
+    bus = UdpLoopbackBus(channel=ns.channel)
+    command_id = db.get_message_by_name("TorqueCommand").frame_id
+    last_command = time.monotonic()
+    next_takeover, counter = 0.0, 0
+    try:
+        while not stop:
+            msg = bus.recv(timeout=0.001)
+            now = time.monotonic()
+            if msg is not None:
+                if msg.arbitration_id == command_id:
+                    last_command = now
+                attacker.on_frame(bus, msg, now)
+            if ns.takeover and now - last_command > 0.05 and now >= next_takeover:
+                attacker.takeover(bus, counter)
+                counter += 1
+                next_takeover = now + 0.002
+    finally:
+        bus.shutdown()
+        text = json.dumps(dict(attacker.sent), indent=2, sort_keys=True)
+        if ns.stats:
+            Path(ns.stats).write_text(text + "\n")
+        print(text, flush=True)
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -56,12 +56,16 @@ def test_run_writes_results_trace_and_bus_log(fig8_runs):
     assert result["limit_distance_m"] == pytest.approx(16.92, abs=0.01)
     for node in ("plant", "ecu"):
         counts = result["nodes"][node]
-        assert counts["sent"] > 1000 and counts["received"] > 1000
-        assert counts["rejected"] == 0 and counts["lost"] == 0
-    # each cycle: three sensor frames out, one command back, one status every fifth
+        assert counts["sent"] > 1000 and counts["received"] > 1000 and counts["lost"] == 0
+    assert result["nodes"]["plant"]["rejected"] == 0
+    # the one frame rejected: the vehicle-speed sensor's +2 m/s step at 0.4 s, physically
+    # impossible in 2 ms (authentic, so a faulty sender: ecu/plausibility.py)
+    assert result["nodes"]["ecu"]["rejected_by_reason"] == {"implausible": 1}
+    # each cycle: three sensor frames out and VehicleStatus every fifth, one command back,
+    # one status every fifth
     steps = round(result["sim_time_s"] / result["Ts_s"])
-    assert result["nodes"]["plant"]["sent"] == 3 * steps
-    assert result["nodes"]["ecu"]["received"] == 3 * steps
+    assert result["nodes"]["plant"]["sent"] == 3 * steps + -(-steps // 5)
+    assert result["nodes"]["ecu"]["received"] == 3 * steps + -(-steps // 5) - 1
     assert "paper-fig8 [aftsmc]: stop" in first.stdout
 
     with open(out / "trace.csv") as f:
@@ -205,10 +209,10 @@ class FlakyBus:
 
 # late: held back 1.5 lockstep timeouts, so it misses its own step but not the next one
 @pytest.mark.parametrize("delay_s", [None, 0.075])
-def test_lost_or_late_commands_are_counted_and_the_run_recovers(tmp_path, channel, delay_s):
+def test_lost_or_late_commands_are_counted_and_the_run_recovers(tmp_path, channel, delay_s, secoc_key):
     bus = UdpLoopbackBus(channel=channel)
     stop = threading.Event()
-    node = EcuNode(FlakyBus(bus, every=100, delay_s=delay_s), Codec(), EcuParams())
+    node = EcuNode(FlakyBus(bus, every=100, delay_s=delay_s), Codec(key=secoc_key), EcuParams())
     thread = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     thread.start()
     try:

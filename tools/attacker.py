@@ -10,7 +10,8 @@ that frame's ID (at most ``--rate`` attacks a second in all), cycling through:
   e2e        for frames with a CRC: a correct E2E P01 CRC over the changed payload (E2E is
              public: this one an E2E-only receiver takes)
 
-With ``--takeover`` it also sends its own TorqueCommand sequence (counter 0, 1, 2 ...) at the
+With ``--flood HZ`` it also babbles: HZ frames a second of random bytes of the right length
+at ``--flood-frame``'s ID (default WheelSpeed). With ``--takeover`` it also sends its own TorqueCommand sequence (counter 0, 1, 2 ...) at the
 frame's cycle once it has not heard a TorqueCommand for 50 ms: the ECU is gone, and it tries
 to command the brakes. On SIGINT/SIGTERM it prints what it sent as JSON.
 
@@ -122,6 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", type=float, default=250.0, help="attacks per second in all")
     parser.add_argument("--replay-age", type=int, default=50)
     parser.add_argument("--takeover", action="store_true")
+    parser.add_argument("--flood", type=float, default=0.0, metavar="HZ")
+    parser.add_argument("--flood-frame", default="WheelSpeed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--stats", help="write the counts here as JSON on exit")
     ns = parser.parse_args(argv)
@@ -134,10 +137,16 @@ def main(argv: list[str] | None = None) -> int:
     command_id = db.get_message_by_name("TorqueCommand").frame_id
     last_command = time.monotonic()
     next_takeover, counter = 0.0, 0
+    flood = db.get_message_by_name(ns.flood_frame)
+    next_flood = time.monotonic()
     try:
         while not stop:
-            msg = bus.recv(timeout=0.001)
+            msg = bus.recv(timeout=0.0005 if ns.flood else 0.001)
             now = time.monotonic()
+            while ns.flood and now >= next_flood:
+                attacker._send(bus, flood, bytes(attacker.rng.randrange(256) for _ in range(flood.length)),
+                               "flood")
+                next_flood += 1.0 / ns.flood
             if msg is not None:
                 if msg.arbitration_id == command_id:
                     last_command = now

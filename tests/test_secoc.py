@@ -151,3 +151,20 @@ def test_the_default_state_path_is_per_key_and_node(monkeypatch, tmp_path):
     monkeypatch.delenv("XDG_STATE_HOME")
     assert secoc.default_state_path("abc", "plant").parts[-4:] == (".local", "state", "abs-sim", "abc.plant.fv")
     assert os.path.isabs(secoc.default_state_path("abc", "plant"))
+
+
+def test_the_command_line_gives_the_key_and_a_store_of_its_own(tmp_path, monkeypatch):
+    import argparse
+    parser = argparse.ArgumentParser()
+    secoc.add_arguments(parser)
+    monkeypatch.setenv(secoc.KEY_ENV, TEST_KEY.hex())
+    ns = parser.parse_args(["--secoc-state", str(tmp_path / "n.fv")])
+    key, store = secoc.from_args(ns, "ecu", ("tx",))
+    assert key == TEST_KEY and store.path == tmp_path / "n.fv"
+    store.set("tx", 9)
+    store.close()
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    key, store = secoc.from_args(parser.parse_args(["--no-auth"]), "plant", ("tx",))
+    assert key == secoc.NO_AUTH_KEY
+    assert store.path == tmp_path / "abs-sim" / f"{secoc.Authenticator(key).fingerprint}.plant.fv"
+    store.close()

@@ -12,7 +12,9 @@ import signal
 import sys
 from collections.abc import Callable
 from importlib import metadata
+from pathlib import Path
 
+from . import secoc
 from .errors import AbsError, BusOpenError, ConfigError, NodeError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NOT_STOPPED, EXIT_DEGRADED = 0, 1, 2, 3, 4
@@ -126,3 +128,23 @@ class StopFlag:
     @property
     def exit_code(self) -> int:
         return 128 + (self.signal or signal.SIGINT)
+
+
+# --- SecOC key and freshness flags (abs_common.secoc) -------------------------------------
+def add_auth_arguments(parser) -> None:
+    group = parser.add_argument_group("authentication (SecOC, on by default)")
+    group.add_argument("--key-file", metavar="FILE", help=f"the bus's AES-128 key: 32 hex digits "
+                       f"or 16 raw bytes (default: ${secoc.KEY_ENV}, or the file ${secoc.KEY_FILE_ENV} names)")
+    group.add_argument("--no-auth", action="store_true", help="use the public all-zero key: "
+                       "integrity checks only, anyone can forge frames (never on a vehicle)")
+    group.add_argument("--secoc-state", metavar="FILE", help="where this node keeps its "
+                       "freshness values across restarts (default: one file per key and node "
+                       "under $XDG_STATE_HOME/abs-sim)")
+
+
+def auth_from_args(ns, node: str, names: tuple[str, ...]) -> tuple[bytes, secoc.FreshnessStore]:
+    """The key and this node's freshness store from its flags and environment."""
+    key = secoc.load_key(ns.key_file, ns.no_auth)
+    fingerprint = secoc.Authenticator(key).fingerprint
+    path = Path(ns.secoc_state) if ns.secoc_state else secoc.default_state_path(fingerprint, node)
+    return key, secoc.FreshnessStore(path, names, fingerprint)

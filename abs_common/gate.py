@@ -71,19 +71,18 @@ class GateConfig:
 class FrameMonitor:
     """Sequence, state machine and deadline of one received frame."""
 
-    def __init__(self, name: str, timeout_cycles: int, config: GateConfig, period_cycles: int = 1) -> None:
-        self.name, self.config, self.timeout_cycles = name, config, timeout_cycles
-        self.period_cycles = period_cycles
+    def __init__(self, timeout_cycles: int, config: GateConfig, period_cycles: int) -> None:
+        self.config, self.timeout_cycles, self.period_cycles = config, timeout_cycles, period_cycles
         self.state = NODATA
         self.last_counter: int | None = None
         self.window: deque[str] = deque(maxlen=config.window)
         self.cycles_since_new = 0
         self.lost = 0
-        self.noise = False            # noise seen since the last tick
+        self.noise = 0                # noise frames since the last tick
 
-    def classify(self, delta: int) -> str:
-        """Status of a frame ``delta`` steps after the last accepted one."""
-        if self.last_counter is None or self.cycles_since_new > self.timeout_cycles:
+    def classify(self, delta: int | None) -> str:
+        """Status of a frame ``delta`` steps after the last accepted one (None: the first)."""
+        if delta is None or self.cycles_since_new > self.timeout_cycles:
             return OK         # first data, or after a timeout: a new sequence starts here
         if delta <= 0:
             return REPEATED
@@ -121,7 +120,7 @@ class FrameMonitor:
         due and none came is one ERROR."""
         if self.noise and self.cycles_since_new >= self.period_cycles:
             self.update(ERROR)
-        self.noise = False
+        self.noise = 0
         self.cycles_since_new += 1
         if self.cycles_since_new > self.timeout_cycles:
             self.update(NONEWDATA)
@@ -140,17 +139,14 @@ class RxFreshness:
         self.names = [m.name for m in codec.db.messages
                       if node in m.receivers and codec.frames[m.name].auth]
         self.store = store
-        self.last: dict[str, int | None] = {n: None for n in self.names}
         self.sender_of = {n: codec.frames[n].sender for n in self.names}
-        if store is not None:
-            for n in self.names:
-                value = store.get(n)
-                self.last[n] = value - 1 if value else None   # stored as FV + 1; 0: none yet
+        # the last FV accepted per frame, -1 for none yet (stored as FV + 1: a new file is 0)
+        self.last = {n: (store.get(n) if store is not None else 0) - 1 for n in self.names}
 
-    def reference(self, name: str) -> int | None:
+    def reference(self, name: str) -> int:
+        """The newest FV accepted from the frame's sender; -1 for none yet."""
         sender = self.sender_of[name]
-        values = [v for n, v in self.last.items() if v is not None and self.sender_of[n] == sender]
-        return max(values) if values else None
+        return max(v for n, v in self.last.items() if self.sender_of[n] == sender)
 
     def accept(self, name: str, fv: int) -> None:
         self.last[name] = fv
@@ -170,9 +166,8 @@ class ReceiveGate:
         names = [m.name for m in codec.db.messages if node in m.receivers]
         self.accepts = {codec.frames[n].frame_id: n for n in names}
         self.freshness = freshness or RxFreshness(codec, node)
-        self.last_checked: tuple[str, int] | None = None
-        self.monitors = {n: FrameMonitor(n, max(1, math.ceil(
-            self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9)), self.config,
+        self.monitors = {n: FrameMonitor(
+            math.ceil(self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9), self.config,
             max(1, round(codec.cycle_s(n) / cycle_s))) for n in names}
         # an FV counts the sender's fastest cycle; this frame's FV advances this much per frame
         fastest = {}
@@ -195,7 +190,7 @@ class ReceiveGate:
 
     def _noise(self, monitor: FrameMonitor, reason: str) -> None:
         self.stats.reject(reason)
-        monitor.noise = True
+        monitor.noise += 1
 
     def _receive(self, msg: can.Message) -> Decoded | None:
         name = None if msg.is_extended_id else self.accepts.get(msg.arbitration_id)
@@ -227,8 +222,7 @@ class ReceiveGate:
                 return None
         else:
             last = self.freshness.last[name]
-            step = self.fv_step[name]
-            delta = math.inf if last is None else -(-(fv - last) // step)
+            delta = None if last < 0 else -(-(fv - last) // self.fv_step[name])
             lost_before = monitor.lost
             status = monitor.classify(delta)
             self.stats.lost += monitor.lost - lost_before
@@ -240,9 +234,9 @@ class ReceiveGate:
             self.stats.reject("implausible")           # genuine but impossible: the sender is faulty
             monitor.update(ERROR)
             return None
-        if status != OK:                               # frames lost: the sequence follows
-            self.stats.reject(status.lower())
-            monitor.update(status)
+        if status == WRONGSEQUENCE:                    # frames lost: the sequence follows
+            self.stats.reject("wrongsequence")
+            monitor.update(WRONGSEQUENCE)
             return None
         if monitor.update(OK) != VALID:
             self.stats.reject("e2e_not_valid")
@@ -253,15 +247,12 @@ class ReceiveGate:
     def _authenticate(self, name: str, spec: FrameSpec, monitor: FrameMonitor, data: bytes) -> int | None:
         """The full FV of an authentic, fresh frame; else None (noise, counted)."""
         truncated = self.codec.truncated_fv(spec, data)
-        last = self.freshness.last[name]
         reference = self.freshness.reference(name)
         # a stream not in use (never heard, lost, or recovering): its FV may be further on
         # than the nearest value says, so a short FV is also looked for ahead
-        lost = reference is None or not monitor.usable
-        scan = (min(self.config.scan_max, self.config.scan_frames // spec.fv_modulus)
-                if lost and spec.fv_modulus < self.config.scan_frames else 0)
-        tried = candidates(truncated, spec.fv_modulus, truncated if reference is None else reference,
-                           -1 if last is None else last, scan)
+        scan = 0 if monitor.usable else min(self.config.scan_max, self.config.scan_frames // spec.fv_modulus)
+        tried = candidates(truncated, spec.fv_modulus, truncated if reference < 0 else reference,
+                           self.freshness.last[name], scan)
         for fv in tried:
             if self.codec.authentic(spec, data, fv):
                 return fv
@@ -270,7 +261,7 @@ class ReceiveGate:
 
     def _sequence_e2e(self, monitor: FrameMonitor, counter: int) -> str | None:
         """The P01 counter's status; None for a repeat or a replay (noise)."""
-        delta = (counter - monitor.last_counter) % COUNTER_MODULO if monitor.last_counter is not None else 1
+        delta = None if monitor.last_counter is None else (counter - monitor.last_counter) % COUNTER_MODULO
         lost_before = monitor.lost
         status = monitor.classify(delta)
         self.stats.lost += monitor.lost - lost_before

@@ -70,16 +70,15 @@ class Authenticator:
 
 def parse_key(text: bytes, what: str) -> bytes:
     """16 raw bytes, or 32 hex digits (surrounding white space allowed)."""
-    stripped = text.strip()
-    if len(text) == KEY_BYTES and len(stripped) != 2 * KEY_BYTES:
+    if len(text) == KEY_BYTES:
         return bytes(text)
     try:
-        key = bytes.fromhex(stripped.decode("ascii"))
+        key = bytes.fromhex(text.strip().decode())
+        if len(key) == KEY_BYTES:
+            return key
     except (UnicodeDecodeError, ValueError):
-        key = b""
-    if len(key) != KEY_BYTES:
-        raise ConfigError(f"{what}: not an AES-128 key (32 hex digits or 16 raw bytes)")
-    return key
+        pass
+    raise ConfigError(f"{what}: not an AES-128 key (32 hex digits or 16 raw bytes)")
 
 
 def load_key(key_file: str | None, no_auth: bool = False, environ=os.environ) -> bytes:
@@ -97,10 +96,14 @@ def load_key(key_file: str | None, no_auth: bool = False, environ=os.environ) ->
                       "--key-file FILE, or run unauthenticated with --no-auth")
 
 
+MAX_KEY_FILE_BYTES = 256
+
+
 def _read_key_file(path: str, what: str) -> bytes:
+    """The key in a file; only its first MAX_KEY_FILE_BYTES are read."""
     try:
         with open(path, "rb") as f:
-            raw = f.read(256)
+            raw = f.read(MAX_KEY_FILE_BYTES)
     except OSError as error:
         raise ConfigError(f"{what} {path}: {error.strerror or error}") from None
     return parse_key(raw, f"{what} {path}")
@@ -114,7 +117,7 @@ def new_key() -> bytes:
 def nearest(truncated: int, modulus: int, reference: int) -> int:
     """The value congruent to ``truncated`` (mod ``modulus``) in (reference - m/2, reference + m/2]."""
     d = (truncated - reference) % modulus
-    if d > modulus // 2:
+    if 2 * d > modulus:
         d -= modulus
     return reference + d
 
@@ -127,12 +130,11 @@ def candidates(truncated: int, modulus: int, reference: int, last: int, scan: in
     first = nearest(truncated, modulus, reference)
     if first > last:
         out.append(first)
-    if scan > 0:
-        value = last + 1 + (truncated - (last + 1)) % modulus
-        for _ in range(scan):
-            if value not in out:
-                out.append(value)
-            value += modulus
+    value = last + 1 + (truncated - (last + 1)) % modulus
+    for _ in range(scan):
+        if value not in out:
+            out.append(value)
+        value += modulus
     return out
 
 
@@ -165,10 +167,9 @@ class FreshnessStore:
             raise ConfigError(f"--secoc-state {path}: in use by another node (one file per node)") from None
         header = os.pread(fd, self.HEADER, 0)
         mine = self.MAGIC + fingerprint.encode()[:16].ljust(16, b"0")
-        if header[:24] != mine or os.fstat(fd).st_size != size:
-            os.ftruncate(fd, 0)
+        if header[:24] != mine or os.fstat(fd).st_size != size:     # another key's, or new
             os.ftruncate(fd, size)
-            os.pwrite(fd, mine, 0)
+            os.pwrite(fd, mine.ljust(size, b"\0"), 0)
         self._file = fd
         self._map = mmap.mmap(fd, size)
 
@@ -189,23 +190,3 @@ def default_state_path(fingerprint: str, node: str) -> Path:
     """Where a node keeps its freshness for a key when --secoc-state is not given."""
     base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
     return base / "abs-sim" / f"{fingerprint}.{node}.fv"
-
-
-# --- command line --------------------------------------------------------------------------
-def add_arguments(parser) -> None:
-    group = parser.add_argument_group("authentication (SecOC, on by default)")
-    group.add_argument("--key-file", metavar="FILE", help=f"the bus's AES-128 key: 32 hex digits "
-                       f"or 16 raw bytes (default: ${KEY_ENV}, or the file ${KEY_FILE_ENV} names)")
-    group.add_argument("--no-auth", action="store_true", help="use the public all-zero key: "
-                       "integrity checks only, anyone can forge frames (never on a vehicle)")
-    group.add_argument("--secoc-state", metavar="FILE", help="where this node keeps its "
-                       "freshness values across restarts (default: one file per key and node "
-                       "under $XDG_STATE_HOME/abs-sim)")
-
-
-def from_args(ns, node: str, names: tuple[str, ...]) -> tuple[bytes, FreshnessStore]:
-    """The key and this node's freshness store from its flags and environment."""
-    key = load_key(ns.key_file, ns.no_auth)
-    fingerprint = Authenticator(key).fingerprint
-    path = Path(ns.secoc_state) if ns.secoc_state else default_state_path(fingerprint, node)
-    return key, FreshnessStore(path, names, fingerprint)

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import can
 
-from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, number, parser as make_parser, run_main
+from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
+                             parser as make_parser, run_main)
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
@@ -32,7 +32,7 @@ def setpoint_arg(text: str) -> float | str:
 def build_parser():
     parser = make_parser("abs-ecu", "Regenerative ABS ECU node. Runs until SIGINT/SIGTERM.")
     add_bus_arguments(parser)
-    secoc.add_arguments(parser)
+    add_auth_arguments(parser)
     parser.add_argument("--controller", default="aftsmc", choices=KINDS,
                         help="aftsmc: the product, the paper's fault-tolerant SMC; smc: the "
                         "paper's baseline")
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        key, store = secoc.from_args(ns, "ecu", store_names(Codec(ns.dbc)))
+        key, store = auth_from_args(ns, "ecu", store_names(Codec(ns.dbc)))
         codec = Codec(ns.dbc, key=key)
         params = params_from_args(ns, codec)
         stop = StopFlag()

@@ -65,10 +65,10 @@ def step(s: DegradeState, h: Health, Ts_s: float, p: DegradeParams) -> DegradeSt
         if not h.all_ok:
             return DegradeState(FAILSAFE)
         good = s.good_s + Ts_s
-        return DegradeState(NORMAL) if good >= p.recover_s - 1e-12 else DegradeState(FAILSAFE, 0.0, good)
+        return DegradeState(NORMAL) if good >= p.recover_s - 1e-12 else DegradeState(FAILSAFE, good_s=good)
     if h.all_ok:
         return DegradeState(NORMAL)
-    bridge = s.bridge_s + Ts_s if s.mode == BRIDGE else Ts_s
+    bridge = s.bridge_s + Ts_s           # NORMAL holds bridge_s 0
     if bridge > bound_s(h, p) + 1e-12:
         return DegradeState(FAILSAFE)
     return DegradeState(BRIDGE, bridge)

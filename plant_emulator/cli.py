@@ -13,9 +13,9 @@ from pathlib import Path
 
 from abs_bench import scenario as scenario_mod
 from abs_bench.report import results
-from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, number, parser as make_parser, run_main
+from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
+                             parser as make_parser, run_main)
 from abs_common.codec import Codec, bus_load
 from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
@@ -30,7 +30,7 @@ def build_parser():
     parser = make_parser("abs-plant", "Quarter-car plant emulator node: plays one scenario "
                          "against an ECU on the bus (lockstep by default).")
     add_bus_arguments(parser)
-    secoc.add_arguments(parser)
+    add_auth_arguments(parser)
     parser.add_argument("--scenario", default="paper-fig8", help="bundled name or path to a TOML file")
     parser.add_argument("--out", help="write result.json, trace.csv and bus.asc here")
     parser.add_argument("--log", help="record the bus here instead of OUT/bus.asc (.asc, .blf, "
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        key, store = secoc.from_args(ns, "plant", store_names(Codec(ns.dbc)))
+        key, store = auth_from_args(ns, "plant", store_names(Codec(ns.dbc)))
         codec = Codec(ns.dbc, key=key)
         sc = scenario_mod.load(ns.scenario, codec)
         if ns.send_jitter_us and not ns.realtime:

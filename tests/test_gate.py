@@ -74,15 +74,16 @@ def test_a_p01_frame_carries_p01_protection():
 
 
 def test_counter_classification_and_state_machine():
-    m = FrameMonitor("X", 3, GateConfig())
+    m = FrameMonitor(3, GateConfig(), 1)
     assert m.state == NODATA
     assert m.update(ERROR) == NODATA and m.update(NONEWDATA) == NODATA
-    assert m.classify(99) == OK                       # the first frame starts the sequence
+    assert m.classify(None) == OK                     # the first frame starts the sequence
     m.last_counter = 4
     assert m.update(OK) == VALID                      # min_ok_init = 1
     assert m.classify(0) == REPEATED and m.classify(-3) == REPEATED
     assert m.classify(1) == OK and m.lost == 0
     assert m.classify(3) == OK and m.lost == 2        # two frames lost, still OK
+    assert m.classify(2) == OK and m.lost == 3        # and they add up
     assert m.classify(4) == WRONGSEQUENCE
     m.update(REPEATED)
     assert m.update(WRONGSEQUENCE) == INVALID         # two errors in the window of 5
@@ -94,15 +95,27 @@ def test_counter_classification_and_state_machine():
 
 
 def test_init_goes_invalid_on_errors_and_valid_needs_min_oks():
-    m = FrameMonitor("X", 3, GateConfig(min_ok_init=2))
+    m = FrameMonitor(3, GateConfig(min_ok_init=2), 1)
     assert m.update(OK) == INIT
     assert m.update(OK) == VALID
-    m = FrameMonitor("X", 3, GateConfig(min_ok_init=2))
+    m = FrameMonitor(3, GateConfig(min_ok_init=2), 1)
     m.update(OK)
     m.update(WRONGSEQUENCE)
     assert m.state == INIT                            # one error tolerated in INIT
+    assert m.update(OK) == VALID                      # 2 OK with 1 error: valid
+    m = FrameMonitor(3, GateConfig(min_ok_init=2), 1)
+    m.update(OK)
+    m.update(WRONGSEQUENCE)
     assert m.update(WRONGSEQUENCE) == INVALID
-    m = FrameMonitor("X", 3, GateConfig(min_ok_valid=3, max_err_valid=5))
+    m = FrameMonitor(3, GateConfig(max_err_invalid=1), 1)
+    m.update(OK)
+    m.update(ERROR)
+    assert m.update(ERROR) == INVALID
+    for _ in range(3):
+        assert m.update(OK) == INVALID                # [E, E, OK, OK, OK]: 2 errors
+    assert m.update(OK) == INVALID                    # [E, OK, OK, OK, OK]: 1 error but 4 OK
+    assert m.update(OK) == VALID                      # 5 OK
+    m = FrameMonitor(3, GateConfig(min_ok_valid=3, max_err_valid=5), 1)
     m.update(OK)
     assert m.state == VALID
     m.update(NONEWDATA)
@@ -112,12 +125,16 @@ def test_init_goes_invalid_on_errors_and_valid_needs_min_oks():
 
 
 def test_a_timeout_restarts_the_sequence():
-    m = FrameMonitor("X", 3, GateConfig())
+    m = FrameMonitor(3, GateConfig(), 1)
     m.last_counter = 1
     m.update(OK)
-    for _ in range(4):
+    for _ in range(3):
         m.tick()
+    assert m.usable and m.classify(40) == WRONGSEQUENCE   # at the deadline: still the sequence
+    assert list(m.window) == [OK]                     # silence is no error, and not yet late
+    m.tick()
     assert not m.usable and m.classify(40) == OK      # after the deadline: a new sequence
+    assert list(m.window) == [OK, NONEWDATA]
 
 
 def test_deadline_makes_a_frame_unusable_after_its_timeout():
@@ -125,6 +142,7 @@ def test_deadline_makes_a_frame_unusable_after_its_timeout():
     assert gate.receive(CODEC.encode("VehicleSpeed", {"VehicleSpeed": 10.0}, 0)) is not None
     assert gate.monitors["VehicleSpeed"].timeout_cycles == 3      # 3 x the 2 ms DBC cycle
     assert gate.monitors["VehicleStatus"].timeout_cycles == 15    # 3 x its 10 ms
+    assert gate.monitors["VehicleStatus"].period_cycles == 5
     for _ in range(3):
         gate.tick()
         assert gate.usable("VehicleSpeed")
@@ -161,7 +179,7 @@ def test_a_forged_mac_a_changed_byte_or_another_key_is_rejected_as_bad_mac():
         data[n] ^= 0x10
         assert gate.receive(can.Message(arbitration_id=0x100, data=data, is_extended_id=False)) is None
     assert gate.receive(command(1, OTHER)) is None
-    assert stats.rejected_by_reason["bad_mac"] == 9
+    assert stats.rejected_by_reason == {"bad_mac": 9}
     assert gate.receive(good) is not None             # the genuine one still goes through
 
 
@@ -274,6 +292,7 @@ def test_noise_alone_in_a_cycle_is_an_error():
     for fv in range(7, 11):
         assert gate.receive(command(fv)) is None      # recovering: 5 good frames needed
         gate.tick()
+    assert stats.rejected_by_reason == {"bad_mac": 2, "e2e_not_valid": 4}
     assert gate.receive(command(11)) is not None
 
 
@@ -299,6 +318,29 @@ def test_an_authentic_out_of_range_value_is_an_error_at_once():
     assert gate.receive(can.Message(arbitration_id=0x100, data=data, is_extended_id=False)) is None
     assert stats.rejected_by_reason["out_of_range"] == 1
     assert gate.monitors["TorqueCommand"].window[-1] == ERROR
+
+
+def test_an_e2e_frame_out_of_range_is_noise():
+    stats = FrameStats()
+    gate = ReceiveGate(E2E, "PLANT", 0.002, stats)
+    assert gate.receive(E2E.encode("EcuStatus", {}, 0)) is not None
+    data = bytearray(E2E.encode("EcuStatus", {}, 1).data)
+    data[2] = 0x00
+    data[3] = 0x08                                    # SlipEstimate raw +2048 x 0.0005 = 1.024 > 1
+    e2e_p01_protect(data, E2E.frames["EcuStatus"].data_id, data_id_mode=E2E_P01_DATAID_BOTH,
+                    length=8, increment_counter=False)
+    assert gate.receive(can.Message(arbitration_id=0x200, data=data, is_extended_id=False)) is None
+    assert stats.rejected_by_reason == {"out_of_range": 1}
+    assert list(gate.monitors["EcuStatus"].window) == [OK] and gate.monitors["EcuStatus"].noise == 1
+
+
+def test_a_first_frame_seeds_the_freshness_of_its_sender():
+    gate = ReceiveGate(CODEC, "ABS_ECU", 0.002, FrameStats())
+    assert gate.freshness.reference("WheelSpeed") == -1
+    assert gate.receive(CODEC.encode("WheelSpeed", {}, 500_000)) is not None   # < 15 x 2^16
+    assert gate.freshness.reference("BrakeFeedback") == 500_000
+    assert gate.receive(CODEC.encode("BrakeFeedback", {}, 500_001)) is not None   # mod 240 only
+    assert gate.freshness.last["BrakeFeedback"] == 500_001
 
 
 def test_a_failed_plausibility_check_is_an_error_but_still_a_genuine_frame():
@@ -333,6 +375,10 @@ def test_the_slow_frame_advances_five_freshness_steps_per_frame():
     for fv in range(0, 50, 5):
         assert gate.receive(CODEC.encode("VehicleStatus", {}, fv)) is not None
     assert gate.stats.lost == 0
+    assert gate.receive(CODEC.encode("VehicleStatus", {}, 56)) is not None   # 11 steps: 2 lost
+    assert gate.stats.lost == 2
+    assert gate.receive(CODEC.encode("VehicleStatus", {}, 71)) is not None   # 15 steps: 2 more
+    assert gate.stats.lost == 4
 
 
 def test_an_e2e_frame_with_a_bad_crc_is_noise():
@@ -351,11 +397,16 @@ def test_e2e_repeats_and_replays_are_noise():
     status = [E2E.encode("EcuStatus", {"EcuMode": 2}, c) for c in range(12)]
     for c in range(4):
         assert gate.receive(status[c]) is not None
-    assert gate.receive(status[3]) is None and stats.rejected_by_reason["repeated"] == 1
+    assert gate.receive(status[3]) is None and stats.rejected_by_reason == {"repeated": 1}
     assert gate.receive(status[0]) is None and stats.rejected_by_reason["replayed"] == 1
     assert gate.receive(status[10]) is None and stats.rejected_by_reason["wrongsequence"] == 1
     assert gate.monitors["EcuStatus"].last_counter == 10  # 7 ahead: frames lost, followed
     assert gate.receive(status[3]) is None and stats.rejected_by_reason["replayed"] == 2  # 8 behind
+    assert gate.receive(status[11]) is not None           # in sequence: one error is tolerated
+    assert stats.rejected_by_reason == {"repeated": 1, "replayed": 2, "wrongsequence": 1}
+    assert stats.lost == 0                               # a jump is not counted as losses
+    assert gate.receive(E2E.encode("EcuStatus", {}, 13)) is not None and stats.lost == 1
+    assert gate.receive(E2E.encode("EcuStatus", {}, 1)) is not None and stats.lost == 3   # wraps
 
 
 # --- hostile volume ------------------------------------------------------------------------
@@ -463,11 +514,17 @@ def test_an_exception_inside_the_gate_is_counted_not_raised(monkeypatch):
     assert stats.rejected_by_reason["internal"] == 1
 
 
-@pytest.mark.parametrize("msg", [
-    can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(8)),
-    can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8),
-    can.Message(arbitration_id=0x100, is_extended_id=False, is_error_frame=True, data=bytes(8)),
+GOOD = CODEC.encode("TorqueCommand", {"HydraulicTorqueRequest": 100.0}, 0)
+
+
+@pytest.mark.parametrize("msg, reason", [
+    (can.Message(arbitration_id=0x100, is_extended_id=True, data=GOOD.data), "not_accepted"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=8), "bad_dlc"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, is_error_frame=True, data=GOOD.data), "bad_dlc"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, dlc=8, data=GOOD.data[:7], check=False), "bad_dlc"),
+    (can.Message(arbitration_id=0x100, is_extended_id=False, dlc=7, data=GOOD.data, check=False), "bad_dlc"),
 ])
-def test_extended_remote_and_error_frames_are_dropped(msg):
+def test_extended_remote_error_and_misshapen_frames_are_dropped(msg, reason):
     gate, stats = plant_gate()
-    assert gate.receive(msg) is None and stats.rejected == 1
+    assert gate.receive(msg) is None and stats.rejected_by_reason == {reason: 1}
+    assert gate.receive(GOOD) is not None             # the same bytes, well formed: genuine

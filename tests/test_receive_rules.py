@@ -45,6 +45,11 @@ def test_the_vehicle_bound_is_exact_at_its_edge_and_grows_with_the_frames_betwee
     assert not plausibility.check(prev, "VehicleSpeed", 20.0 - three - 1e-6, 103, TS, P)[1]
 
 
+def test_the_bound_itself_is_plausible():
+    bound = P.wheel_accel_max_radps2 * TS * P.margin + 2.0 * P.omega_quantum_radps
+    assert plausibility.check(plausibility.Sample(0.0, 0), "WheelSpeed", bound, 1, TS, P)[1]
+
+
 def test_the_wheel_and_vehicle_use_their_own_bounds():
     prev = plausibility.Sample(20.0, 0)
     assert plausibility.check(prev, "WheelSpeed", 21.0, 1, TS, P)[1]        # fine for a wheel
@@ -79,6 +84,13 @@ def test_the_bridge_lasts_the_bound_of_the_missing_signal_then_fails_safe(health
         assert s.mode == BRIDGE, n
         assert s.bridge_s == pytest.approx((n + 1) * TS)
     assert degrade.step(s, health, TS, D).mode == FAILSAFE
+
+
+def test_the_bound_is_the_shortest_of_the_missing_signals_whatever_the_parameters():
+    p = DegradeParams(wheel_speed_bridge_s=0.5, vehicle_speed_bridge_s=0.001, brake_feedback_bridge_s=0.3)
+    assert degrade.bound_s(Health(True, True, False), p) == 0.3
+    assert degrade.bound_s(Health(False, True, True), p) == 0.5
+    assert degrade.bound_s(Health(True, False, True), p) == 0.001
 
 
 def test_the_bridge_ends_as_soon_as_everything_is_usable():
@@ -120,6 +132,22 @@ def test_a_frozen_speed_is_stuck_only_while_the_car_moved():
     for n in range(30):
         slow = degrade.stuck_step(slow, 0.5, 0.9 - 0.01 * n, D)       # below stuck_min_speed
     assert not slow.stuck
+    small = StuckState()
+    for n in range(D.stuck_frames + 1):
+        small = degrade.stuck_step(small, 0.5, 15.0 - 0.01 * n, D)    # a slow wheel's reading frozen
+    assert small.stuck
+
+
+def test_stuck_thresholds_are_inclusive_where_documented():
+    p = DegradeParams(stuck_frames=2, stuck_min_speed_mps=2.0, stuck_min_change_mps=0.25)
+    s = degrade.stuck_step(StuckState(), 5.0, 10.0, p)
+    s = degrade.stuck_step(s, 5.0, 9.875, p)
+    s = degrade.stuck_step(s, 5.0, 9.75, p)                          # changed by exactly 0.25
+    assert s.stuck
+    s = degrade.stuck_step(StuckState(), 5.0, 2.5, p)
+    s = degrade.stuck_step(s, 5.0, 2.25, p)
+    s = degrade.stuck_step(s, 5.0, 2.0, p)                           # at exactly the minimum speed
+    assert not s.stuck
 
 
 def test_stuck_needs_the_change_of_speed_at_its_threshold():

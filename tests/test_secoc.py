@@ -45,6 +45,7 @@ def test_keys_are_16_bytes():
         secoc.Authenticator(b"short")
     assert secoc.Authenticator(secoc.NO_AUTH_KEY).public
     assert not secoc.Authenticator(TEST_KEY).public
+    assert secoc.Authenticator(TEST_KEY).fingerprint == "d4a8e061a00741d3"   # names the key, never shows it
     assert secoc.Authenticator(TEST_KEY).fingerprint != secoc.Authenticator(bytes(range(16))).fingerprint
 
 
@@ -54,7 +55,8 @@ def test_a_key_is_hex_or_raw(text):
     assert secoc.parse_key(text, "k") == TEST_KEY
 
 
-@pytest.mark.parametrize("text", [b"", b"00" * 15, b"00" * 17, b"zz" * 16, "é".encode() * 16, b"1" * 15])
+@pytest.mark.parametrize("text", [b"", b"00" * 15, b"00" * 17, b"zz" * 16, "é".encode() * 16, b"1" * 15,
+                                  b"\xff" * 17, b"0" * 31])
 def test_a_bad_key_is_one_line_naming_it(text):
     with pytest.raises(ConfigError, match="^KEYNAME: not an AES-128 key"):
         secoc.parse_key(text, "KEYNAME")
@@ -71,9 +73,18 @@ def test_key_sources_in_order_and_the_error_names_every_way(tmp_path):
     assert secoc.load_key(None, no_auth=True, environ=env) == secoc.NO_AUTH_KEY
     with pytest.raises(ConfigError) as info:
         secoc.load_key(None, environ={})
-    message = str(info.value)
-    for what in (secoc.KEY_ENV, secoc.KEY_FILE_ENV, "--key-file", "--no-auth"):
-        assert what in message
+    assert str(info.value) == ("no SecOC key: set ABS_SECOC_KEY (32 hex digits) or ABS_SECOC_KEY_FILE, "
+                               "pass --key-file FILE, or run unauthenticated with --no-auth")
+    with pytest.raises(ConfigError, match="^ABS_SECOC_KEY: not an AES-128 key"):
+        secoc.load_key(None, environ={secoc.KEY_ENV: "beef"})
+    path.write_text("beef")
+    with pytest.raises(ConfigError, match=f"^--key-file {path}: not an AES-128 key"):
+        secoc.load_key(str(path), environ={})
+    path.write_text(" " * 224 + TEST_KEY.hex())                   # 256 bytes: read whole
+    assert secoc.load_key(str(path), environ={}) == TEST_KEY
+    path.write_text(" " * 225 + TEST_KEY.hex())                   # only 256 bytes are read
+    with pytest.raises(ConfigError, match="not an AES-128 key"):
+        secoc.load_key(str(path), environ={})
     with pytest.raises(ConfigError, match="^--key-file /nonexistent/k: No such file"):
         secoc.load_key("/nonexistent/k", environ={})
     with pytest.raises(ConfigError, match=f"^{secoc.KEY_FILE_ENV} /nonexistent:"):
@@ -106,14 +117,20 @@ def test_candidates_are_above_the_last_congruent_and_nearest_first(truncated, la
 
 def test_nearest_window_edges():
     assert secoc.nearest(7, 15, 0) == 7 and secoc.nearest(8, 15, 0) == -7
+    assert secoc.nearest(120, 240, 0) == 120 and secoc.nearest(121, 240, 0) == -119   # (-m/2, m/2]
+    assert secoc.nearest(3, 15, 100) == 93 and secoc.nearest(3, 15, 1000) == 993
     assert secoc.candidates(8, 15, 0, 0, 0) == []                      # behind: nothing to try
     assert secoc.candidates(8, 15, 0, -1, 2) == [8, 23]
 
 
 def test_the_freshness_file_keeps_values_per_key(tmp_path):
-    path = tmp_path / "sub" / "ecu.fv"
+    path = tmp_path / "sub" / "dir" / "ecu.fv"
     store = secoc.FreshnessStore(path, ("tx", "WheelSpeed"), "a" * 16)
+    assert path.stat().st_size == 32 + 2 * 8 and path.stat().st_mode & 0o777 == 0o600
+    assert path.read_bytes()[:24] == b"ABSFV001" + b"a" * 16
     assert store.get("tx") == 0 and store.get("WheelSpeed") == 0
+    store.set("tx", 2**64 - 2)                                         # unsigned 64-bit
+    assert store.get("tx") == 2**64 - 2
     store.set("tx", 2**40 + 5)
     store.set("WheelSpeed", 17)
     with pytest.raises(ConfigError, match="in use by another node"):
@@ -129,8 +146,19 @@ def test_the_freshness_file_keeps_values_per_key(tmp_path):
     resized = secoc.FreshnessStore(path, ("tx",), "b" * 16)
     assert resized.get("tx") == 0
     resized.close()
-    with pytest.raises(ConfigError, match="^--secoc-state"):
-        secoc.FreshnessStore(tmp_path / "sub" / "ecu.fv" / "x", ("tx",), "a" * 16)
+    with pytest.raises(ConfigError) as info:
+        secoc.FreshnessStore(path / "x", ("tx",), "a" * 16)
+    assert str(info.value) == f"--secoc-state {path / 'x'}: File exists"
+    short = secoc.FreshnessStore(tmp_path / "short.fv", ("tx",), "ab")
+    short.set("tx", 7)
+    short.close()
+    assert (tmp_path / "short.fv").read_bytes()[:24] == b"ABSFV001ab" + b"0" * 14
+    long = secoc.FreshnessStore(tmp_path / "short.fv", ("tx",), "ab" + "c" * 30)   # first 16 kept
+    long.set("tx", 8)
+    long.close()
+    again = secoc.FreshnessStore(tmp_path / "short.fv", ("tx",), "ab" + "c" * 30)
+    assert again.get("tx") == 8
+    again.close()
 
 
 def test_the_freshness_file_survives_a_kill(tmp_path):
@@ -155,16 +183,22 @@ def test_the_default_state_path_is_per_key_and_node(monkeypatch, tmp_path):
 
 def test_the_command_line_gives_the_key_and_a_store_of_its_own(tmp_path, monkeypatch):
     import argparse
+    from abs_common.cli import add_auth_arguments, auth_from_args
     parser = argparse.ArgumentParser()
-    secoc.add_arguments(parser)
+    add_auth_arguments(parser)
     monkeypatch.setenv(secoc.KEY_ENV, TEST_KEY.hex())
     ns = parser.parse_args(["--secoc-state", str(tmp_path / "n.fv")])
-    key, store = secoc.from_args(ns, "ecu", ("tx",))
+    key, store = auth_from_args(ns, "ecu", ("tx",))
     assert key == TEST_KEY and store.path == tmp_path / "n.fv"
+    store.close()
+    (tmp_path / "k").write_bytes(bytes(range(16)))
+    key, store = auth_from_args(parser.parse_args(["--key-file", str(tmp_path / "k"), "--secoc-state",
+                                                   str(tmp_path / "n.fv")]), "ecu", ("tx",))
+    assert key == bytes(range(16))
     store.set("tx", 9)
     store.close()
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
-    key, store = secoc.from_args(parser.parse_args(["--no-auth"]), "plant", ("tx",))
+    key, store = auth_from_args(parser.parse_args(["--no-auth"]), "plant", ("tx",))
     assert key == secoc.NO_AUTH_KEY
     assert store.path == tmp_path / "abs-sim" / f"{secoc.Authenticator(key).fingerprint}.plant.fv"
     store.close()

@@ -227,7 +227,6 @@ class ReceiveGate:
             status = monitor.classify(delta)
             self.stats.lost += monitor.lost - lost_before
             self.freshness.accept(name, fv)
-            monitor.last_counter = fv
             decoded = Decoded(decoded.name, decoded.values, fv)
         self.last_checked = (name, decoded.counter)
         if self.plausible is not None and not self.plausible(name, decoded.values, decoded.counter):

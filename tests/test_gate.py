@@ -229,6 +229,12 @@ def test_freshness_beyond_the_scan_window_is_not_found():
     assert gate.freshness.last["TorqueCommand"] == 140
 
 
+def test_after_fv_0_the_nearest_window_is_around_0():
+    gate, stats = plant_gate()
+    assert gate.receive(command(0)) is not None
+    assert gate.receive(command(9)) is None and stats.rejected_by_reason == {"replayed": 1}
+
+
 def test_a_usable_stream_tries_only_the_nearest_freshness():
     gate, stats = plant_gate()
     for fv in range(3):
@@ -365,6 +371,7 @@ def test_frames_lost_are_counted_and_a_jump_is_followed():
     assert gate.receive(command(3)) is not None and stats.lost == 2
     assert gate.receive(command(10)) is None           # 7 ahead: wrong sequence, followed
     assert stats.rejected_by_reason["wrongsequence"] == 1
+    assert gate.monitors["TorqueCommand"].window[-1] == WRONGSEQUENCE
     assert gate.last_checked == ("TorqueCommand", 10)
     assert gate.freshness.last["TorqueCommand"] == 10
 

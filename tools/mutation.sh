@@ -1,7 +1,7 @@
 #!/bin/sh
 # Line coverage and mutation score of the safety-critical receive path: the gate, the SecOC
 # checks, plausibility and the degradation rules (README, "Assurance of the receive path").
-# Needs the `mutation` extra: pip install -e '.[mutation]'. Takes about N minutes on 2 cores.
+# Needs the `mutation` extra: pip install -e '.[mutation]'. About 2 minutes on 2 cores.
 set -eu
 cd "$(dirname "$0")/.."
 FILES="abs_common/gate.py,abs_common/secoc.py,ecu/plausibility.py,ecu/degrade.py"

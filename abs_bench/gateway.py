@@ -14,7 +14,7 @@ from pathlib import Path
 import can
 
 from abs_common import secoc
-from abs_common.busopen import BusSpec, open_bus
+from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
 from abs_common.cli import StopFlag, number, parser as make_parser, run_main
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
@@ -81,13 +81,8 @@ def build_parser(prog: str = "abs-sim inject") -> argparse.ArgumentParser:
 
 def add_inject_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("rules", help="TOML file with [[bus_fault]] tables (a scenario works)")
-    parser.add_argument("--ecu-interface", help="python-can interface of the ECU's segment "
-                        "(default: udp_loopback, or CAN_INTERFACE / ~/.canrc)")
-    parser.add_argument("--ecu-channel", help="its channel, e.g. vcan0")
-    parser.add_argument("--plant-interface", help="python-can interface of the plant's segment")
-    parser.add_argument("--plant-channel", help="its channel, e.g. vcan1")
-    parser.add_argument("--bitrate", type=number(1000, 10_000_000, integer=True),
-                        help="nominal bitrate of both, bit/s (hardware)")
+    add_bus_arguments(parser, "ecu")
+    add_bus_arguments(parser, "plant")
     parser.add_argument("--seed", type=number(0, 2**63, integer=True), default=0,
                         help="for rules with a probability")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
@@ -107,18 +102,19 @@ def inject_main(ns: argparse.Namespace) -> int:
         key = None
     codec = Codec(ns.dbc, key=key)
     rules = load_rules(ns.rules, codec)
-    if ns.ecu_channel == ns.plant_channel and ns.ecu_interface == ns.plant_interface:
+    ecu_spec, plant_spec = spec_from_args(ns, "ecu"), spec_from_args(ns, "plant")
+    if ecu_spec.channel == plant_spec.channel and ecu_spec.interface == plant_spec.interface:
         raise ConfigError("--ecu-channel and --plant-channel: the two segments must differ")
     stop = StopFlag()
-    ecu_bus = open_bus(BusSpec(ns.ecu_interface, ns.ecu_channel, ns.bitrate))
+    ecu_bus = open_bus(ecu_spec, default_bitrate=codec.bitrate)
     try:
-        plant_bus = open_bus(BusSpec(ns.plant_interface, ns.plant_channel, ns.bitrate))
+        plant_bus = open_bus(plant_spec, default_bitrate=codec.bitrate)
     except Exception:
         ecu_bus.shutdown()
         raise
     injector = Injector(rules, codec, ns.seed)
-    print(f"abs-sim inject: {len(rules)} rule(s) between {ecu_bus.channel_info} (ECU) and "
-          f"{plant_bus.channel_info} (plant)", file=sys.stderr, flush=True)
+    print(f"abs-sim inject: {len(rules)} rule(s) between {ecu_spec.describe(ecu_bus)} (ECU) and "
+          f"{plant_spec.describe(plant_bus)} (plant)", file=sys.stderr, flush=True)
     try:
         Gateway(ecu_bus, plant_bus, injector).run(stop)
     finally:

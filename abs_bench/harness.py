@@ -17,6 +17,7 @@ import signal
 import sys
 from pathlib import Path
 
+from abs_common import secoc
 from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, resolved_interface, spec_from_args
 from abs_common.cli import (EXIT_DEGRADED, EXIT_NOT_STOPPED, add_common_arguments, number,
                             parser as make_parser, run_main)
@@ -24,7 +25,7 @@ from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
 
-from . import campaign, gateway, scenario as scenario_mod
+from . import adapters, campaign, gateway, scenario as scenario_mod
 from .report import results
 from .runner import Interrupted, combined_exit, raise_interrupted, run_one
 
@@ -37,7 +38,8 @@ def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path
         timeout = ns.lockstep_timeout or (0.05 if sc.bus_faults else 0.25)
         try:
             result = run_one(sc_path, sc, kind, target, spec, ns.dbc, timeout,
-                             pin=not ns.no_pin, realtime=ns.realtime,
+                             pin=not ns.no_pin, realtime=ns.realtime, plant_spec=ns.plant_spec,
+                             key=ns.run_key,
                              plant_extra=tuple(["--send-jitter-us", repr(ns.send_jitter_us)]
                                                if ns.send_jitter_us else []))
         except OSError as error:
@@ -101,10 +103,10 @@ def cmd_run(ns: argparse.Namespace) -> int:
     sc_path, sc, _ = check_inputs(ns)
     controller = ns.controller or ("both" if ns.scenario is None else sc.controller.kind)
     kinds = ["smc", "aftsmc"] if controller == "both" else [controller]
-    spec = spec_from_args(ns)
-    if resolved_interface(spec) == "udp_loopback" and not spec.channel:
-        spec = BusSpec("udp_loopback", fresh_channel(), spec.bitrate)
-    open_bus(spec).shutdown()          # fail here, with one line and exit 2, not in a child
+    spec, ns.plant_spec = node_specs(ns)
+    ns.run_key = secoc.load_key(ns.key_file) if ns.key_file else None
+    for where in {spec, ns.plant_spec or spec}:   # fail here, with one line and exit 2, not in a child
+        open_bus(where).shutdown()
     out = Path(ns.out) if ns.out else Path("abs-sim-out") / sc.name
     done = run_set(sc_path, sc, kinds, out, spec, ns)
     if len(kinds) == 2 and all(r["status"] == "completed" for r in done.values()):
@@ -116,6 +118,29 @@ def cmd_run(ns: argparse.Namespace) -> int:
           + (" (a car did not stop)" if code == EXIT_NOT_STOPPED else
              " (stopped through a degraded mode)" if code == EXIT_DEGRADED else ""))
     return code
+
+
+def node_specs(ns: argparse.Namespace) -> tuple[BusSpec, BusSpec | None]:
+    """The ECU's bus and, when it is another one, the plant's: ``--ecu-*`` and ``--plant-*``
+    flags over the common ones; udp_loopback without a channel gets a fresh one."""
+    common = spec_from_args(ns)
+
+    def merged(prefix: str) -> BusSpec:
+        own = spec_from_args(ns, prefix)
+        return BusSpec(own.interface or common.interface, own.channel or common.channel,
+                       own.bitrate or common.bitrate, own.kwargs or common.kwargs)
+
+    ecu, plant = merged("ecu"), merged("plant")
+    if ecu == plant:
+        if resolved_interface(ecu) == "udp_loopback" and not ecu.channel:
+            ecu = BusSpec("udp_loopback", fresh_channel(), ecu.bitrate, ecu.kwargs)
+        return ecu, None
+    fresh = {}
+    for name, spec in (("ecu", ecu), ("plant", plant)):
+        if resolved_interface(spec) == "udp_loopback" and not spec.channel:
+            spec = BusSpec("udp_loopback", fresh_channel(), spec.bitrate, spec.kwargs)
+        fresh[name] = spec
+    return fresh["ecu"], fresh["plant"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,7 +167,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with --realtime: the plant's frames leave up to this much late")
     run.add_argument("--no-pin", action="store_true",
                      help="do not pin the ECU and the plant to a CPU each")
+    run.add_argument("--key-file", metavar="FILE", help="the SecOC key for the nodes (default: a "
+                     "fresh random key per run, never written down); with one, the run's bus log "
+                     "can be replayed later (abs-sim replay)")
     add_bus_arguments(run)
+    add_bus_arguments(run, "ecu")
+    add_bus_arguments(run, "plant")
     run.set_defaults(func=cmd_run)
     camp = sub.add_parser("campaign", help="sweep a base scenario's axes: parallel, resumable, "
                           "with runs.csv and report.md", formatter_class=parser.formatter_class,
@@ -165,6 +195,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_arguments(inject, "abs-sim inject")
     gateway.add_inject_arguments(inject)
     inject.set_defaults(func=gateway.inject_main)
+    adapter = sub.add_parser("adapter", help="emulate a CAN adapter (SLCAN on a pty, or a "
+                             "socketcand daemon) bridged to a bus", description=adapters.DESCRIPTION,
+                             formatter_class=parser.formatter_class)
+    add_common_arguments(adapter, "abs-sim adapter")
+    adapters.add_adapter_arguments(adapter)
+    adapter.set_defaults(func=adapters.adapter_main)
     return parser
 
 

@@ -123,40 +123,44 @@ def ecu_args(sc: scenario_mod.Scenario, controller: str) -> list[str]:
 def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
             spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True,
             realtime: bool = False, plant_extra: tuple[str, ...] = (),
-            cpus: list[int] | None = None) -> dict:
+            cpus: list[int] | None = None, plant_spec: BusSpec | None = None,
+            key: bytes | None = None) -> dict:
     """One scenario with one controller as processes; result.json, whatever happened. The
-    nodes share a fresh SecOC key (in their environment, never in a file) and keep their
-    freshness in a folder of the run's own, removed afterwards."""
+    nodes share a fresh SecOC key (``key``: that one), in their environment, never in a file,
+    and keep their freshness in a folder of the run's own, removed afterwards. ``spec`` is the
+    ECU's bus, ``plant_spec`` the plant's when it is another (an adapter, a second vcan)."""
     prepare_run_folder(out)
     with tempfile.TemporaryDirectory(prefix="abs-secoc-") as state:
-        env = {**os.environ, secoc.KEY_ENV: secoc.new_key().hex()}
+        env = {**os.environ, secoc.KEY_ENV: (key or secoc.new_key()).hex()}
         env.pop(secoc.KEY_FILE_ENV, None)
         return _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
-                          realtime, plant_extra, cpus, env, Path(state))
+                          realtime, plant_extra, cpus, env, Path(state), plant_spec)
 
 
 def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin, realtime,
-               plant_extra, cpus, env: dict, state: Path) -> dict:
+               plant_extra, cpus, env: dict, state: Path, plant_spec: BusSpec | None) -> dict:
     dbc_args = ["--dbc", dbc] if dbc else []
     interface = resolved_interface(spec)
     injector = None
-    plant_spec = spec
-    if sc.bus_faults:       # two segments, the fault-injecting gateway between them
+    if sc.bus_faults and plant_spec is None:   # two segments, the gateway between them
         if interface != "udp_loopback":
-            raise ConfigError(f"{sc.source}: [[bus_fault]] needs two bus segments; on "
-                              f"{interface} run `abs-sim inject` between two buses")
+            raise ConfigError(f"{sc.source}: [[bus_fault]] needs two bus segments: give the "
+                              "plant its own with --plant-interface/--plant-channel")
         plant_spec = BusSpec("udp_loopback", fresh_channel())
+    if sc.bus_faults:
+        gw_args = [*(f"--ecu-{a[2:]}" if a.startswith("--") else a for a in spec.args()),
+                   *(f"--plant-{a[2:]}" if a.startswith("--") else a for a in plant_spec.args())]
         injector = Child("abs-sim inject", [sys.executable, "-m", "abs_bench.gateway",
-                                            sc_path, *dbc_args, "--ecu-interface", "udp_loopback",
-                                            "--ecu-channel", spec.channel, "--plant-interface",
-                                            "udp_loopback", "--plant-channel", plant_spec.channel,
+                                            sc_path, *dbc_args, *gw_args,
                                             "--stats", str(out / "injector.json")], out / "injector.log",
                          env=env)
+    plant_spec = plant_spec or spec
     bus_args = spec.args()
     plant_bus_args = plant_spec.args()
     ecu_stats = out / "ecu_stats.json"
     ecu_cpu, plant_cpu = node_cpus(pin, cpus)
-    if ecu_cpu is not None and ecu_cpu != plant_cpu and interface == "udp_loopback" and injector is None:
+    if ecu_cpu is not None and ecu_cpu != plant_cpu and interface == "udp_loopback" \
+            and resolved_interface(plant_spec) == "udp_loopback" and injector is None:
         bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
         plant_bus_args = plant_bus_args + ["--spin-us", str(SPIN_US)]
     ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),

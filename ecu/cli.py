@@ -69,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         codec = Codec(ns.dbc, key=key)
         params = params_from_args(ns, codec)
         stop = StopFlag()
-        bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
+        spec = spec_from_args(ns)
+        bus = open_bus(spec, spin_s=ns.spin_us * 1e-6, default_bitrate=codec.bitrate)
         node = EcuNode(bus, codec, params, store=store)
         if ns.log:
             try:
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             node.status_printer = lambda line: print(line, file=sys.stderr, flush=True)
             auth = "UNAUTHENTICATED (--no-auth)" if codec.auth.public else f"key {codec.auth.fingerprint[:8]}"
             print(f"abs-ecu: {params.kind.upper()} at Ts {params.Ts_s * 1e3:g} ms, {ns.schedule} "
-                  f"schedule, on {bus.channel_info}, SecOC {auth}; Ctrl-C stops", file=sys.stderr, flush=True)
+                  f"schedule, on {spec.describe(bus)}, SecOC {auth}; Ctrl-C stops", file=sys.stderr, flush=True)
         try:
             if ns.schedule == "clock":
                 node.run_clock(stop, spin_s=ns.clock_spin_us * 1e-6)

@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
         if out:
             prepare_out(out)
         stop = StopFlag()
-        bus = open_bus(spec_from_args(ns), spin_s=ns.spin_us * 1e-6)
+        spec = spec_from_args(ns)
+        bus = open_bus(spec, spin_s=ns.spin_us * 1e-6, default_bitrate=codec.bitrate)
         try:
             node = PlantNode(bus, codec, sc.plant_config(), out, startup_timeout_s=ns.startup_timeout,
                              log_path=Path(ns.log) if ns.log else None, store=store)
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
             bus.shutdown()
             raise ConfigError(f"--log {ns.log or out}: {error}") from None
         if not ns.quiet:
-            print(f"abs-plant: {sc.name} on {bus.channel_info}, waiting for the ECU",
+            print(f"abs-plant: {sc.name} on {spec.describe(bus)}, waiting for the ECU",
                   file=sys.stderr, flush=True)
         driver = (Realtime(ns.send_jitter_us * 1e-6, ns.seed, ns.clock_spin_us * 1e-6) if ns.realtime
                   else Lockstep(ns.lockstep_timeout))

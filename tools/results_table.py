@@ -95,23 +95,23 @@ BUS_FAULTS = [
         for n in ("WheelSpeed", "VehicleSpeed", "BrakeFeedback")]),
     ("VehicleSpeed delayed 6 cycles, 0.6-0.8 s", [
         {"frame": "VehicleSpeed", "action": "delay", "delay_cycles": 6, "start_s": 0.6, "end_s": 0.8}]),
-    ("VehicleSpeed frozen from 0.5 s, valid E2E (stuck sensor that signs)", [
+    ("VehicleSpeed frozen from 0.5 s, still signed (a stuck sensor)", [
         {"frame": "VehicleSpeed", "action": "freeze", "start_s": 0.5, "keep_e2e": True}]),
-    ("WheelSpeed frozen from 0.5 s, valid E2E", [
+    ("WheelSpeed frozen from 0.5 s, still signed", [
         {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "keep_e2e": True}]),
-    ("WheelSpeed frozen bytes 0.5-0.6 s (REPEATED counter)", [
+    ("WheelSpeed frozen bytes 0.5-0.6 s (replayed)", [
         {"frame": "WheelSpeed", "action": "freeze", "start_s": 0.5, "end_s": 0.6, "keep_e2e": False}]),
-    ("VehicleSpeed +2 m/s from 0.4 s, faulty sender (valid E2E)", [
+    ("VehicleSpeed +2 m/s from 0.4 s, faulty sender (signed)", [
         {"frame": "VehicleSpeed", "action": "offset", "signal": "VehicleSpeed", "value": 2.0,
          "start_s": 0.4, "keep_e2e": True}]),
-    ("VehicleSpeed +2 m/s from 0.4 s, corrupted line (old CRC)", [
+    ("VehicleSpeed +2 m/s from 0.4 s, corrupted line (old MAC)", [
         {"frame": "VehicleSpeed", "action": "offset", "signal": "VehicleSpeed", "value": 2.0,
          "start_s": 0.4, "keep_e2e": False}]),
     ("WheelSpeed 1-bit flips, 5 % of frames, 0.3-1.0 s", [
         {"frame": "WheelSpeed", "action": "corrupt", "probability": 0.05, "start_s": 0.3, "end_s": 1.0}]),
     ("TorqueCommand lost from 0.5 s to the stop", [
         {"frame": "TorqueCommand", "action": "drop", "start_s": 0.5}]),
-    ("TorqueCommand hydraulic request set to 2500 N m, old CRC, 0.5-0.52 s", [
+    ("TorqueCommand hydraulic request set to 2500 N m, old MAC, 0.5-0.52 s", [
         {"frame": "TorqueCommand", "action": "set", "signal": "HydraulicTorqueRequest", "value": 2500.0,
          "start_s": 0.5, "end_s": 0.52, "keep_e2e": False}]),
     ("TorqueCommand spoofed (hydraulic 0 N m) by a foreign node, 0.3-0.6 s", [
@@ -119,6 +119,9 @@ BUS_FAULTS = [
          "start_s": 0.3, "end_s": 0.6}]),
     ("TorqueCommand replayed from 50 cycles back, 0.4-0.6 s", [
         {"frame": "TorqueCommand", "action": "replay", "delay_cycles": 50, "start_s": 0.4, "end_s": 0.6}]),
+    ("WheelSpeed forged (0 rad/s) by a foreign node, 1 in 4 cycles from 0.05 s", [
+        {"frame": "WheelSpeed", "action": "spoof", "signal": "WheelOmega", "value": 0.0, "keep_e2e": True,
+         "probability": 0.25, "start_s": 0.05}]),
     ("babbling node at ID 0x000, 5000 frames/s towards the ECU, 0.3-0.8 s", [
         {"frame": "WheelSpeed", "action": "flood", "frame_id": 0, "rate_hz": 5000.0,
          "start_s": 0.3, "end_s": 0.8}]),
@@ -138,9 +141,10 @@ def bus_fault_row(label: str, r: dict, rules: list) -> str:
     injected = r["nodes"]["injector"]["injected"]
     forged = "-"
     if any(rule["action"] in ("spoof", "replay") for rule in rules):
-        counter_or_crc = sum(v for k, v in r["nodes"]["plant"]["rejected_by_reason"].items()
-                             if k in ("bad_crc", "wrongsequence", "repeated"))
-        forged = f"{max(0, injected - counter_or_crc)} of {injected}"
+        node = "plant" if rules[0]["frame"] == "TorqueCommand" else "ecu"
+        caught = sum(v for k, v in r["nodes"][node]["rejected_by_reason"].items()
+                     if k in ("bad_mac", "replayed", "bad_crc", "repeated"))
+        forged = f"{max(0, injected - caught)} of {injected}"
     return (f"| {label} | {fmt(r['stopping_distance_m'], '.2f')} | {fmt(r['distance_ratio'], '.3f')} | "
             f"{fmt(r['slip_mae'], '.4f')} | {entered('ecu', 'ObserverBridge')} | {entered('ecu', 'FailSafe')} | "
             f"{entered('plant', 'BaseBraking')} | {', '.join(f'{k} {v}' for k, v in sorted(reasons.items())) or '-'} | "
@@ -240,8 +244,8 @@ def main() -> int:
         lines += ["## Bus faults: AFTSMC on paper-fig8, the fault-injecting gateway between the nodes", "",
                   "Times are when the mode was first entered (EcuStatus for the ECU, so up to one "
                   "10 ms status cycle late; the plant's own). Rejections are counted by reason. "
-                  "Forged accepted: injected spoofed or replayed frames the plant's gate did not "
-                  "reject on CRC or counter.", "",
+                  "Forged accepted: injected spoofed or replayed frames the receiver's gate did "
+                  "not reject as bad_mac or replayed (authentication; README, \"Authentication\").", "",
                   "| bus fault | stop (m) | / limit | slip MAE | ECU bridge at (s) | ECU fail-safe at (s) | "
                   "plant base braking at (s) | rejected by reason, lost | forged accepted |",
                   "|---|---|---|---|---|---|---|---|---|"]

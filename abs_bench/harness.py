@@ -25,7 +25,7 @@ from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
 
-from . import adapters, campaign, gateway, scenario as scenario_mod
+from . import adapters, campaign, gateway, replay, watch, scenario as scenario_mod
 from .report import results
 from .runner import Interrupted, combined_exit, raise_interrupted, run_one
 
@@ -201,6 +201,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_arguments(adapter, "abs-sim adapter")
     adapters.add_adapter_arguments(adapter)
     adapter.set_defaults(func=adapters.adapter_main)
+    rep = sub.add_parser("replay", help="play a recorded run's plant frames into a standalone ECU "
+                         "and compare its commands", description=replay.DESCRIPTION,
+                         formatter_class=parser.formatter_class)
+    add_common_arguments(rep, "abs-sim replay")
+    replay.add_replay_arguments(rep)
+    rep.set_defaults(func=replay.replay_main)
+    wat = sub.add_parser("watch", help="a live view of a bus, decoded through the DBC",
+                         description=watch.DESCRIPTION, formatter_class=parser.formatter_class)
+    add_common_arguments(wat, "abs-sim watch")
+    watch.add_watch_arguments(wat)
+    wat.set_defaults(func=watch.watch_main)
     return parser
 
 

@@ -101,6 +101,8 @@ class EcuNode:
         self._last_ws_wall = -1e9
         self._last_announce = -1e9
         self.bus_log = None              # a can.Listener that sees every frame, if logging
+        self._drive_fv0: int | None = None   # the drive's first WheelSpeed FV, and its wall time
+        self._drive_epoch = 0.0
         self.log_errors = 0
         self.compute_s = Recorder()      # clock schedule: release to command sent
         self.period_s = Recorder()       # clock schedule: release to release
@@ -115,7 +117,6 @@ class EcuNode:
     def handle(self, msg: can.Message, now: float, trigger: bool = True) -> None:
         """Process one received frame. Never raises: a bad frame is counted and dropped.
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
-        self._log_frame(msg)
         if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self._sensor_ids:
             if self._standstill():
                 self._new_drive()            # sensor frames after a silence: a new drive
@@ -123,10 +124,11 @@ class EcuNode:
                 self._resume()               # an outage mid-stop: keep what the ECU learnt
             self._last_sensor_wall = now
         decoded = self.gate.receive(msg)     # every check; never raises
+        checked = self.gate.last_checked
+        self._log_frame(msg, fv=checked[1] if checked is not None else None)
         if decoded is None:
             # an intact WheelSpeed frame the state machine will not let us use (repeated,
             # out of sequence, not yet recovered) still marks the plant's cycle: step without it
-            checked = self.gate.last_checked
             if checked is not None and checked[0] == "WheelSpeed" and self.state is not None:
                 self._last_ws_wall = now
                 self._last_ws_counter = checked[1]
@@ -149,12 +151,26 @@ class EcuNode:
             if trigger:
                 self._safe_step()
 
-    def _log_frame(self, msg: can.Message) -> None:
+    def log_time(self, fv: int | None = None) -> float:
+        """The ECU's clock for its --log: on the frame schedule (lockstep) the wall time the
+        drive began plus its simulation time (the plant's freshness steps x Ts: a received
+        frame's own, else the latest WheelSpeed's), as the plant stamps its log; on the clock
+        schedule, wall time."""
+        fv = self._last_ws_counter if fv is None else fv
+        if self.clock_schedule or self._drive_fv0 is None or fv is None:
+            return time.time()
+        return self._drive_epoch + (fv - self._drive_fv0) * self.params.Ts_s
+
+    def _log_frame(self, msg: can.Message, is_rx: bool = True, fv: int | None = None) -> None:
         """A failing log sink (a full disk) is counted and reported once; control goes on."""
         if self.bus_log is None:
             return
         try:
-            self.bus_log.on_message_received(msg)
+            self.bus_log.on_message_received(can.Message(
+                timestamp=self.log_time(fv), arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data, is_rx=is_rx,
+                channel=msg.channel, is_error_frame=msg.is_error_frame,
+                is_remote_frame=msg.is_remote_frame, check=False))
         except Exception as error:
             self.log_errors += 1
             if self.log_errors == 1:
@@ -200,6 +216,7 @@ class EcuNode:
 
     def _new_drive(self) -> None:
         self.state = None
+        self._drive_fv0 = None
         self._last_ws_counter = None
         self._last_step_wall = None
         self._step_counter = None
@@ -240,6 +257,7 @@ class EcuNode:
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
+            self._drive_fv0, self._drive_epoch = self._last_ws_counter, time.time()
         elif self._resync or self._gap():
             self.state = core.resync(self.state, inputs, self.params, self.gains)
             self.resyncs += 1
@@ -269,10 +287,7 @@ class EcuNode:
         msg = self.codec.encode(name, values, fv)
         try:
             self.bus.send(msg)
-            if self.bus_log is not None:
-                msg.timestamp = time.time()
-                msg.is_rx = False
-                self._log_frame(msg)
+            self._log_frame(msg, is_rx=False)
             if heartbeat:
                 self.heartbeats += 1
             else:

@@ -100,16 +100,20 @@ class SinkErrors:
 
 class BusLog:
     """Every frame to a log file, by default ASC (CANoe and cantools read it; any format
-    python-can's Logger writes, by suffix); nothing is dropped."""
+    python-can's Logger writes, by suffix: .blf, .log candump text, .csv ...); nothing is
+    dropped. A frame is stamped ``epoch + t_s``: the wall time the run started plus simulation
+    time, so the header dates are the run's and the times in the file are simulation time in
+    lockstep (wall time in real time, where the two are the same clock)."""
 
     def __init__(self, path: Path | None, errors: SinkErrors) -> None:
         self.writer = can.Logger(str(path)) if path else None
         self.errors = errors
+        self.epoch = time.time()
 
     def record(self, msg: can.Message, t_s: float, is_rx: bool) -> None:
         if self.writer is None:
             return
-        copy = can.Message(timestamp=t_s, arbitration_id=msg.arbitration_id,
+        copy = can.Message(timestamp=self.epoch + t_s, arbitration_id=msg.arbitration_id,
                            is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data,
                            is_rx=is_rx, channel=0, is_error_frame=msg.is_error_frame,
                            is_remote_frame=msg.is_remote_frame, check=False)
@@ -350,6 +354,8 @@ class PlantNode:
         plant_mode = PLANT_NORMAL
         cmd = Command()
         n_steps = int(round(cfg.duration_s / Ts))
+        self._flush_heard()                   # the handshake's frames, at the old epoch
+        self.buslog.epoch = time.time()       # t = 0: the run starts now
         driver.start(self)
         wall0 = time.perf_counter()
         try:

@@ -61,7 +61,7 @@ def test_the_ecu_and_plant_logs_agree_on_every_command_time(logged_run):
     ecu = ecu[:len(plant)]
     ecu_t = [m.timestamp - ecu[0].timestamp for m in ecu]
     plant_t = [m.timestamp - plant[0].timestamp for m in plant]
-    assert max(abs(a - b) for a, b in zip(ecu_t[:-1], plant_t[:-1])) < 1e-6
+    assert max(abs(a - b) for a, b in zip(ecu_t, plant_t)) < 1e-5     # the logs keep 1 us
     assert [bytes(m.data) for m in ecu] == [bytes(m.data) for m in plant]
 
 

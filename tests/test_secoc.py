@@ -202,3 +202,13 @@ def test_the_command_line_gives_the_key_and_a_store_of_its_own(tmp_path, monkeyp
     assert key == secoc.NO_AUTH_KEY
     assert store.path == tmp_path / "abs-sim" / f"{secoc.Authenticator(key).fingerprint}.plant.fv"
     store.close()
+
+
+@pytest.mark.parametrize("node", ["ecu", "plant_emulator"])
+def test_a_node_without_a_key_is_one_line_and_exit_2(node, monkeypatch):
+    monkeypatch.delenv(secoc.KEY_ENV)
+    proc = subprocess.run([sys.executable, "-m", node, "--channel", "239.1.1.1:5000"],
+                          capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "no SecOC key" in lines[0]
+    assert "ABS_SECOC_KEY" in lines[0] and "--key-file" in lines[0]

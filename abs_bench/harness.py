@@ -131,6 +131,10 @@ def node_specs(ns: argparse.Namespace) -> tuple[BusSpec, BusSpec | None]:
                        own.bitrate or common.bitrate, own.kwargs or common.kwargs)
 
     ecu, plant = merged("ecu"), merged("plant")
+    for spec in (ecu, plant):
+        if resolved_interface(spec) == "virtual":
+            raise ConfigError("--interface virtual: python-can's virtual bus does not cross "
+                              "processes; use udp_loopback (the default) or abs-sim campaign --in-process")
     if ecu == plant:
         if resolved_interface(ecu) == "udp_loopback" and not ecu.channel:
             ecu = BusSpec("udp_loopback", fresh_channel(), ecu.bitrate, ecu.kwargs)

@@ -167,3 +167,10 @@ def test_the_socketcand_adapter_speaks_rawmode_to_python_can():
         adapter.close()
         bus.shutdown()
         peer.shutdown()
+
+
+def test_the_virtual_bus_across_processes_is_refused_in_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-c", HARNESS, "run", "nominal", "--interface", "virtual",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "virtual" in lines[0] and "udp_loopback" in lines[0]

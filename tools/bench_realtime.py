@@ -38,6 +38,9 @@ import numpy as np  # noqa: E402
 
 from abs_common.busopen import BusSpec  # noqa: E402
 from abs_common.codec import Codec, bus_load, dbc_with_cycle  # noqa: E402
+from abs_common.gate import ReceiveGate  # noqa: E402
+from abs_common.secoc import new_key  # noqa: E402
+from abs_common.stats import FrameStats  # noqa: E402
 from abs_common.loopback import UdpLoopbackBus, fresh_channel  # noqa: E402
 from ecu import core, observers  # noqa: E402
 from ecu.params import EcuParams  # noqa: E402
@@ -96,27 +99,31 @@ def floor(burst: int, spin_s: float, n: int = 5000) -> np.ndarray:
 
 
 def ecu_step_compute(n: int = 20000) -> np.ndarray:
-    codec = Codec()
+    """One ECU step with authentication on, as the node does it: three sensor frames through
+    the receive gate (freshness, MAC, decode, range), controller and observers, the command
+    encoded and signed."""
+    codec = Codec(key=new_key())
     params = EcuParams(kind="aftsmc")
     gains = observers.design(params.Ts_s, params.model)
-    frames = [codec.encode("VehicleSpeed", {"VehicleSpeed": 16.0}, 1),
-              codec.encode("BrakeFeedback", {"HydraulicTorque": 300.0, "MotorTorque": 600.0,
-                                             "StateOfCharge": 0.5}, 1),
-              codec.encode("WheelSpeed", {"WheelOmega": 40.0}, 1)]
-    decoded = [codec.decode(m).values for m in frames]
+    gate = ReceiveGate(codec, "ABS_ECU", params.Ts_s, FrameStats())
+    cycles = [[codec.encode("VehicleSpeed", {"VehicleSpeed": 16.0}, k),
+               codec.encode("BrakeFeedback", {"HydraulicTorque": 300.0, "MotorTorque": 600.0}, k),
+               codec.encode("WheelSpeed", {"WheelOmega": 40.0}, k)] for k in range(n + 1)]
+    decoded = [gate.receive(m).values for m in cycles[0]]
     u = core.EcuInputs(decoded[2]["WheelOmega"], decoded[0]["VehicleSpeed"],
                        decoded[1]["HydraulicTorque"], decoded[1]["MotorTorque"], 0.5)
     state = core.initial_state(u, params)
     times = np.empty(n)
     for i in range(n):
         t0 = time.perf_counter()
-        vs, bf, ws = (codec.decode(m).values for m in frames)
-        u = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
-                           bf["MotorTorque"], bf["StateOfCharge"])
+        vs, bf, ws = (gate.receive(m) for m in cycles[i + 1])
+        u = core.EcuInputs(ws.values["WheelOmega"], vs.values["VehicleSpeed"], bf.values["HydraulicTorque"],
+                           bf.values["MotorTorque"], 0.5)
         state, out = core.step(state, u, params, gains)
-        codec.encode("TorqueCommand", {"SyncCounter": 1, "MotorTorqueRequest": out.T_mf_nm,
+        codec.encode("TorqueCommand", {"SyncCounter": i % 15, "MotorTorqueRequest": out.T_mf_nm,
                                        "HydraulicTorqueRequest": out.T_hf_nm,
                                        "CommandMode": out.mode}, i)
+        gate.tick()
         times[i] = time.perf_counter() - t0
     return times
 
@@ -201,7 +208,7 @@ def main() -> int:
         per_cycle = statistics.median(r["wall_time_s"] / round(r["sim_time_s"] / r["Ts_s"]) for r in runs_)
         lines.append(f"| {label} | {statistics.median(rtf):.2f}x | {min(rtf):.2f}x | {per_cycle * 1e6:.0f} | "
                      f"{floor_cycle * 1e6:.0f} | {floor_cycle / per_cycle:.2f} |")
-    lines += ["", "### ECU step alone (decode 3 frames, observers + SMC + distribution, encode the command)", "",
+    lines += ["", "### ECU step alone, authentication on (3 sensor frames through the receive gate: freshness, MAC, decode; observers + SMC + distribution; the command encoded and signed)", "",
               f"median {np.median(compute) * 1e6:.1f} us, p99 {np.percentile(compute, 99) * 1e6:.1f} us "
               f"over {compute.size} steps (pure Python, no I/O)", "",
               "### Real time, 10 s at Ts = 2 ms (AFTSMC, snow from 27.8 m/s), ECU on its own clock", "",

@@ -94,13 +94,7 @@ def add_inject_arguments(parser: argparse.ArgumentParser) -> None:
 def inject_main(ns: argparse.Namespace) -> int:
     # a key only models a faulty sender that still signs (freeze/offset/set with keep_e2e);
     # without one those rules forward frames that fail their MAC, like any foreign node's
-    try:
-        key = secoc.load_key(ns.key_file)
-    except ConfigError:
-        if ns.key_file:
-            raise
-        key = None
-    codec = Codec(ns.dbc, key=key)
+    codec = Codec(ns.dbc, key=secoc.optional_key(ns.key_file))
     rules = load_rules(ns.rules, codec)
     ecu_spec, plant_spec = spec_from_args(ns, "ecu"), spec_from_args(ns, "plant")
     if ecu_spec.channel == plant_spec.channel and ecu_spec.interface == plant_spec.interface:

@@ -194,28 +194,20 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
     camp.set_defaults(func=campaign.cmd_campaign)
-    inject = sub.add_parser("inject", help="a fault-injecting gateway between two real buses",
-                            description=gateway.DESCRIPTION, formatter_class=parser.formatter_class)
-    add_common_arguments(inject, "abs-sim inject")
-    gateway.add_inject_arguments(inject)
-    inject.set_defaults(func=gateway.inject_main)
-    adapter = sub.add_parser("adapter", help="emulate a CAN adapter (SLCAN on a pty, or a "
-                             "socketcand daemon) bridged to a bus", description=adapters.DESCRIPTION,
-                             formatter_class=parser.formatter_class)
-    add_common_arguments(adapter, "abs-sim adapter")
-    adapters.add_adapter_arguments(adapter)
-    adapter.set_defaults(func=adapters.adapter_main)
-    rep = sub.add_parser("replay", help="play a recorded run's plant frames into a standalone ECU "
-                         "and compare its commands", description=replay.DESCRIPTION,
-                         formatter_class=parser.formatter_class)
-    add_common_arguments(rep, "abs-sim replay")
-    replay.add_replay_arguments(rep)
-    rep.set_defaults(func=replay.replay_main)
-    wat = sub.add_parser("watch", help="a live view of a bus, decoded through the DBC",
-                         description=watch.DESCRIPTION, formatter_class=parser.formatter_class)
-    add_common_arguments(wat, "abs-sim watch")
-    watch.add_watch_arguments(wat)
-    wat.set_defaults(func=watch.watch_main)
+    for name, help_text, module, add_arguments, func in (
+            ("inject", "a fault-injecting gateway between two real buses", gateway,
+             gateway.add_inject_arguments, gateway.inject_main),
+            ("adapter", "emulate a CAN adapter (SLCAN on a pty, or a socketcand daemon) bridged "
+             "to a bus", adapters, adapters.add_adapter_arguments, adapters.adapter_main),
+            ("replay", "play a recorded run's plant frames into a standalone ECU and compare its "
+             "commands", replay, replay.add_replay_arguments, replay.replay_main),
+            ("watch", "a live view of a bus, decoded through the DBC", watch,
+             watch.add_watch_arguments, watch.watch_main)):
+        tool = sub.add_parser(name, help=help_text, description=module.DESCRIPTION,
+                              formatter_class=parser.formatter_class)
+        add_common_arguments(tool, f"abs-sim {name}")
+        add_arguments(tool)
+        tool.set_defaults(func=func)
     return parser
 
 

@@ -120,13 +120,7 @@ def add_watch_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def watch_main(ns: argparse.Namespace) -> int:
-    try:
-        key = secoc.load_key(ns.key_file)
-    except ConfigError:
-        if ns.key_file:
-            raise
-        key = None
-    codec = Codec(ns.dbc, key=key)
+    codec = Codec(ns.dbc, key=secoc.optional_key(ns.key_file))
     spec = spec_from_args(ns)
     if not spec.channel and not spec.interface:
         raise ConfigError("--channel: name the bus to watch (GROUP:PORT for udp_loopback)")

@@ -257,6 +257,30 @@ def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:
                      high_start=high.start if high is not None else 0, high_bits=bits)
 
 
+P01_ECU_STATUS = """BO_ 512 EcuStatus: 8 ABS_ECU
+ SG_ CRC : 0|8@1+ (1,0) [0|255] "" PLANT
+ SG_ Counter : 8|4@1+ (1,0) [0|14] "" PLANT
+ SG_ EcuMode : 12|4@1+ (1,0) [0|4] "" PLANT
+ SG_ SlipEstimate : 16|12@1- (0.0005,0) [-1|1] "" PLANT
+ SG_ HydraulicFaultEstimate : 28|16@1- (0.1,0) [-3000|3000] "N.m" PLANT
+ SG_ SpeedSensorFaultEstimate : 44|12@1- (0.005,0) [-10|10] "m/s" PLANT
+ SG_ WarningLamp : 56|1@1+ (1,0) [0|1] "" PLANT
+ SG_ SensorFault : 57|1@1+ (1,0) [0|1] "" PLANT
+ SG_ ActuatorFault : 58|1@1+ (1,0) [0|1] "" PLANT
+ SG_ ControllerKind : 59|2@1+ (1,0) [0|2] "" PLANT
+
+"""
+
+
+def dbc_with_p01_status(path: Path | None = None) -> str:
+    """The DBC text with EcuStatus in its layout before authentication, E2E P01 only: the
+    codec's other protection, for its tests and the E2E-against-SecOC benchmark."""
+    text = (path or DBC_PATH).read_text()
+    start, end = text.index("BO_ 512 EcuStatus"), text.index("CM_ BU_ ABS_ECU")
+    text = text[:start] + P01_ECU_STATUS + "\n" + text[end:]
+    return text.replace('BA_ "SecOCProfile" BO_ 512 "CMAC24-FV";', 'BA_ "E2EProfile" BO_ 512 "P01";')
+
+
 CONTROL_FRAMES = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback")
 
 

@@ -142,16 +142,25 @@ class RxFreshness:
         self.sender_of = {n: codec.frames[n].sender for n in self.names}
         # the last FV accepted per frame, -1 for none yet (stored as FV + 1: a new file is 0)
         self.last = {n: (store.get(n) if store is not None else 0) - 1 for n in self.names}
+        self.newest = {sender: max(v for n, v in self.last.items() if self.sender_of[n] == sender)
+                       for sender in set(self.sender_of.values())}              # per sender
 
     def reference(self, name: str) -> int:
         """The newest FV accepted from the frame's sender; -1 for none yet."""
-        sender = self.sender_of[name]
-        return max(v for n, v in self.last.items() if self.sender_of[n] == sender)
+        return self.newest[self.sender_of[name]]
 
     def accept(self, name: str, fv: int) -> None:
         self.last[name] = fv
+        sender = self.sender_of[name]
+        self.newest[sender] = max(self.newest[sender], fv)
         if self.store is not None:
             self.store.set(name, fv + 1)
+
+
+def freshness_slots(codec: Codec, node: str) -> tuple[str, ...]:
+    """A node's freshness-file slots: ``tx``, the next FV of its own frames, then the last FV
+    accepted per authenticated frame it receives."""
+    return ("tx",) + tuple(RxFreshness(codec, node).names)
 
 
 class ReceiveGate:

@@ -99,6 +99,14 @@ def load_key(key_file: str | None, no_auth: bool = False, environ=os.environ) ->
 MAX_KEY_FILE_BYTES = 256
 
 
+def optional_key(key_file: str | None, environ=os.environ) -> bytes | None:
+    """The key if one is configured (flag or environment), else None: for the tools that
+    work without one (the gateway, the live view). A key given but unreadable is an error."""
+    if key_file or environ.get(KEY_ENV) or environ.get(KEY_FILE_ENV):
+        return load_key(key_file, environ=environ)
+    return None
+
+
 def _read_key_file(path: str, what: str) -> bytes:
     """The key in a file; only its first MAX_KEY_FILE_BYTES are read."""
     try:

@@ -13,11 +13,12 @@ import can
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
 from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
                              parser as make_parser, run_main)
+from abs_common.gate import freshness_slots
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
 from .core import KINDS, MODE_NAMES
-from .node import EcuNode, store_names
+from .node import EcuNode
 from .params import EcuParams, SmcParams, from_settings
 
 log = logging.getLogger("abs-ecu")
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        key, store = auth_from_args(ns, "ecu", store_names(Codec(ns.dbc)))
+        key, store = auth_from_args(ns, "ecu", freshness_slots(Codec(ns.dbc), "ABS_ECU"))
         codec = Codec(ns.dbc, key=key)
         params = params_from_args(ns, codec)
         stop = StopFlag()

@@ -35,7 +35,7 @@ import can
 
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import kind_number
-from abs_common.gate import GateConfig, ReceiveGate, RxFreshness
+from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
@@ -49,10 +49,6 @@ SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
 SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
 
 
-def store_names(codec: Codec) -> tuple[str, ...]:
-    """The ECU's freshness slots: its own TorqueCommand FV, then the last FV per frame heard."""
-    return ("tx",) + tuple(RxFreshness(codec, "ABS_ECU").names)
-
 
 class EcuNode:
     def __init__(self, bus: can.BusABC, codec: Codec, params: EcuParams,
@@ -63,7 +59,7 @@ class EcuNode:
         self.bus, self.codec, self.params = bus, codec, params
         self.stats = FrameStats()
         self.gate_config = gate_config or GateConfig()
-        self.store = store or FreshnessStore(None, store_names(codec), "")
+        self.store = store or FreshnessStore(None, freshness_slots(codec, "ABS_ECU"), "")
         self.rx_freshness = RxFreshness(codec, "ABS_ECU", self.store)
         self._tx_fv = self.store.get("tx")          # the next TorqueCommand freshness value
         self.plausibility = plausibility.params_from(

@@ -16,12 +16,13 @@ from abs_bench.report import results
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
 from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
                              parser as make_parser, run_main)
+from abs_common.gate import freshness_slots
 from abs_common.codec import Codec, bus_load
 from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
 from abs_common.files import clear_folder
 
-from .node import Lockstep, PlantNode, Realtime, store_names
+from .node import Lockstep, PlantNode, Realtime
 
 OWN_FILES = ("result.json", "trace.csv", "bus.asc")   # cleared at start: never an old run's
 
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
 
     def body() -> int:
-        key, store = auth_from_args(ns, "plant", store_names(Codec(ns.dbc)))
+        key, store = auth_from_args(ns, "plant", freshness_slots(Codec(ns.dbc), "PLANT"))
         codec = Codec(ns.dbc, key=key)
         sc = scenario_mod.load(ns.scenario, codec)
         if ns.send_jitter_us and not ns.realtime:

@@ -35,7 +35,7 @@ import can
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import PLANT_MODES, mode_number
 from abs_common.errors import NodeError
-from abs_common.gate import ReceiveGate, RxFreshness
+from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from abs_common.timing import Recorder, wait_until
@@ -54,10 +54,6 @@ TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm
 PLANT_NORMAL, PLANT_BASE_BRAKING = mode_number("Normal", PLANT_MODES), mode_number("BaseBraking", PLANT_MODES)
 STANDBY = 0      # CommandMode Standby: the ECU hands the brake back
 
-
-def store_names(codec: Codec) -> tuple[str, ...]:
-    """The plant's freshness slots: the next FV of its frames, then the last FV per frame heard."""
-    return ("tx",) + tuple(RxFreshness(codec, "PLANT").names)
 
 
 @dataclass(frozen=True)
@@ -235,7 +231,7 @@ class PlantNode:
                  store: FreshnessStore | None = None) -> None:
         self.bus, self.codec, self.cfg = bus, codec, cfg
         self.Ts = codec.cycle_s("WheelSpeed")
-        self.store = store or FreshnessStore(None, store_names(codec), "")
+        self.store = store or FreshnessStore(None, freshness_slots(codec, "PLANT"), "")
         self.rx_freshness = RxFreshness(codec, "PLANT", self.store)
         self.fv_base = self.store.get("tx")     # FV of step 0: freshness goes on across runs
         self.status_every = max(1, round(codec.cycle_s("VehicleStatus") / self.Ts))

@@ -3,6 +3,7 @@ socketcand daemon (TCP on 127.0.0.1), against the plant on udp_loopback: the sam
 and result.json as the default run. Plus the adapters' protocol, and the bus flags a user
 moving to an adapter needs (the DBC's bitrate by default, --bus-kwargs, a readable banner)."""
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -101,20 +102,30 @@ def test_a_realtime_run_over_slcan_reports_its_timing(tmp_path):
     assert result["distance_ratio"] < 1.1
 
 
-@pytest.fixture
-def slcan():
+@contextlib.contextmanager
+def bridged(make_adapter):
+    """An adapter running in a thread, bridged to a virtual bus; yields (adapter, a peer on
+    that bus)."""
     tag = fresh_channel()
     bus, peer = (can.Bus(interface="virtual", channel=tag) for _ in range(2))
-    adapter = SlcanAdapter(bus)
+    adapter = make_adapter(bus)
     stop = threading.Event()
     thread = threading.Thread(target=adapter.run, args=(stop.is_set,), daemon=True)
     thread.start()
-    yield adapter, peer
-    stop.set()
-    thread.join(5)
-    adapter.close()
-    bus.shutdown()
-    peer.shutdown()
+    try:
+        yield adapter, peer
+    finally:
+        stop.set()
+        thread.join(5)
+        adapter.close()
+        bus.shutdown()
+        peer.shutdown()
+
+
+@pytest.fixture
+def slcan():
+    with bridged(SlcanAdapter) as pair:
+        yield pair
 
 
 def test_python_can_talks_to_the_slcan_adapter_at_the_dbcs_bitrate(slcan):
@@ -146,27 +157,17 @@ def test_slcan_lines_round_trip_and_bad_ones_are_refused():
 
 
 def test_the_socketcand_adapter_speaks_rawmode_to_python_can():
-    tag = fresh_channel()
-    bus, peer = (can.Bus(interface="virtual", channel=tag) for _ in range(2))
-    adapter = SocketcandAdapter(bus)
-    stop = threading.Event()
-    thread = threading.Thread(target=adapter.run, args=(stop.is_set,), daemon=True)
-    thread.start()
-    host = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=adapter.port)
-    try:
-        host.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x00\x0a\xff"))
-        got = peer.recv(2.0)
-        assert got.arbitration_id == 0x100 and bytes(got.data) == b"\x00\x0a\xff"
-        peer.send(can.Message(arbitration_id=0x110, is_extended_id=False, data=bytes(range(8))))
-        up = host.recv(2.0)
-        assert up.arbitration_id == 0x110 and bytes(up.data) == bytes(range(8))
-    finally:
-        host.shutdown()
-        stop.set()
-        thread.join(5)
-        adapter.close()
-        bus.shutdown()
-        peer.shutdown()
+    with bridged(SocketcandAdapter) as (adapter, peer):
+        host = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=adapter.port)
+        try:
+            host.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x00\x0a\xff"))
+            got = peer.recv(2.0)
+            assert got.arbitration_id == 0x100 and bytes(got.data) == b"\x00\x0a\xff"
+            peer.send(can.Message(arbitration_id=0x110, is_extended_id=False, data=bytes(range(8))))
+            up = host.recv(2.0)
+            assert up.arbitration_id == 0x110 and bytes(up.data) == bytes(range(8))
+        finally:
+            host.shutdown()
 
 
 def test_the_virtual_bus_across_processes_is_refused_in_one_line(tmp_path):

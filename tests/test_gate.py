@@ -10,42 +10,24 @@ import can
 import pytest
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 
-from abs_common.codec import Codec
+from abs_common.codec import Codec, dbc_with_p01_status
 from abs_common.gate import (ERROR, INIT, INVALID, NODATA, NONEWDATA, OK, REPEATED, VALID,
                              WRONGSEQUENCE, FrameMonitor, GateConfig, ReceiveGate, RxFreshness)
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from ecu.node import EcuNode
-from dbc import DBC_PATH
 from ecu.params import EcuParams
 from testkeys import TEST_KEY
 
 CODEC = Codec(key=TEST_KEY)
 OTHER = Codec(key=bytes(range(16)))          # a node that does not hold the bus key
-OLD_STATUS = """BO_ 512 EcuStatus: 8 ABS_ECU
- SG_ CRC : 0|8@1+ (1,0) [0|255] "" PLANT
- SG_ Counter : 8|4@1+ (1,0) [0|14] "" PLANT
- SG_ EcuMode : 12|4@1+ (1,0) [0|4] "" PLANT
- SG_ SlipEstimate : 16|12@1- (0.0005,0) [-1|1] "" PLANT
- SG_ HydraulicFaultEstimate : 28|16@1- (0.1,0) [-3000|3000] "N.m" PLANT
- SG_ SpeedSensorFaultEstimate : 44|12@1- (0.005,0) [-10|10] "m/s" PLANT
- SG_ WarningLamp : 56|1@1+ (1,0) [0|1] "" PLANT
- SG_ SensorFault : 57|1@1+ (1,0) [0|1] "" PLANT
- SG_ ActuatorFault : 58|1@1+ (1,0) [0|1] "" PLANT
- SG_ ControllerKind : 59|2@1+ (1,0) [0|2] "" PLANT
-
-"""
 
 
-def e2e_codec(tmp_path_factory=None) -> Codec:
+def e2e_codec() -> Codec:
     """The contract with EcuStatus protected by E2E P01 only (the codec's other profile, for
     a DBC that has frames nothing acts on)."""
-    text = DBC_PATH.read_text()
-    start, end = text.index("BO_ 512 EcuStatus"), text.index("CM_ BU_ ABS_ECU")
-    text = text[:start] + OLD_STATUS + "\n" + text[end:]
-    text = text.replace('BA_ "SecOCProfile" BO_ 512 "CMAC24-FV";', 'BA_ "E2EProfile" BO_ 512 "P01";')
     path = Path(tempfile.mkdtemp()) / "e2e.dbc"
-    path.write_text(text)
+    path.write_text(dbc_with_p01_status())
     return Codec(path, key=TEST_KEY)
 
 

@@ -212,3 +212,14 @@ def test_a_node_without_a_key_is_one_line_and_exit_2(node, monkeypatch):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "no SecOC key" in lines[0]
     assert "ABS_SECOC_KEY" in lines[0] and "--key-file" in lines[0]
+
+
+def test_an_optional_key_is_none_only_when_none_is_configured(tmp_path):
+    assert secoc.optional_key(None, environ={}) is None
+    assert secoc.optional_key(None, environ={secoc.KEY_ENV: TEST_KEY.hex()}) == TEST_KEY
+    (tmp_path / "k").write_text(TEST_KEY.hex())
+    assert secoc.optional_key(None, environ={secoc.KEY_FILE_ENV: str(tmp_path / "k")}) == TEST_KEY
+    with pytest.raises(ConfigError, match="^ABS_SECOC_KEY: not an AES-128 key"):
+        secoc.optional_key(None, environ={secoc.KEY_ENV: "beef"})     # a bad key is not "none"
+    with pytest.raises(ConfigError, match="^--key-file"):
+        secoc.optional_key(str(tmp_path / "missing"), environ={})

@@ -2,7 +2,7 @@
 
     python tools/bench_secoc.py [--n 20000]
 
-Per frame, medians of 7 repeats: the bare E2E P01 CRC against the bare AES-CMAC (the
+Per frame, medians of 7 repeats (the gate's two protections alternated): the bare E2E P01 CRC against the bare AES-CMAC (the
 `autosar-e2e` and `cryptography` calls), then the codec's encode and the receive gate's whole
 check of one good frame with each protection (E2E on a DBC variant whose status frame is P01).
 The lockstep cycle's critical path carries 3 sensor frames (plus VehicleStatus every fifth) to
@@ -24,31 +24,14 @@ sys.path.insert(0, str(ROOT))
 
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect  # noqa: E402
 
-from abs_common.codec import Codec, bus_load, frame_bits_worst_case  # noqa: E402
+from abs_common.codec import Codec, bus_load, dbc_with_p01_status, frame_bits_worst_case  # noqa: E402
 from abs_common.gate import ReceiveGate  # noqa: E402
 from abs_common.secoc import Authenticator, new_key  # noqa: E402
 from abs_common.stats import FrameStats  # noqa: E402
-from dbc import DBC_PATH  # noqa: E402
-
-E2E_STATUS = """BO_ 512 EcuStatus: 8 ABS_ECU
- SG_ CRC : 0|8@1+ (1,0) [0|255] "" PLANT
- SG_ Counter : 8|4@1+ (1,0) [0|14] "" PLANT
- SG_ EcuMode : 12|4@1+ (1,0) [0|4] "" PLANT
- SG_ SlipEstimate : 16|12@1- (0.0005,0) [-1|1] "" PLANT
- SG_ HydraulicFaultEstimate : 28|16@1- (0.1,0) [-3000|3000] "N.m" PLANT
- SG_ SpeedSensorFaultEstimate : 44|12@1- (0.005,0) [-10|10] "m/s" PLANT
- SG_ WarningLamp : 56|1@1+ (1,0) [0|1] "" PLANT
- SG_ ControllerKind : 59|2@1+ (1,0) [0|2] "" PLANT
-
-"""
-
 
 def e2e_variant(key: bytes) -> Codec:
-    text = DBC_PATH.read_text()
-    start, end = text.index("BO_ 512 EcuStatus"), text.index("CM_ BU_ ABS_ECU")
-    text = text[:start] + E2E_STATUS + text[end:]
     path = Path(tempfile.mkdtemp()) / "e2e.dbc"
-    path.write_text(text)
+    path.write_text(dbc_with_p01_status())
     return Codec(path, key=key)
 
 
@@ -81,14 +64,18 @@ def main() -> None:
     values = {"EcuMode": 2, "SlipEstimate": 0.2, "HydraulicFaultEstimate": -200.0}
     rows.append(("codec.encode, EcuStatus with E2E", per_call_us(lambda: e2e.encode("EcuStatus", values, 3), n)))
     rows.append(("codec.encode, EcuStatus with SecOC", per_call_us(lambda: codec.encode("EcuStatus", values, 3), n)))
-    for label, c in (("E2E", e2e), ("SecOC", codec)):
-        frames = [c.encode("EcuStatus", values, k) for k in range(n + 1)]
-        gate = ReceiveGate(c, "PLANT", 0.002, FrameStats())
-        it = iter(frames)
-        t0 = time.perf_counter()
-        for _ in range(n):
-            gate.receive(next(it))
-        rows.append((f"gate.receive, a good EcuStatus with {label}", (time.perf_counter() - t0) / n * 1e6))
+    frames = {label: [c.encode("EcuStatus", values, k) for k in range(n)]
+              for label, c in (("E2E", e2e), ("SecOC", codec))}
+    runs: dict[str, list[float]] = {"E2E": [], "SecOC": []}
+    for _ in range(7):                       # alternating, so a noisy moment hits both
+        for label, c in (("E2E", e2e), ("SecOC", codec)):
+            gate = ReceiveGate(c, "PLANT", 0.002, FrameStats())
+            t0 = time.perf_counter()
+            for msg in frames[label]:
+                gate.receive(msg)
+            runs[label].append((time.perf_counter() - t0) / n * 1e6)
+    for label in ("E2E", "SecOC"):
+        rows.append((f"gate.receive, a good EcuStatus with {label}", statistics.median(runs[label])))
     print("| per frame | us |\n|---|---|")
     for label, us in rows:
         print(f"| {label} | {us:.2f} |")

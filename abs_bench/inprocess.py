@@ -42,9 +42,11 @@ def ecu_params(sc: Scenario, controller: str, codec: Codec) -> EcuParams:
     return from_settings(codec, controller, sc.slip_setpoint, sc.controller.k, sc.controller.epsilon)
 
 
-def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0) -> dict:
-    """Run ``sc`` with ``controller``; write result.json, trace.csv and bus.asc to ``out``."""
-    codec = Codec(dbc, key=new_key())    # a fresh key per run, as the harness gives its nodes
+def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0,
+        key: bytes | None = None) -> dict:
+    """Run ``sc`` with ``controller``; write result.json, trace.csv and bus.asc to ``out``.
+    ``key``: the SecOC key (default a fresh one per run, as the harness gives its nodes)."""
+    codec = Codec(dbc, key=key or new_key())
     prepare_out(out)
     tag = f"abs-inproc-{os.getpid()}-{next(_channels)}"
     ecu_bus = _virtual(f"{tag}-ecu")

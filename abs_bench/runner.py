@@ -86,7 +86,8 @@ class Child:
         return self.proc.poll()
 
     def last_line(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         lines = [ln for ln in self.log_path.read_text(errors="replace").splitlines() if ln.strip()]
         return lines[-1] if lines else "(no output)"
 

@@ -118,6 +118,20 @@ def resolved_interface(spec: BusSpec) -> str:
     return str(resolve(spec)["interface"])
 
 
+# interfaces whose frames wait in the kernel or the daemon, stamped with their arrival, so
+# that a non-blocking read at a time of the node's choosing is cheap and loses nothing. The
+# others (slcan, serial adapters) parse their stream in python-can at read time: a
+# time-triggered node reads them through a receive FIFO thread (abs_common.rxfifo).
+SOCKET_QUEUED = {"udp_loopback", "socketcan", "socketcand"}
+
+
+def socket_queued(bus: can.BusABC) -> bool:
+    """Do ``bus``'s frames queue in the kernel (or a daemon) with their arrival stamps?"""
+    if isinstance(bus, UdpLoopbackBus):
+        return bus.kernel_stamps
+    return getattr(bus, "_abs_interface", None) in SOCKET_QUEUED
+
+
 def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 0.0,
              default_bitrate: int | None = None) -> can.BusABC:
     """Open the bus ``spec`` names; raise BusOpenError with one readable line on failure.
@@ -136,8 +150,10 @@ def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 
             config.pop("bitrate", None)
             return UdpLoopbackBus(channel=channel, receive_own_messages=receive_own_messages,
                                   spin_s=spin_s, **config)
-        return can.Bus(interface=interface, channel=channel,
-                       receive_own_messages=receive_own_messages, **config)
+        bus = can.Bus(interface=interface, channel=channel,
+                      receive_own_messages=receive_own_messages, **config)
+        bus._abs_interface = interface
+        return bus
     except Exception as error:
         reason = str(error) or type(error).__name__
         raise BusOpenError(f"cannot open CAN interface {interface!r} channel {channel!r}: "

@@ -10,6 +10,9 @@ interface, so two runs on one network hear each other. This bus
 * like a CAN controller, does not hand a node its own frames unless asked
   (``receive_own_messages=True``): frames from this bus's send socket are recognised by its
   source port and skipped;
+* stamps each frame with its arrival time in the kernel (``SO_TIMESTAMPING``, software
+  receive stamps, wall-clock seconds, as SocketCAN does), not with the time the node got round to reading it: a
+  time-triggered ECU that drains the socket at its release measures true data age;
 * with ``spin_s > 0``, ``recv`` busy-polls that long before it sleeps in ``select``: a node
   on a core of its own takes a frame that is due within microseconds without paying the
   scheduler's wake-up latency (the lockstep nodes use it; see README).
@@ -28,6 +31,7 @@ import logging
 import os
 import select
 import socket
+import struct
 import time
 from typing import Any
 
@@ -41,6 +45,14 @@ LOOPBACK = "127.0.0.1"
 DEFAULT_GROUP = "239.74.163.3"
 DEFAULT_PORT = 43114
 _RCVBUF_BYTES = 4 * 1024 * 1024
+# Linux <asm-generic/socket.h>, <linux/net_tstamp.h>; the socket module does not export
+# them. SO_TIMESTAMPNS stamps a multicast datagram looped back locally at read time, not at
+# arrival; SO_TIMESTAMPING's software receive stamp is the arrival. Its ancillary data is
+# three struct timespec, the first the software stamp.
+SO_TIMESTAMPING = SCM_TIMESTAMPING = 37
+SOF_TIMESTAMPING_RX_SOFTWARE, SOF_TIMESTAMPING_SOFTWARE = 1 << 3, 1 << 4
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY_BYTES = socket.CMSG_SPACE(3 * _TIMESPEC.size)
 
 
 def parse_channel(channel: str | None, port: int | None = None) -> tuple[str, int]:
@@ -90,6 +102,7 @@ class UdpLoopbackBus(BusABC):
     ) -> None:
         self.group, self.port = parse_channel(channel, port)
         self.spin_s = float(spin_s)
+        self.kernel_stamps = False     # arrival stamped by the kernel
         self.receive_own_messages = bool(receive_own_messages)
         self.malformed_datagrams = 0
         self._rx = self._tx = None
@@ -113,6 +126,8 @@ class UdpLoopbackBus(BusABC):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+            self.kernel_stamps = _try_setsockopt(
+                sock, socket.SOL_SOCKET, SO_TIMESTAMPING, SOF_TIMESTAMPING_RX_SOFTWARE | SOF_TIMESTAMPING_SOFTWARE)
             sock.bind((self.group, self.port))
             sock.setblocking(False)
             membership = socket.inet_aton(self.group) + socket.inet_aton(LOOPBACK)
@@ -139,7 +154,7 @@ class UdpLoopbackBus(BusABC):
         spin_until = time.perf_counter() + min(self.spin_s, timeout if timeout is not None else self.spin_s)
         while True:
             try:  # a datagram already queued needs no select()
-                data, sender = self._rx.recvfrom(4096)
+                data, ancillary, _, sender = self._rx.recvmsg(4096, _ANCILLARY_BYTES)
             except BlockingIOError:
                 if time.perf_counter() < spin_until:
                     continue  # busy-poll: a frame due within spin_s is taken without a wake-up
@@ -155,8 +170,9 @@ class UdpLoopbackBus(BusABC):
                 raise can.CanOperationError(f"udp_loopback: receive failed: {error}") from error
             if sender == self._own_address and not self.receive_own_messages:
                 continue
+            stamp = _arrival(ancillary)
             try:
-                msg = unpack_message(data, replace={"timestamp": time.time()}, check=True)
+                msg = unpack_message(data, replace={"timestamp": stamp}, check=True)
             except Exception:  # a datagram that is not a CAN frame: count it, drop it
                 self.malformed_datagrams += 1
                 log.debug("udp_loopback: dropped a malformed datagram from %s", sender)
@@ -192,3 +208,20 @@ class UdpLoopbackBus(BusABC):
     @staticmethod
     def _detect_available_configs() -> list[dict[str, Any]]:
         return [{"interface": "udp_loopback", "channel": f"{DEFAULT_GROUP}:{DEFAULT_PORT}"}]
+
+
+def _try_setsockopt(sock: socket.socket, level: int, option: int, value: int) -> bool:
+    try:
+        sock.setsockopt(level, option, value)
+        return True
+    except OSError:
+        return False
+
+
+def _arrival(ancillary: list) -> float:
+    """The kernel's arrival stamp of a datagram, else now (a kernel without SO_TIMESTAMPING)."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SCM_TIMESTAMPING and len(data) >= _TIMESPEC.size:
+            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
+            return seconds + nanoseconds * 1e-9
+    return time.time()

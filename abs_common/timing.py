@@ -21,6 +21,17 @@ def wait_until(deadline: float, spin_s: float, receive: Callable[[float], None])
         receive(remaining - spin_s if remaining > spin_s else 0.0)
 
 
+def sleep_until(deadline: float, spin_s: float) -> None:
+    """Return at ``deadline`` (time.perf_counter seconds) doing nothing else: sleep in the
+    kernel until ``spin_s`` before it, then spin. The time-triggered ECU waits for its release
+    with this, and the benchmark's bare loop is exactly this (tools/bench_realtime.py)."""
+    remaining = deadline - time.perf_counter()
+    if remaining > spin_s:
+        time.sleep(remaining - spin_s)
+    while time.perf_counter() < deadline:
+        pass
+
+
 class Recorder:
     """Fixed-capacity ring of float samples; appending allocates nothing."""
 

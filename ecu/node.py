@@ -6,13 +6,20 @@ Two schedules, one control step:
   VehicleSpeed and BrakeFeedback first in each cycle), with the latest value of every other
   frame. Against a real plant this runs at the sensor's rate.
 * ``clock`` (``--schedule clock``, used by ``abs-sim run --realtime``): a time-triggered task
-  at Ts on the ECU's own clock, like an AUTOSAR OS task, with a sleep-then-spin wait, using the
-  latest data of each frame. Its period, compute time and deadlines are then its own, whatever
-  the plant's frames do, and a late or missing frame shows as data age instead of a missed
-  step. It measures compute time, period jitter, deadline misses (the command left after the
-  end of its period) and the age of the wheel-speed data it used. It steps only while that
-  data is younger than 10 Ts (at least 20 ms); older, it sends nothing (the plant's own
-  command timeout takes over).
+  at Ts on the ECU's own clock, like an AUTOSAR OS task. Between releases it waits (sleep,
+  then spin) and handles no frame. At each release it drains what the interface has queued
+  (non-blocking, within a time budget), runs every frame through the receive gate in arrival
+  order, steps on the latest data and sends. A late or missing frame shows as data age, never
+  as a shifted release. Data age is the release time less the arrival stamp of the newest
+  WheelSpeed frame; a wheel speed older than one Ts is not used (the observers predict that
+  step, counted as ``stale_steps``). Where the interface stamps arrivals (udp_loopback,
+  SocketCAN, socketcand) the release phase follows the sensor frames: it locks once at
+  ``phase`` x Ts after their arrival, then tracks with corrections of at most
+  ``phase_trim_s`` a period (a clock-drift allowance, far below the jitter budget), so data
+  age stays near ``phase`` x Ts and away from the one-Ts limit. It measures compute time,
+  period jitter, deadline misses (the command left after the end of its period) and data
+  age. It steps only while data is younger than 10 Ts (at least 20 ms); older, it sends
+  nothing (the plant's own command timeout takes over).
 
 Each step sends one TorqueCommand whose SyncCounter echoes the latest WheelSpeed counter, and
 every EcuStatus cycle (from the DBC) one EcuStatus.
@@ -38,7 +45,9 @@ from abs_common.contract import kind_number
 from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
-from abs_common.timing import Recorder, wait_until
+from abs_common.busopen import socket_queued
+from abs_common.rxfifo import RxFifo
+from abs_common.timing import Recorder, sleep_until
 
 from . import core, degrade, observers, plausibility
 from .params import EcuParams
@@ -103,8 +112,19 @@ class EcuNode:
         self.compute_s = Recorder()      # clock schedule: release to command sent
         self.period_s = Recorder()       # clock schedule: release to release
         self.data_age_s = Recorder()     # clock schedule: WheelSpeed arrival to release
+        self.drained = Recorder()        # clock schedule: frames taken per release
+        self.drain_s = Recorder()        # clock schedule: release to every frame checked
         self.deadline_misses = 0
         self.skipped_releases = 0
+        self.data_age_from = ""          # clock schedule: who stamped the arrivals
+        self.stale_steps = 0             # clock schedule: steps on prediction, no wheel speed younger than Ts
+        self.drain_overruns = 0          # releases whose drain hit its time budget
+        self.rephases = 0                # clock schedule: release phase (re)locked to the sensors
+        self.phase = 0.25                # release this fraction of Ts after the sensor frames
+        self.phase_trim_s = 5e-6         # most the phase moves per period once locked
+        self.drain_budget = 0.5          # of Ts: a flood cannot take the step's time
+        self._last_ws_stamp = -1e18      # arrival stamp (msg.timestamp) of the newest WheelSpeed
+        self._ws_current = True          # the newest wheel speed is young enough to use
         self.stale_s = max(10 * params.Ts_s, 0.02)   # clock schedule: no step on older data
         self.status_printer = None       # called with a readable line about once a second
         self._last_status_line = time.monotonic()
@@ -126,7 +146,7 @@ class EcuNode:
             # an intact WheelSpeed frame the state machine will not let us use (repeated,
             # out of sequence, not yet recovered) still marks the plant's cycle: step without it
             if checked is not None and checked[0] == "WheelSpeed" and self.state is not None:
-                self._last_ws_wall = now
+                self._last_ws_wall, self._last_ws_stamp = now, msg.timestamp
                 self._last_ws_counter = checked[1]
                 if trigger:
                     self._safe_step()
@@ -142,7 +162,7 @@ class EcuNode:
                 self.stats.reject("stuck")
         if decoded.name == "WheelSpeed":
             self._ws_accepted += 1
-            self._last_ws_wall = now
+            self._last_ws_wall, self._last_ws_stamp = now, msg.timestamp
             self._last_ws_counter = decoded.counter
             if trigger:
                 self._safe_step()
@@ -244,7 +264,7 @@ class EcuNode:
         self.degrade_state = degrade.step(self.degrade_state, health, self.params.Ts_s,
                                           self.degrade_params)
         ws, vs, bf, vst = (self.latest[n] for n in SENSOR_FRAMES)
-        fresh = self._ws_accepted != self._ws_used
+        fresh = self._ws_accepted != self._ws_used and self._ws_current
         self._ws_used = self._ws_accepted
         inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
                                 bf["MotorTorque"], vst["StateOfCharge"], health.wheel_speed,
@@ -366,20 +386,56 @@ class EcuNode:
             gc.enable()
             gc.unfreeze()
 
+    def _drain(self, now: float, budget_end: float, fifo: RxFifo | None) -> int:
+        """Take every frame the interface (or its receive FIFO) has queued, without waiting,
+        until the queue is empty or the budget is spent (the rest waits for the next release)."""
+        taken = 0
+        while True:
+            try:
+                msg = fifo.get() if fifo is not None else self.bus.recv(timeout=0.0)
+            except can.CanError as error:      # counted, never fatal to the loop
+                self.stats.reject("recv_error")
+                if self.stats.rejected_by_reason["recv_error"] in (1, 100):
+                    log.warning("ECU: receive failed: %s", error)
+                return taken
+            if msg is None:
+                return taken
+            self.handle(msg, now, trigger=False)
+            taken += 1
+            if time.perf_counter() > budget_end:
+                self.drain_overruns += 1
+                return taken
+
     def _clock_loop(self, should_stop, spin_s: float, Ts: float) -> None:
+        # frames stamped with their arrival: by the kernel, or by the receive FIFO's thread
+        fifo = None if socket_queued(self.bus) else RxFifo(self.bus)
+        self.data_age_from = "arrival" if fifo is None else "receive FIFO"
+        try:
+            self._tt_loop(should_stop, Ts, spin_s, fifo)
+        finally:
+            if fifo is not None:
+                fifo.close()
+
+    def _tt_loop(self, should_stop, Ts: float, spin_s: float, fifo: RxFifo | None) -> None:
         release = time.perf_counter() + Ts
         previous = None
-        receive = lambda timeout: self._receive_one(min(timeout, 0.05), trigger=False)  # noqa: E731
+        locked, off_phase = False, 0
         while not should_stop():
-            wait_until(release, spin_s, receive)
+            sleep_until(release, spin_s)         # no frame is handled while waiting
             start = time.perf_counter()
-            age = time.monotonic() - self._last_ws_wall
-            active = age <= self.stale_s
+            wall, now = time.time(), time.monotonic()
+            ws_before = self._last_ws_stamp
+            self.drained.add(self._drain(now, start + self.drain_budget * Ts, fifo))
+            self.drain_s.add(time.perf_counter() - start)
+            age = wall - self._last_ws_stamp    # release to the newest wheel speed's arrival
+            self._ws_current = age <= Ts
+            active = now - self._last_ws_wall <= self.stale_s
             if active:
                 if self._safe_step():
                     sent = time.perf_counter()
                     self.compute_s.add(sent - start)
                     self.data_age_s.add(age)
+                    self.stale_steps += not self._ws_current
                     if previous is not None:
                         self.period_s.add(start - previous)
                     if sent > release + Ts:
@@ -387,7 +443,21 @@ class EcuNode:
                 previous = start
             else:
                 previous = None
+                self.idle(now)
+            if self.status_printer is not None and now - self._last_status_line >= 1.0:
+                self._last_status_line = now
+                self.status_printer(self.status_line())
             release += Ts
+            if self._last_ws_stamp != ws_before:
+                # the release phase: lock at phase x Ts after the sensors' arrival, then trim
+                error = age - self.phase * Ts
+                off_phase = off_phase + 1 if abs(error) > 0.25 * Ts else 0
+                if not locked or off_phase >= 5:
+                    release = start - age + self.phase * Ts + Ts
+                    locked, off_phase, previous = True, 0, None   # no period across a jump
+                    self.rephases += 1
+                else:
+                    release -= min(max(0.05 * error, -self.phase_trim_s), self.phase_trim_s)
             behind = time.perf_counter() - release
             if behind > Ts:                     # overran whole periods: skip, and say so
                 missed = int(behind // Ts)
@@ -399,9 +469,13 @@ class EcuNode:
         """Clock-schedule timing figures, in seconds."""
         Ts = self.params.Ts_s
         return {"Ts_s": Ts, "steps": self.compute_s.count, "compute_s": self.compute_s.summary(),
+                "drain_s": self.drain_s.summary(),
                 "period_s": self.period_s.summary(), "period_jitter_s": self.period_s.summary(center=Ts),
-                "data_age_s": self.data_age_s.summary(), "deadline_misses": self.deadline_misses,
-                "skipped_releases": self.skipped_releases}
+                "data_age_s": self.data_age_s.summary(),
+                "data_age_from": self.data_age_from,
+                "stale_steps": self.stale_steps, "deadline_misses": self.deadline_misses,
+                "skipped_releases": self.skipped_releases, "rephases": self.rephases,
+                "frames_per_release": self.drained.summary(), "drain_overruns": self.drain_overruns}
 
     def shutdown_command(self) -> None:
         """On SIGINT/SIGTERM: leave the brakes to the base system: zero torque, Standby."""

@@ -280,8 +280,16 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
     if clipped:
         T_bar = limit_now
     e = 0.0 if T_h_meas is None else T_h_meas - T_bar
-    # a saturated actuator (at 0 or its limit) shows nothing of its bias: no learning then
-    learn = 0.0 if raw != u or clipped else g.l_f
+    # a saturated actuator (at 0 or its limit) hides its bias on the saturated side only: no
+    # learning towards it. A measurement off the limit on the free side says the actuator is
+    # not saturated (request + true bias is inside), so the bias is learnt: a zero request
+    # with a bias estimate of -1e-13 must not hide a +400 N m stuck brake for ever
+    if raw < u:                                   # predicted at 0
+        learn = g.l_f if e > 0.0 else 0.0
+    elif raw > u or clipped:                      # predicted at the limit
+        learn = g.l_f if e < 0.0 else 0.0
+    else:
+        learn = g.l_f
     return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + learn * e)  # (26), (27)
 
 

@@ -1,9 +1,24 @@
 """Quarter-car braking model, eqs (1)-(12) of the paper, as a pure step function.
 
 State y = (x, V, omega, T_m, T_h, E_regen, E_hyd, E_loss). Inputs are held over one bus
-cycle (zero-order hold) and integrated with classical RK4 on sub-steps chosen from the
-wheel's local stiffness, so the stiff wheel mode near lock stays resolved:
-``n = max(2, ceil(dt * L / 0.5))`` with L = max(C1 C2 m g R^2 / (J V), 1/tau_m).
+cycle (zero-order hold). :func:`step` integrates:
+
+* the actuator lags (11), (12) exactly: under a held request they are linear, so
+  T(t) = u + (T0 - u) exp(-t / tau) at any instant, and they set no step size;
+* the wheel and the vehicle (1), (4) with classical RK4 on (V, omega), the braking torque
+  taken exactly at each stage's instant, x and the energies by the same stages' quadrature;
+* on sub-steps from the wheel's stiffness where the slip can be during the cycle, not at its
+  worst anywhere: L = |d mu / d lam|_max m g R^2 / (J V), with |d mu / d lam| bounded over
+  the slips the wheel can reach within dt (its largest possible acceleration), so
+  h L <= 0.5 holds throughout; RK4's error on the wheel mode is then (h L)^5 / 120 <= 3e-4
+  of that mode's transient per sub-step.
+
+Near the peak of the curve the slope is a few percent of its value at zero slip, so a cycle
+usually needs one or two sub-steps where :func:`step_rk4` (the reference: all eight states
+by RK4, sub-steps from the slope at zero slip and the actuator lags,
+``n = max(2, ceil(dt * L / 0.5))``) takes two to thirty. ``tools/check_integrator.py`` and
+``tests/test_physics.py`` compare the two on the bundled scenarios (stopping distance,
+slip).
 
 Physics kept honest:
 * brakes are friction: T_m, T_h >= 0, and a locked wheel (omega = 0) stays locked while the
@@ -108,6 +123,66 @@ def _derivatives(y: tuple, u_m: float, u_h: float, p: PlantParams) -> tuple:
             F_x * (V - omega * p.R_m) + F_a * V)
 
 
+def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: float,
+         f_am_nm: float = 0.0, f_ah_nm: float = 0.0) -> PlantState:
+    """Advance one bus cycle with the requests held; f_* are actuator biases (faults)."""
+    T_mavail = available_regen_torque_nm(s.omega_radps, p.soc, p.motor)
+    u_m = min(max(T_mf_nm + f_am_nm, 0.0), T_mavail)        # inverter limit, no motoring
+    u_h = min(max(T_hf_nm + f_ah_nm, 0.0), p.T_hmax_nm)      # a brake cannot push
+    t = p.tyre
+    m, J, R = p.m_kg, p.J_kgm2, p.R_m
+    mg = m * p.g_mps2
+    V_floor = max(s.V_mps, p.v_eps_mps)
+    # the most the slip can move this cycle: the wheel's largest acceleration over dt
+    T_b_max = max(s.T_m_nm, u_m) + max(s.T_h_nm, u_h)
+    reach = dt_s * (T_b_max + t.C1 * mg * R) / J * R / V_floor
+    low = max(abs(slip(s.V_mps, s.omega_radps, p)) - reach, 0.0)
+    # |d mu / d lam| for |lam| >= low: the rise term falls with slip; C3 and the speed term add
+    slope = t.C1 * t.C2 * math.exp(-t.C2 * low) + t.C3 + t.C4 * s.V_mps * t.C1
+    n = max(1, math.ceil(dt_s * slope * mg * R * R / (J * V_floor) / 0.5))
+    h = dt_s / n
+    k = (t.C1, t.C2, t.C3, t.C4, m, J, R, p.c_a, p.v_eps_mps, mg)
+    d_m, d_m2 = math.exp(-h / p.tau_m_s), math.exp(-0.5 * h / p.tau_m_s)
+    d_h, d_h2 = math.exp(-h / p.tau_h_s), math.exp(-0.5 * h / p.tau_h_s)
+    x, V, w, T_m, T_h = s.x_m, s.V_mps, s.omega_radps, s.T_m_nm, s.T_h_nm
+    E_regen, E_hyd, E_loss = s.E_regen_j, s.E_hyd_j, s.E_loss_j
+    h2, h6 = 0.5 * h, h / 6.0
+    for _ in range(n):
+        T_m2, T_m1 = u_m + (T_m - u_m) * d_m2, u_m + (T_m - u_m) * d_m     # (11), exact
+        T_h2, T_h1 = u_h + (T_h - u_h) * d_h2, u_h + (T_h - u_h) * d_h     # (12), exact
+        V1, w1, a1, b1, l1 = _wheel(V, w, T_m + T_h, k)
+        V2, w2, a2, b2, l2 = _wheel(V + h2 * a1, w + h2 * b1, T_m2 + T_h2, k)
+        V3, w3, a3, b3, l3 = _wheel(V + h2 * a2, w + h2 * b2, T_m2 + T_h2, k)
+        V4, w4, a4, b4, l4 = _wheel(V + h * a3, w + h * b3, T_m1 + T_h1, k)
+        x += h6 * (V1 + 2.0 * (V2 + V3) + V4)
+        E_regen += h6 * (T_m * w1 + 2.0 * T_m2 * (w2 + w3) + T_m1 * w4)
+        E_hyd += h6 * (T_h * w1 + 2.0 * T_h2 * (w2 + w3) + T_h1 * w4)
+        E_loss += h6 * (l1 + 2.0 * (l2 + l3) + l4)
+        V = V + h6 * (a1 + 2.0 * (a2 + a3) + a4)
+        w = w + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+        V, w, T_m, T_h = (V if V > 0.0 else 0.0), (w if w > 0.0 else 0.0), T_m1, T_h1
+    T_m = min(T_m, available_regen_torque_nm(w, p.soc, p.motor))
+    return PlantState(x, V, w, T_m, T_h, E_regen, E_hyd, E_loss)
+
+
+def _wheel(V: float, omega: float, T_b: float, k: tuple) -> tuple:
+    """(V, omega) clamped, their derivatives (1), (4), and the loss power, at braking torque
+    T_b: what :func:`_derivatives` computes for the mechanical states."""
+    C1, C2, C3, C4, m, J, R, c_a, v_eps, mg = k
+    V = V if V > 0.0 else 0.0
+    omega = omega if omega > 0.0 else 0.0
+    lam = (V - omega * R) / (V if V > v_eps else v_eps)                 # (6)
+    lam = -1.0 if lam < -1.0 else 1.0 if lam > 1.0 else lam
+    a = lam if lam >= 0.0 else -lam
+    F_x = (C1 * (1.0 - math.exp(-C2 * a)) - C3 * a) * math.exp(-C4 * a * V) * mg   # (5), (3)
+    F_x = F_x if lam >= 0.0 else -F_x
+    F_a = c_a * V * V                                                   # (2)
+    net = F_x * R - T_b
+    return (V, omega, -(F_a + F_x) / m if V > 0.0 else 0.0,            # (1)
+            net / J if (omega > 0.0 or net > 0.0) else 0.0,             # (4), lock holds
+            F_x * (V - omega * R) + F_a * V)
+
+
 def substeps(s: PlantState, p: PlantParams, dt_s: float) -> int:
     t = p.tyre
     wheel = t.C1 * t.C2 * p.m_kg * p.g_mps2 * p.R_m ** 2 / (p.J_kgm2 * max(s.V_mps, p.v_eps_mps))
@@ -115,9 +190,10 @@ def substeps(s: PlantState, p: PlantParams, dt_s: float) -> int:
     return max(2, math.ceil(dt_s * stiffness / 0.5))
 
 
-def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: float,
-         f_am_nm: float = 0.0, f_ah_nm: float = 0.0) -> PlantState:
-    """Advance one bus cycle with the requests held; f_* are actuator biases (faults)."""
+def step_rk4(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: float,
+             f_am_nm: float = 0.0, f_ah_nm: float = 0.0) -> PlantState:
+    """The reference integrator: all eight states by classical RK4 on the conservative
+    sub-steps of :func:`substeps` (the plant's integrator until the exact-lag step)."""
     T_mavail = available_regen_torque_nm(s.omega_radps, p.soc, p.motor)
     u_m = min(max(T_mf_nm + f_am_nm, 0.0), T_mavail)        # inverter limit, no motoring
     u_h = min(max(T_hf_nm + f_ah_nm, 0.0), p.T_hmax_nm)      # a brake cannot push

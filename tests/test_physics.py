@@ -1,10 +1,13 @@
 """The plant: signs, limits, energy, a closed-form case, integrator convergence."""
 
 import math
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
+from abs_bench import inprocess, scenario as scenario_mod
 from abs_common.regen import MotorParams, available_regen_torque_nm, k_omega_m
 from plant_emulator import physics
 from plant_emulator.physics import PlantParams, PlantState, TyreParams, mu, slip
@@ -101,3 +104,23 @@ def test_slip_defined_at_standstill():
     assert slip(0.0, 0.0, P) == 0.0
     assert math.isfinite(slip(1e-9, 0.0, P))
     assert -1.0 <= slip(0.01, 5.0, P) <= 1.0
+
+
+def test_the_plant_integrator_matches_rk4_on_every_bundled_scenario(tmp_path):
+    """Issue 13: the exact-lag step against the RK4 reference on the reference run's own
+    commands (open loop: the integration error alone): stopping distance within 1 mm and
+    slip within 1e-4 at every step, on every bundled scenario, with both controllers."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import check_integrator as check
+    for name in scenario_mod.bundled_names():
+        sc = scenario_mod.load(str(scenario_mod.resolve_path(name)))
+        for controller in ("smc", "aftsmc"):
+            out = tmp_path / f"{name}-{controller}"
+            with check.integrator(physics.step_rk4):
+                inprocess.run(sc, controller, out)
+            recorded = check.trace(out)
+            slips_ref, x_ref, _ = check.open_loop(sc, recorded, physics.step_rk4)
+            slips_new, x_new, _ = check.open_loop(sc, recorded, physics.step)
+            assert x_ref == recorded["x_m"][-1]          # the replay is the reference run
+            assert abs(x_ref - x_new) <= 1e-3, (name, controller)
+            assert max(abs(a - b) for a, b in zip(slips_ref, slips_new)) <= 1e-4, (name, controller)

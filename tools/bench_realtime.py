@@ -20,6 +20,7 @@ CPU each as the harness does:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 
@@ -38,14 +39,11 @@ import numpy as np  # noqa: E402
 
 from abs_common.busopen import BusSpec  # noqa: E402
 from abs_common.codec import Codec, bus_load, dbc_with_cycle  # noqa: E402
-from abs_common.gate import ReceiveGate  # noqa: E402
 from abs_common.secoc import new_key  # noqa: E402
-from abs_common.stats import FrameStats  # noqa: E402
 from abs_common.loopback import UdpLoopbackBus, fresh_channel  # noqa: E402
-from ecu import core, observers  # noqa: E402
-from ecu.params import EcuParams  # noqa: E402
-from abs_bench import scenario as scenario_mod  # noqa: E402
+from abs_bench import inprocess, replay, scenario as scenario_mod  # noqa: E402
 from abs_bench.runner import SPIN_US, run_one  # noqa: E402
+from ecu.node import EcuNode  # noqa: E402
 
 ECHO = """
 import os, sys, can
@@ -60,6 +58,24 @@ while True:
         if msg is None:
             sys.exit(0)
     bus.send(msg)
+"""
+
+FLOOR = """
+import gc, json, os, sys, time
+sys.path.insert(0, {root!r})
+os.sched_setaffinity(0, {{0}})
+from abs_common.timing import sleep_until
+Ts, spin, duration = (float(a) for a in sys.argv[1:4])
+n = int(duration / Ts)
+starts, late = [0.0] * n, 0
+gc.collect(); gc.freeze(); gc.disable()
+release = time.perf_counter() + Ts
+for i in range(n):
+    sleep_until(release, spin)
+    starts[i] = time.perf_counter()
+    late += starts[i] > release + Ts
+    release += Ts
+print(json.dumps({{"starts": starts, "late": late}}))
 """
 
 REALTIME_10S = """name = "realtime-10s"
@@ -98,34 +114,51 @@ def floor(burst: int, spin_s: float, n: int = 5000) -> np.ndarray:
     return rtt
 
 
-def ecu_step_compute(n: int = 20000) -> np.ndarray:
-    """One ECU step with authentication on, as the node does it: three sensor frames through
-    the receive gate (freshness, MAC, decode, range), controller and observers, the command
-    encoded and signed."""
-    codec = Codec(key=new_key())
-    params = EcuParams(kind="aftsmc")
-    gains = observers.design(params.Ts_s, params.model)
-    gate = ReceiveGate(codec, "ABS_ECU", params.Ts_s, FrameStats())
-    cycles = [[codec.encode("VehicleSpeed", {"VehicleSpeed": 16.0}, k),
-               codec.encode("BrakeFeedback", {"HydraulicTorque": 300.0, "MotorTorque": 600.0}, k),
-               codec.encode("WheelSpeed", {"WheelOmega": 40.0}, k)] for k in range(n + 1)]
-    decoded = [gate.receive(m).values for m in cycles[0]]
-    u = core.EcuInputs(decoded[2]["WheelOmega"], decoded[0]["VehicleSpeed"],
-                       decoded[1]["HydraulicTorque"], decoded[1]["MotorTorque"], 0.5)
-    state = core.initial_state(u, params)
-    times = np.empty(n)
-    for i in range(n):
-        t0 = time.perf_counter()
-        vs, bf, ws = (gate.receive(m) for m in cycles[i + 1])
-        u = core.EcuInputs(ws.values["WheelOmega"], vs.values["VehicleSpeed"], bf.values["HydraulicTorque"],
-                           bf.values["MotorTorque"], 0.5)
-        state, out = core.step(state, u, params, gains)
-        codec.encode("TorqueCommand", {"SyncCounter": i % 15, "MotorTorqueRequest": out.T_mf_nm,
-                                       "HydraulicTorqueRequest": out.T_hf_nm,
-                                       "CommandMode": out.mode}, i)
-        gate.tick()
-        times[i] = time.perf_counter() - t0
-    return times
+class NullBus(can.BusABC):
+    """A bus that takes every frame and delivers none: the ECU step without I/O."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="null")
+        self.channel_info = "null"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def _recv_internal(self, timeout):
+        return None, False
+
+
+def recorded_cycles(folder: Path, name: str, key: bytes) -> tuple[list, "scenario_mod.Scenario", dict]:
+    """The plant's frames of an in-process lockstep run of ``name``, cycle by cycle, its
+    scenario and result."""
+    sc = scenario_mod.load(str(scenario_mod.resolve_path(name)))
+    out = folder / f"recorded-{name}"
+    result = inprocess.run(sc, "aftsmc", out, key=key)
+    cycles, _ = replay.read_log(str(out / "bus.asc"), Codec(key=key))
+    return cycles, sc, result
+
+
+def ecu_step_compute(folder: Path, repeats: int = 5) -> np.ndarray:
+    """The ECU node's work per cycle, authentication on: every frame of the cycle through
+    ``EcuNode.handle`` (receive gate, decode, plausibility, the step on WheelSpeed, the
+    commands encoded and signed), on a recorded paper-fig8 run; a fresh node per repeat."""
+    key = new_key()
+    cycles, sc, recorded = recorded_cycles(folder, "paper-fig8", key)
+    times = []
+    for _ in range(repeats):
+        codec = Codec(key=key)
+        node = EcuNode(NullBus(), codec, inprocess.ecu_params(sc, "aftsmc", codec))
+        now = 1000.0
+        for cycle in cycles:
+            now += node.params.Ts_s
+            t0 = time.perf_counter()
+            for msg in cycle:
+                node.handle(msg, now)
+            times.append(time.perf_counter() - t0)
+        if node.stats.as_dict() != {**recorded["nodes"]["ecu"], "sent": node.stats.sent}:
+            raise SystemExit(f"bench: the replayed ECU did not do what the recorded one did: "
+                             f"{node.stats.as_dict()} against {recorded['nodes']['ecu']}")
+    return np.array(times)
 
 
 def lockstep(folder: Path, runs: int, dbc: Path | None = None) -> list[dict]:
@@ -147,37 +180,61 @@ def steal_s() -> float:
         return float("nan")
 
 
-def realtime(folder: Path, loaded: bool) -> dict:
+def floor_clock(Ts: float, spin_s: float, duration_s: float) -> dict:
+    """The bare clock loop on the ECU's CPU: period jitter and late releases."""
+    before = steal_s()
+    proc = subprocess.run([sys.executable, "-c", FLOOR.format(root=str(ROOT)), repr(Ts), repr(spin_s),
+                           repr(duration_s)], capture_output=True, text=True, check=True)
+    data = json.loads(proc.stdout)
+    jitter = np.abs(np.diff(np.array(data["starts"])) - Ts)
+    return {"jitter_s": {"p50": float(np.median(jitter)), "p99": float(np.percentile(jitter, 99)),
+                         "max": float(jitter.max())}, "late": data["late"], "n": len(data["starts"]),
+            "steal_s": steal_s() - before}
+
+
+def realtime(folder: Path, n: int) -> dict:
     path = folder / "realtime-10s.toml"
     path.write_text(REALTIME_10S)
-    hog = None
-    if loaded:   # a busy loop on the plant's CPU (the ECU has CPU 0, the plant CPU 1)
-        hog = subprocess.Popen([sys.executable, "-c", "import os\nos.sched_setaffinity(0, {1})\n"
-                                "while True: pass"])
-    try:
-        before = steal_s()
-        result = run_one(str(path), scenario_mod.load(str(path)), "aftsmc",
-                         folder / f"rt-{'loaded' if loaded else 'idle'}",
-                         BusSpec("udp_loopback", fresh_channel()), None, 0.25, realtime=True)
-        result["steal_s"] = steal_s() - before
-        return result
-    finally:
-        if hog:
-            hog.kill()
-            hog.wait()
+    before = steal_s()
+    result = run_one(str(path), scenario_mod.load(str(path)), "aftsmc", folder / f"rt-{n}",
+                     BusSpec("udp_loopback", fresh_channel()), None, 0.25, realtime=True)
+    result["steal_s"] = steal_s() - before
+    return result
 
 
 def us(x: float | None) -> str:
     return "n/a" if x is None else f"{x * 1e6:.0f}"
 
 
+def rt_table(rows: list[tuple[str, dict]], Ts: float) -> list[str]:
+    out = ["| run | period jitter p50 / p99 / max (us) | p99 as % of Ts | late or missed | ECU drain / compute p50 / p99 (us) | data age p50 / p99 / max (us) | stale steps | plant command latency p50 / p99 (us) | CPU steal |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for label, r in rows:
+        if "jitter_s" in r:        # the floor
+            j = r["jitter_s"]
+            out.append(f"| {label} | {us(j['p50'])} / {us(j['p99'])} / {us(j['max'])} | {j['p99'] / Ts:.1%} | "
+                       f"{r['late']} of {r['n']} ({r['late'] / r['n']:.3%}) | | | | | {r['steal_s'] * 1e3:.0f} ms |")
+            continue
+        e, pl = r["timing"]["ecu"], r["timing"]["plant"]["command_latency_s"]
+        j, a = e["period_jitter_s"], e["data_age_s"]
+        out.append(f"| {label} | {us(j['p50'])} / {us(j['p99'])} / {us(j['max'])} | {j['p99'] / Ts:.1%} | "
+                   f"{e['deadline_misses']} of {e['steps']} ({e['deadline_misses'] / max(e['steps'], 1):.3%}) | "
+                   f"{us(e['drain_s']['p50'])} / {us(e['compute_s']['p50'])} / {us(e['compute_s']['p99'])} | "
+                   f"{us(a['p50'])} / {us(a['p99'])} / {us(a['max'])} | {e['stale_steps']} | "
+                   f"{us(pl['p50'])} / {us(pl['p99'])} | {r['steal_s'] * 1e3:.0f} ms |")
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=5)
-    parser.add_argument("--rt-runs", type=int, default=3, help="real-time runs per machine state")
+    parser.add_argument("--runs", type=int, default=5, help="lockstep runs per Ts")
+    parser.add_argument("--rt-pairs", type=int, default=2,
+                        help="real time: floor, then (ECU, floor) this many times")
     parser.add_argument("--write", help="write the tables to this Markdown file")
     ns = parser.parse_args()
     lines = []
+    Ts = 0.002
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         spin = SPIN_US * 1e-6
@@ -186,9 +243,12 @@ def main() -> int:
         dbc1 = folder / "abs_ts1.dbc"
         dbc1.write_text(dbc_with_cycle(1))
         ls2, ls1 = lockstep(folder, ns.runs), lockstep(folder, ns.runs, dbc1)
-        compute = ecu_step_compute()
-        rt_runs = [(f"{'other CPU busy-looped' if loaded else 'idle'}, run {n + 1}", realtime(folder, loaded))
-                   for loaded in (False, True) for n in range(ns.rt_runs)]
+        compute = ecu_step_compute(folder)
+        clock_spin = 0.001          # the ECU's --clock-spin-us default
+        rt_rows = [("floor 1", floor_clock(Ts, clock_spin, 10.0))]
+        for n in range(ns.rt_pairs):
+            rt_rows.append((f"ECU {n + 1}", realtime(folder, n)))
+            rt_rows.append((f"floor {n + 2}", floor_clock(Ts, clock_spin, 10.0)))
 
     lines += ["### Transport floor (bare python-can echo, udp_loopback, one CPU per process)", "",
               "| pattern | receive | round trip p50 (us) | p99 (us) | lockstep rate it allows | as realtime factor at Ts = 2 ms / 1 ms |",
@@ -203,29 +263,39 @@ def main() -> int:
     lines += ["", "### Lockstep, paper-fig8 AFTSMC, all frames (5 per cycle incl. EcuStatus), bus log and trace written", "",
               "| Ts | realtime factor p50 | min | wall per cycle (us) | floor cycle (us) | rate / floor rate |",
               "|---|---|---|---|---|---|"]
-    for label, runs_, Ts in (("2 ms", ls2, 0.002), ("1 ms", ls1, 0.001)):
+    for label, runs_, Ts_ in (("2 ms", ls2, 0.002), ("1 ms", ls1, 0.001)):
         rtf = [r["realtime_factor"] for r in runs_]
         per_cycle = statistics.median(r["wall_time_s"] / round(r["sim_time_s"] / r["Ts_s"]) for r in runs_)
         lines.append(f"| {label} | {statistics.median(rtf):.2f}x | {min(rtf):.2f}x | {per_cycle * 1e6:.0f} | "
                      f"{floor_cycle * 1e6:.0f} | {floor_cycle / per_cycle:.2f} |")
-    lines += ["", "### ECU step alone, authentication on (3 sensor frames through the receive gate: freshness, MAC, decode; observers + SMC + distribution; the command encoded and signed)", "",
+    lines += ["", "### ECU step alone, authentication on", "",
+              "Every frame of a cycle through `EcuNode.handle` (receive gate: freshness, MAC, decode, "
+              "range, plausibility; the degradation rules; observers, set-point, SMC, distribution; "
+              "TorqueCommand and every 5th cycle EcuStatus encoded and signed), on a recorded "
+              "paper-fig8 run, no bus:", "",
               f"median {np.median(compute) * 1e6:.1f} us, p99 {np.percentile(compute, 99) * 1e6:.1f} us "
-              f"over {compute.size} steps (pure Python, no I/O)", "",
-              "### Real time, 10 s at Ts = 2 ms (AFTSMC, snow from 27.8 m/s), ECU on its own clock", "",
-              "| machine | ECU period jitter p50 / p99 / max (us) | p99 as % of Ts | ECU compute p50 / p99 (us) | deadline misses | data age p50 / p99 (us) | plant command latency p50 / p99 (us) | CPU steal during the run |",
-              "|---|---|---|---|---|---|---|---|"]
-    for label, r in rt_runs:
-        e, pl = r["timing"]["ecu"], r["timing"]["plant"]["command_latency_s"]
-        j = e["period_jitter_s"]
-        lines.append(f"| {label} | {us(j['p50'])} / {us(j['p99'])} / {us(j['max'])} | "
-                     f"{j['p99'] / e['Ts_s']:.1%} | {us(e['compute_s']['p50'])} / {us(e['compute_s']['p99'])} | "
-                     f"{e['deadline_misses']} of {e['steps']} ({e['deadline_misses'] / max(e['steps'], 1):.2%}) | "
-                     f"{us(e['data_age_s']['p50'])} / {us(e['data_age_s']['p99'])} | {us(pl['p50'])} / {us(pl['p99'])} | "
-                     f"{r['steal_s'] * 1e3:.0f} ms |")
+              f"over {compute.size} cycles", "",
+              "### Real time at Ts = 2 ms: the clock floor and the ECU, alternately", "",
+              "Floor: a bare loop that only waits for its release (sleep, then spin the last 1 ms, "
+              "`abs_common.timing.sleep_until`, the ECU's own wait), 10 s on the ECU's CPU. ECU: "
+              "`abs-sim run --realtime` of 10 s (AFTSMC, snow from 27.8 m/s), the ECU on its own clock "
+              "with time-triggered receive, the plant on the other CPU.", ""]
+    lines += rt_table(rt_rows, Ts)
+    floor_p99 = statistics.median(r["jitter_s"]["p99"] for label, r in rt_rows if label.startswith("floor"))
+    ecu_p99 = statistics.median(r["timing"]["ecu"]["period_jitter_s"]["p99"] for label, r in rt_rows
+                                if label.startswith("ECU"))
+    ecu_rows = [r["timing"]["ecu"] for label, r in rt_rows if label.startswith("ECU")]
+    misses = sum(e["deadline_misses"] for e in ecu_rows) / max(sum(e["steps"] for e in ecu_rows), 1)
+    age_p99 = statistics.median(e["data_age_s"]["p99"] for e in ecu_rows)
+    lines += ["", f"Medians: period jitter p99 ECU {ecu_p99 * 1e6:.0f} us, floor {floor_p99 * 1e6:.0f} us: "
+              f"**ratio {ecu_p99 / floor_p99:.2f}** (target <= 2), {ecu_p99 / Ts:.1%} of Ts (target <= 2 %); "
+              f"deadline misses {misses:.3%} of steps (target <= 0.01 %); data age p99 {age_p99 * 1e6:.0f} us "
+              f"(target <= Ts)."]
     codec = Codec()
     lines += ["", f"### Bus load: {bus_load(codec):.1%} of {codec.bitrate // 1000} kbit/s (worst-case stuffing, from the DBC)", ""]
-    header = [f"## Real time and the transport floor ({time.strftime('%Y-%m-%d')}, Python "
-              f"{platform.python_version()}, {os.cpu_count()} CPUs)", "",
+    header = [f"## Real time and the machine's floor ({time.strftime('%Y-%m-%d %H:%M')}, Python "
+              f"{platform.python_version()}, {os.cpu_count()} CPUs, load average before "
+              f"{load_before:.2f})", "",
               "Command: `../shared/tools/isolated python tools/bench_realtime.py --write docs/bench-realtime.md`", ""]
     text = "\n".join(header + lines)
     print(text)

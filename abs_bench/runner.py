@@ -160,12 +160,22 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
     plant_bus_args = plant_spec.args()
     ecu_stats = out / "ecu_stats.json"
     ecu_cpu, plant_cpu = node_cpus(pin, cpus)
+    # lockstep ping-pong: each node has a CPU to spin on while it waits for the other. Not in
+    # real time, where each node spins only before its own release: a plant busy-polling its
+    # socket as well made the ECU's period jitter p99 ~0.5 ms instead of ~40 us on a 2-CPU
+    # VM (tools/bench_realtime.py)
     if ecu_cpu is not None and ecu_cpu != plant_cpu and interface == "udp_loopback" \
-            and resolved_interface(plant_spec) == "udp_loopback" and injector is None:
+            and resolved_interface(plant_spec) == "udp_loopback" and injector is None and not realtime:
         bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
         plant_bus_args = plant_bus_args + ["--spin-us", str(SPIN_US)]
+    clock_args = []
+    if realtime and ecu_cpu is not None and ecu_cpu != plant_cpu:
+        # the ECU has a CPU of its own: it spins the whole period instead of sleeping part of
+        # it. A process that sleeps between releases computes about twice as slowly on this
+        # VM (cold caches) and wakes with the hypervisor's jitter (README, "Real time")
+        clock_args = ["--clock-spin-us", repr(Codec(dbc).cycle_s("TorqueCommand") * 1e6)]
     ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
-                            "--schedule", "clock" if realtime else "frame",
+                            "--schedule", "clock" if realtime else "frame", *clock_args,
                             "--stats", str(ecu_stats), "--secoc-state", str(state / "ecu.fv")],
                 out / "ecu.log", ecu_cpu, env)
     plant = None

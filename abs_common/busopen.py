@@ -126,10 +126,10 @@ SOCKET_QUEUED = {"udp_loopback", "socketcan", "socketcand"}
 
 
 def socket_queued(bus: can.BusABC) -> bool:
-    """Do ``bus``'s frames queue in the kernel (or a daemon) with their arrival stamps?"""
-    if isinstance(bus, UdpLoopbackBus):
-        return bus.kernel_stamps
-    return getattr(bus, "_abs_interface", None) in SOCKET_QUEUED
+    """Do ``bus``'s frames queue in the kernel (or a daemon) with their arrival stamps? A bus
+    says so with a true ``queues_arrivals`` attribute (udp_loopback with kernel stamps; a
+    python-can bus opened here on one of SOCKET_QUEUED)."""
+    return bool(getattr(bus, "queues_arrivals", False))
 
 
 def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 0.0,
@@ -152,7 +152,7 @@ def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 
                                   spin_s=spin_s, **config)
         bus = can.Bus(interface=interface, channel=channel,
                       receive_own_messages=receive_own_messages, **config)
-        bus._abs_interface = interface
+        bus.queues_arrivals = interface in SOCKET_QUEUED
         return bus
     except Exception as error:
         reason = str(error) or type(error).__name__

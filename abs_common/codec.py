@@ -12,6 +12,13 @@ one of two protections:
   nibble of byte 1 (the ``autosar-e2e`` package). For frames nothing acts on (EcuStatus):
   any tool can check them without the key.
 
+Bits: each frame's little-endian signals are compiled once from the DBC (start bit, length,
+sign, scale, offset) into one integer pack and unpack per frame (:class:`Layout`), with
+cantools' own rounding and types: ``tests/test_dbc.py`` checks them against cantools on
+random values of every signal. A frame the layout cannot express (big-endian data signals,
+floats, multiplexing) is coded by cantools. Nothing about the frames is written here: the
+layout is read from the DBC.
+
 Encoding saturates each physical value to the DBC's [min, max] (a sensor or an actuator
 request clips, it does not wrap) and rounds to the signal's resolution. Decoding checks, in
 order: known ID, exact DLC, CRC, then physical range; a failure raises :class:`FrameError`
@@ -21,7 +28,6 @@ whose ``reason`` is one of ``REASONS``.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,6 +92,47 @@ class FrameSpec:
     high_bits: int = 0
 
 
+class Layout:
+    """A frame's signals as one little-endian integer: (name, start, mask, sign bit, scale,
+    offset) per signal, read from the DBC. The MAC (big-endian, whole bytes ending the
+    frame) is not a field: it is the frame's last bytes."""
+
+    def __init__(self, message) -> None:
+        self.dlc = message.length
+        self.fields = []
+        for sig in message.signals:
+            if sig.name == "MAC":
+                continue
+            conversion = sig.conversion
+            self.fields.append((sig.name, sig.start, (1 << sig.length) - 1,
+                                1 << (sig.length - 1) if sig.is_signed else 0,
+                                conversion.scale, conversion.offset))
+
+    @staticmethod
+    def expressible(message) -> bool:
+        return not message.is_multiplexed() and all(
+            (s.byte_order == "little_endian" or s.name == "MAC") and not s.is_float
+            for s in message.signals)
+
+    def pack(self, physical: dict) -> int:
+        """The signals' raw values, rounded as cantools rounds (round((v - offset) / scale))."""
+        word = 0
+        for name, start, mask, _, scale, offset in self.fields:
+            word |= (round((physical[name] - offset) / scale) & mask) << start
+        return word
+
+    def unpack(self, data: bytes) -> dict:
+        """Physical values, typed as cantools gives them (int for an integer conversion)."""
+        word = int.from_bytes(data, "little")
+        values = {}
+        for name, start, mask, sign, scale, offset in self.fields:
+            raw = (word >> start) & mask
+            if raw & sign:
+                raw -= sign << 1
+            values[name] = raw * scale + offset
+        return values
+
+
 @dataclass(frozen=True)
 class Decoded:
     name: str
@@ -103,6 +150,7 @@ class Codec:
         self.auth = Authenticator(key) if key is not None else None
         self.frames: dict[str, FrameSpec] = {}
         self._by_id: dict[int, tuple[FrameSpec, object, dict]] = {}
+        self._layouts: dict[str, Layout | None] = {}
         self._messages: dict[str, object] = {}
         self._ranges: dict[str, dict[str, tuple[float, float]]] = {}
         for message in self.db.messages:
@@ -121,6 +169,7 @@ class Codec:
             self.frames[message.name] = spec
             self._messages[message.name] = message
             self._ranges[message.name] = ranges
+            self._layouts[message.name] = Layout(message) if Layout.expressible(message) else None
             self._by_id[message.frame_id] = (spec, message, ranges)
         try:
             self.bitrate = int(self.db.dbc.attributes["Baudrate"].value)
@@ -169,7 +218,11 @@ class Codec:
             if value != value:  # NaN never goes on the bus
                 raise ValueError(f"{name}.{signal} is NaN")
             physical[signal] = low if value < low else high if value > high else value
-        data = bytearray(self._messages[name].encode(physical, scaling=True, strict=False))
+        layout = self._layouts[name]
+        if layout is not None:
+            data = bytearray(layout.pack(physical).to_bytes(spec.dlc, "little"))
+        else:
+            data = bytearray(self._messages[name].encode(physical, scaling=True, strict=False))
         if spec.auth:
             m = spec.mac_offset
             data[m:] = self._authenticator().mac(spec.data_id, data[:m], counter, spec.dlc - m)
@@ -204,26 +257,34 @@ class Codec:
         entry = self._by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
         if entry is None or msg.is_error_frame or msg.is_remote_frame:
             raise FrameError("unknown_id", f"0x{msg.arbitration_id:X}")
-        spec, message, ranges = entry
+        spec = entry[0]
         if msg.dlc != spec.dlc or len(msg.data) != spec.dlc:
             raise FrameError("bad_dlc", f"{spec.name} DLC {len(msg.data)} != {spec.dlc}")
         data = bytes(msg.data)
+        values, counter = self.decode_data(spec, data)
+        return Decoded(spec.name, values, self.truncated_fv(spec, data) if spec.auth else counter)
+
+    def decode_data(self, spec: FrameSpec, data: bytes) -> tuple[dict, int]:
+        """(values, E2E counter) of a frame's ``data`` already known to be ``spec``'s and of
+        its length: CRC (E2E frames), guarded decode, range check; the receive gate's path
+        (it has checked the ID, the DLC and, for an authenticated frame, the MAC)."""
         if not spec.auth and not e2e_p01_check(bytearray(data), spec.data_id,
                                                data_id_mode=E2E_P01_DATAID_BOTH, length=spec.dlc):
             raise FrameError("bad_crc", spec.name)
+        layout = self._layouts[spec.name]
         try:
-            values = message.decode(data, decode_choices=False, scaling=True)
+            values = layout.unpack(data) if layout is not None else \
+                self._messages[spec.name].decode(data, decode_choices=False, scaling=True)
         except Exception as error:
             raise FrameError("decode", f"{spec.name}: {error}") from None
+        counter = values.pop("Counter")
         for field in ("CRC", "FreshnessHigh", "MAC"):
             values.pop(field, None)
-        counter = self.truncated_fv(spec, data) if spec.auth else int(values.pop("Counter"))
-        values.pop("Counter", None)
-        for signal, (low, high) in ranges.items():
+        for signal, (low, high) in self._ranges[spec.name].items():
             value = values[signal]
-            if not (low <= value <= high) or (isinstance(value, float) and math.isnan(value)):
+            if not (low <= value <= high):          # NaN fails it too
                 raise FrameError("out_of_range", f"{spec.name}.{signal}={value}")
-        return Decoded(spec.name, values, counter)
+        return values, int(counter)
 
 
 def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:

@@ -45,7 +45,7 @@ import can
 
 from .codec import COUNTER_MODULO, Codec, Decoded, FrameSpec
 from .errors import FrameError
-from .secoc import FreshnessStore, candidates
+from .secoc import FreshnessStore, candidates, nearest
 from .stats import FrameStats
 
 OK, REPEATED, WRONGSEQUENCE, ERROR, NONEWDATA = "OK", "REPEATED", "WRONGSEQUENCE", "ERROR", "NONEWDATA"
@@ -174,6 +174,7 @@ class ReceiveGate:
         self.config = config or GateConfig()
         names = [m.name for m in codec.db.messages if node in m.receivers]
         self.accepts = {codec.frames[n].frame_id: n for n in names}
+        self.specs = {n: codec.frames[n] for n in names}
         self.freshness = freshness or RxFreshness(codec, node)
         self.monitors = {n: FrameMonitor(
             math.ceil(self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9), self.config,
@@ -207,17 +208,19 @@ class ReceiveGate:
             self.stats.reject("not_accepted")
             return None
         monitor = self.monitors[name]
-        spec = self.codec.frames[name]
-        if msg.is_error_frame or msg.is_remote_frame or msg.dlc != spec.dlc or len(msg.data) != spec.dlc:
+        spec = self.specs[name]
+        data = msg.data
+        if msg.is_error_frame or msg.is_remote_frame or msg.dlc != spec.dlc or len(data) != spec.dlc:
             self._noise(monitor, "bad_dlc")
             return None
+        data = bytes(data)
         fv = None
         if spec.auth:
-            fv = self._authenticate(name, spec, monitor, bytes(msg.data))
+            fv = self._authenticate(name, spec, monitor, data)
             if fv is None:
                 return None
         try:
-            decoded = self.codec.decode(msg)
+            values, counter = self.codec.decode_data(spec, data)
         except FrameError as error:
             if error.reason == "out_of_range" and spec.auth:   # authentic: the sender is faulty
                 self.stats.reject(error.reason)
@@ -226,7 +229,7 @@ class ReceiveGate:
                 self._noise(monitor, error.reason)
             return None
         if fv is None:
-            status = self._sequence_e2e(monitor, decoded.counter)
+            status = self._sequence_e2e(monitor, counter)
             if status is None:
                 return None
         else:
@@ -236,9 +239,9 @@ class ReceiveGate:
             status = monitor.classify(delta)
             self.stats.lost += monitor.lost - lost_before
             self.freshness.accept(name, fv)
-            decoded = Decoded(decoded.name, decoded.values, fv)
-        self.last_checked = (name, decoded.counter)
-        if self.plausible is not None and not self.plausible(name, decoded.values, decoded.counter):
+            counter = fv
+        self.last_checked = (name, counter)
+        if self.plausible is not None and not self.plausible(name, values, counter):
             self.stats.reject("implausible")           # genuine but impossible: the sender is faulty
             monitor.update(ERROR)
             return None
@@ -250,17 +253,27 @@ class ReceiveGate:
             self.stats.reject("e2e_not_valid")
             return None
         self.stats.received += 1
-        return decoded
+        return Decoded(name, values, counter)
 
     def _authenticate(self, name: str, spec: FrameSpec, monitor: FrameMonitor, data: bytes) -> int | None:
         """The full FV of an authentic, fresh frame; else None (noise, counted)."""
         truncated = self.codec.truncated_fv(spec, data)
         reference = self.freshness.reference(name)
+        last = self.freshness.last[name]
+        if monitor.usable:      # the stream in use: the FV nearest the sender's newest, only
+            fv = nearest(truncated, spec.fv_modulus, reference)
+            if fv <= last:
+                self._noise(monitor, "replayed")
+                return None
+            if self.codec.authentic(spec, data, fv):
+                return fv
+            self._noise(monitor, "bad_mac")
+            return None
         # a stream not in use (never heard, lost, or recovering): its FV may be further on
         # than the nearest value says, so a short FV is also looked for ahead
-        scan = 0 if monitor.usable else min(self.config.scan_max, self.config.scan_frames // spec.fv_modulus)
+        scan = min(self.config.scan_max, self.config.scan_frames // spec.fv_modulus)
         tried = candidates(truncated, spec.fv_modulus, truncated if reference < 0 else reference,
-                           self.freshness.last[name], scan)
+                           last, scan)
         for fv in tried:
             if self.codec.authentic(spec, data, fv):
                 return fv

@@ -190,6 +190,11 @@ class UdpLoopbackBus(BusABC):
         except OSError as error:
             raise can.CanOperationError(f"udp_loopback: send failed: {error}") from error
 
+    @property
+    def queues_arrivals(self) -> bool:
+        """Frames wait in the kernel, stamped with their arrival (abs_common.busopen)."""
+        return self.kernel_stamps
+
     def fileno(self) -> int:
         return self._rx.fileno()
 

@@ -7,19 +7,20 @@ Two schedules, one control step:
   frame. Against a real plant this runs at the sensor's rate.
 * ``clock`` (``--schedule clock``, used by ``abs-sim run --realtime``): a time-triggered task
   at Ts on the ECU's own clock, like an AUTOSAR OS task. Between releases it waits (sleep,
-  then spin) and handles no frame. At each release it drains what the interface has queued
-  (non-blocking, within a time budget), runs every frame through the receive gate in arrival
-  order, steps on the latest data and sends. A late or missing frame shows as data age, never
-  as a shifted release. Data age is the release time less the arrival stamp of the newest
-  WheelSpeed frame; a wheel speed older than one Ts is not used (the observers predict that
-  step, counted as ``stale_steps``). Where the interface stamps arrivals (udp_loopback,
-  SocketCAN, socketcand) the release phase follows the sensor frames: it locks once at
-  ``phase`` x Ts after their arrival, then tracks with corrections of at most
-  ``phase_trim_s`` a period (a clock-drift allowance, far below the jitter budget), so data
-  age stays near ``phase`` x Ts and away from the one-Ts limit. It measures compute time,
-  period jitter, deadline misses (the command left after the end of its period) and data
-  age. It steps only while data is younger than 10 Ts (at least 20 ms); older, it sends
-  nothing (the plant's own command timeout takes over).
+  then spin) and handles no frame. At each release it drains what has arrived (non-blocking,
+  within half a period: a flood cannot take the step's time), runs every frame through the
+  receive gate in arrival order, steps on the latest data and sends. Frames wait where the
+  interface keeps them: in the kernel, stamped with their arrival (udp_loopback, SocketCAN,
+  socketcand), or for interfaces that parse at read time (slcan, serial) in a receive FIFO
+  thread that only queues and stamps them (abs_common.rxfifo). Data age is the release time
+  less the arrival of the newest WheelSpeed frame; a wheel speed older than one Ts is not
+  used (that step the observers predict; counted as ``stale_steps``). The release phase
+  follows the sensor frames: it locks once at ``phase`` x Ts after their arrival, then
+  tracks with corrections of at most ``phase_trim_s`` a period (a clock-drift allowance, far
+  below the jitter budget), so data age stays near ``phase`` x Ts and away from the one-Ts
+  limit. It measures compute time, period jitter, deadline misses (the command left after
+  the end of its period) and data age. It steps only while data is younger than 10 Ts (at
+  least 20 ms); older, it sends nothing (the plant's own command timeout takes over).
 
 Each step sends one TorqueCommand whose SyncCounter echoes the latest WheelSpeed counter, and
 every EcuStatus cycle (from the DBC) one EcuStatus.

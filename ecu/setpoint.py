@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -57,7 +56,7 @@ class PeakParams:
 
 @dataclass(frozen=True, slots=True)
 class PeakState:
-    S: np.ndarray          # per C2: [sum a a, sum a b, sum b b, sum a y, sum b y], a = 1-exp(-C2 lam), b = -lam
+    S: np.ndarray          # rows [sum a a, sum a b, sum a y], a column per C2: a = 1-exp(-C2 lam), b = -lam
     Syy: float
     W: float               # forgotten sample weight
     S_lam: float
@@ -70,16 +69,27 @@ class PeakState:
     lam_base: float = 0.0  # the peak estimate the filter follows
     misses: int = 0        # consecutive samples the fitted curve missed
     probe: int = 0         # steps of wide dither left (after a road change)
+    S_bb: float = 0.0      # sum b b and sum b y: the same for every C2
+    S_by: float = 0.0
+    pending: tuple[tuple[float, float], ...] = ()   # samples (lam, y) not yet in S
 
 
-@lru_cache(maxsize=8)
-def _grid(C2_grid: tuple[float, ...]) -> np.ndarray:
-    """The C2 grid as an array, made once (not on every step of the ECU)."""
-    return np.asarray(C2_grid)
+_GRIDS: dict[int, tuple[tuple[float, ...], np.ndarray]] = {}
+
+
+def _neg_grid(C2_grid: tuple[float, ...]) -> np.ndarray:
+    """-C2 over the grid as an array, made once per grid (not on every step of the ECU; a
+    cache keyed by the tuple would hash its 40 floats on every call)."""
+    hit = _GRIDS.get(id(C2_grid))
+    if hit is None or hit[0] is not C2_grid:
+        if len(_GRIDS) > 8:
+            _GRIDS.clear()
+        hit = _GRIDS[id(C2_grid)] = (C2_grid, -np.asarray(C2_grid))
+    return hit[1]
 
 
 def initial(p: PeakParams) -> PeakState:
-    return PeakState(np.zeros((len(p.C2_grid), 5)), 0.0, 0.0, 0.0, 0.0, p.lam_init, p.lam_init,
+    return PeakState(np.zeros((3, len(p.C2_grid))), 0.0, 0.0, 0.0, 0.0, p.lam_init, p.lam_init,
                      lam_base=p.lam_init)
 
 
@@ -117,7 +127,7 @@ def peak_of(C1: float, C2: float, C3: float, C4V: float, lo: float = 0.003, hi: 
         return hi
     if slope(lo) < 0.0:
         return lo
-    for _ in range(40):
+    for _ in range(24):              # to 3e-8 of slip
         mid = 0.5 * (lo + hi)
         if slope(mid) > 0.0:
             lo = mid
@@ -133,7 +143,8 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     mean = s.S_lam / s.W
     if s.S_lam2 / s.W - mean * mean < p.min_spread ** 2:
         return None
-    aa, ab, bb, ay, by = s.S[:, 0], s.S[:, 1], s.S[:, 2], s.S[:, 3], s.S[:, 4]
+    aa, ab, ay = s.S
+    bb, by = s.S_bb, s.S_by
     det = aa * bb - ab * ab
     safe = np.where(np.abs(det) > 1e-12, det, np.inf)
     C1 = (bb * ay - ab * by) / safe
@@ -150,11 +161,27 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     return peak_of(C[0], C[1], C[2], C4V), C
 
 
+def _absorb(S: np.ndarray, S_bb: float, S_by: float, samples: tuple, beta: float,
+            C2_grid: tuple[float, ...]) -> tuple[np.ndarray, float, float]:
+    """The forgetting sums after ``samples`` (oldest first), each forgetting by ``beta``:
+    S_n = beta^n S + sum_j beta^(n-1-j) [a_j a_j, a_j b_j, a_j y_j], b = -lam. One batch of
+    array operations per fit instead of one per step (the same sums, to rounding)."""
+    n = len(samples)
+    lam = np.fromiter((sample[0] for sample in samples), float, n)
+    y = np.fromiter((sample[1] for sample in samples), float, n)
+    w = beta ** np.arange(n - 1, -1, -1, dtype=float)
+    a = 1.0 - np.exp(np.multiply.outer(lam, _neg_grid(C2_grid)))       # (n, grid)
+    wb, wy = -w * lam, w * y
+    S = beta ** n * S + np.stack(((w[:, None] * a * a).sum(axis=0), wb @ a, wy @ a))
+    return S, beta ** n * S_bb + float(wb @ -lam), beta ** n * S_by + float(wb @ y)
+
+
 def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
          p: PeakParams, C4: float, Ts_s: float) -> PeakState:
     """One sample of the friction curve (``sample_ok``: the estimates are usable), one step
     of the set-point."""
     S, Syy, W, S_lam, S_lam2, E = s.S, s.Syy, s.W, s.S_lam, s.S_lam2, s.E
+    S_bb, S_by, pending = s.S_bb, s.S_by, s.pending
     misses, probe = s.misses, max(s.probe - 1, 0)
     if sample_ok and V_mps > p.V_min_mps and 0.002 < lam < 0.8 and mu_obs > 0.0:
         beta = math.exp(-Ts_s / p.tau_forget_s)
@@ -164,21 +191,24 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
             fit_y = curve(C1, C2, C3, 0.0, lam)
             misses = misses + 1 if abs(y - fit_y) > p.change_residual * max(fit_y, 1e-3) else 0
         if misses >= p.change_steps:                  # a new road: forget the old, look around
-            S, Syy, W, S_lam, S_lam2 = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0
-            E, misses, probe = (0.0,) * 6, 0, round(p.probe_s / Ts_s)
+            S, Syy, W, S_lam, S_lam2, S_bb, S_by = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            E, misses, probe, pending = (0.0,) * 6, 0, round(p.probe_s / Ts_s), ()
             s = PeakState(S, Syy, W, S_lam, S_lam2, s.lam_fit, s.lam_ref, (0.0, 0.0, 0.0), s.k,
                           E, s.lam_base, 0, probe)
-        a = 1.0 - np.exp(-_grid(p.C2_grid) * lam)
-        b = -lam
-        S = beta * S + np.stack([a * a, a * b, np.full_like(a, b * b), a * y, np.full_like(a, b * y)], axis=1)
+        pending += ((lam, y),)       # into S (per C2) at the next fit, all at once: same sums
         Syy, W = beta * Syy + y * y, beta * W + 1.0
         S_lam, S_lam2 = beta * S_lam + lam, beta * S_lam2 + lam * lam
         e = math.exp(-Ts_s / p.tau_esc_s)
-        E = tuple(e * old + new for old, new in zip(E, (1.0, lam, lam * lam, y, lam * y, y * y)))
+        W_e, l_e, ll_e, y_e, ly_e, yy_e = E
+        E = (e * W_e + 1.0, e * l_e + lam, e * ll_e + lam * lam, e * y_e + y, e * ly_e + lam * y,
+             e * yy_e + y * y)
     lam_fit, C = s.lam_fit, s.C
     C4V = C4 * max(V_mps, 0.0)
     if s.k % p.refit_every == 0:
-        fitted = _fit(PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, s.lam_ref, C), p, C4V)
+        if pending:
+            S, S_bb, S_by = _absorb(S, S_bb, S_by, pending, math.exp(-Ts_s / p.tau_forget_s), p.C2_grid)
+            pending = ()
+        fitted = _fit(PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, s.lam_ref, C, S_bb=S_bb, S_by=S_by), p, C4V)
         if fitted is not None:
             lam_fit, C = fitted
     # where the samples spread widely (onset, a road change) the curve fit knows the peak;
@@ -195,7 +225,8 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
     base = min(max(base, p.lam_min), p.lam_max)
     gain = 1.0 - math.exp(-Ts_s / p.tau_filter_s)
     lam_ref = s.lam_ref + gain * (base - s.lam_ref)
-    return PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, lam_ref, C, s.k + 1, E, base, misses, probe)
+    return PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, lam_ref, C, s.k + 1, E, base, misses, probe,
+                     S_bb, S_by, pending)
 
 
 def command(s: PeakState, p: PeakParams, Ts_s: float) -> float:

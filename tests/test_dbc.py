@@ -4,6 +4,7 @@ budget."""
 import cantools
 import can
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from abs_common.codec import Codec, bus_load, frame_bits_worst_case
 from abs_common.errors import FrameError
@@ -110,3 +111,32 @@ def test_bus_load_at_nominal_bitrate_is_at_most_half():
     assert load <= 0.50
     assert load == pytest.approx(4 * 135 / 0.002 / 1e6 + 2 * 135 / 0.010 / 1e6)   # 29.7 %
     assert 4 * 135 / 0.002 / 500e3 > 0.5
+
+
+@settings(max_examples=300, deadline=None)
+@given(raw=st.binary(min_size=8, max_size=8), fractions=st.lists(st.floats(0.0, 1.0), min_size=8, max_size=8))
+def test_the_compiled_layout_codes_every_frame_exactly_as_cantools(raw, fractions):
+    """The codec packs and unpacks bits itself (one integer per frame, read from the DBC);
+    cantools stays the reference: the same values and types from any bytes, the same bytes
+    from any values, rounding included."""
+    for message in CODEC.db.messages:
+        layout = CODEC._layouts[message.name]
+        assert layout is not None, message.name
+        data = raw[:message.length]
+        reference = message.decode(data, decode_choices=False, scaling=True)
+        mine = layout.unpack(data)
+        assert mine == {k: v for k, v in reference.items() if k != "MAC"}
+        assert all(type(mine[k]) is type(reference[k]) for k in mine)
+        # arbitrary physical values inside each signal's range, off its grid
+        physical = {"MAC": reference.get("MAC", 0)}
+        for sig, f in zip((s for s in message.signals if s.name != "MAC"), fractions):
+            low, high = sig.minimum, sig.maximum
+            physical[sig.name] = low + f * (high - low) if sig.scale != 1 else round(low + f * (high - low))
+        expected = message.encode(physical, scaling=True, strict=False)
+        word = layout.pack(physical)
+        if "MAC" in {s.name for s in message.signals}:
+            m = CODEC.frames[message.name].mac_offset
+            got = word.to_bytes(message.length, "little")[:m] + expected[m:]
+        else:
+            got = word.to_bytes(message.length, "little")
+        assert got == expected, message.name

@@ -498,7 +498,7 @@ def test_plant_gate_survives_10000_malformed_frames_and_still_serves():
 def test_an_exception_inside_the_gate_is_counted_not_raised(monkeypatch):
     stats = FrameStats()
     gate = ReceiveGate(CODEC, "PLANT", 0.002, stats)
-    monkeypatch.setattr(gate.codec, "decode", lambda msg: 1 / 0)
+    monkeypatch.setattr(gate.codec, "decode_data", lambda spec, data: 1 / 0)
     assert gate.receive(CODEC.encode("TorqueCommand", {}, 0)) is None
     assert stats.rejected_by_reason["internal"] == 1
 

@@ -244,7 +244,7 @@ def main() -> int:
         dbc1.write_text(dbc_with_cycle(1))
         ls2, ls1 = lockstep(folder, ns.runs), lockstep(folder, ns.runs, dbc1)
         compute = ecu_step_compute(folder)
-        clock_spin = 0.001          # the ECU's --clock-spin-us default
+        clock_spin = Ts             # what the harness gives an ECU pinned to its own CPU
         rt_rows = [("floor 1", floor_clock(Ts, clock_spin, 10.0))]
         for n in range(ns.rt_pairs):
             rt_rows.append((f"ECU {n + 1}", realtime(folder, n)))
@@ -276,8 +276,9 @@ def main() -> int:
               f"median {np.median(compute) * 1e6:.1f} us, p99 {np.percentile(compute, 99) * 1e6:.1f} us "
               f"over {compute.size} cycles", "",
               "### Real time at Ts = 2 ms: the clock floor and the ECU, alternately", "",
-              "Floor: a bare loop that only waits for its release (sleep, then spin the last 1 ms, "
-              "`abs_common.timing.sleep_until`, the ECU's own wait), 10 s on the ECU's CPU. ECU: "
+              "Floor: a bare loop that only waits for its release with the ECU's own wait "
+              "(`abs_common.timing.sleep_until`, spinning the whole period as the harness has a pinned "
+              "ECU do), 10 s on the ECU's CPU, the other CPU idle. ECU: "
               "`abs-sim run --realtime` of 10 s (AFTSMC, snow from 27.8 m/s), the ECU on its own clock "
               "with time-triggered receive, the plant on the other CPU.", ""]
     lines += rt_table(rt_rows, Ts)

@@ -220,13 +220,15 @@ class Codec:
             physical[signal] = low if value < low else high if value > high else value
         layout = self._layouts[name]
         if layout is not None:
-            data = bytearray(layout.pack(physical).to_bytes(spec.dlc, "little"))
+            data = layout.pack(physical).to_bytes(spec.dlc, "little")
         else:
-            data = bytearray(self._messages[name].encode(physical, scaling=True, strict=False))
+            data = bytes(self._messages[name].encode(physical, scaling=True, strict=False))
         if spec.auth:
             m = spec.mac_offset
-            data[m:] = self._authenticator().mac(spec.data_id, data[:m], counter, spec.dlc - m)
+            pdu = data[:m]
+            data = pdu + self._authenticator().mac(spec.data_id, pdu, counter, spec.dlc - m)
         else:
+            data = bytearray(data)
             e2e_p01_protect(data, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
                             length=spec.dlc, increment_counter=False)
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data,

@@ -247,6 +247,7 @@ class PlantNode:
         self.trace = Trace(out_dir / "trace.csv" if out_dir else None, self.sink_errors)
         self._t_s = 0.0
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
+        self._row: tuple | None = None                      # a trace row not yet written
         self.command_latency_s = Recorder(1 << 16)   # real time: WheelSpeed sent -> its command
         self.state = physics.PlantState.rolling(cfg.initial_speed_mps, cfg.params)
         self.wall_time_s = 0.0
@@ -288,6 +289,12 @@ class PlantNode:
                 self.ecu_status = decoded.values
                 continue
             return decoded
+
+    def _flush_row(self) -> None:
+        """The trace row of the step before, if not yet written."""
+        if self._row is not None:
+            self.trace.add(self._row)
+            self._row = None
 
     def _flush_heard(self) -> None:
         for msg, t_s in self._heard:
@@ -341,6 +348,7 @@ class PlantNode:
             self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats, freshness=self.rx_freshness)
             self._loop(driver, should_stop, cfg, Ts)
         finally:
+            self._flush_row()
             self._flush_heard()
             self.trace.close()
             self.buslog.close()
@@ -371,6 +379,7 @@ class PlantNode:
                         self._flush_heard()  # book-keeping while the ECU computes
                         for msg in sent:
                             self.buslog.record(msg, t, is_rx=False)
+                        self._flush_row()
 
                     values = driver.exchange(self, k, counter, send)
                     if values is None:
@@ -389,14 +398,16 @@ class PlantNode:
                 base = plant_mode == PLANT_BASE_BRAKING
                 applied = Command(0.0, cfg.driver_demand_nm, STANDBY) if base else cmd
                 st = self.ecu_status
-                self.trace.add((t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
-                                state.T_h_nm, m.V_mps, m.omega_radps, applied.T_mf_nm, applied.T_hf_nm,
-                                cmd_ok, st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
-                                st.get("HydraulicFaultEstimate", 0.0),
-                                st.get("SpeedSensorFaultEstimate", 0.0), f.hydraulic_actuator,
-                                f.vehicle_speed_sensor, plant_mode))
+                self._flush_row()
+                self._row = (t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
+                             state.T_h_nm, m.V_mps, m.omega_radps, applied.T_mf_nm, applied.T_hf_nm,
+                             cmd_ok, st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
+                             st.get("HydraulicFaultEstimate", 0.0),
+                             st.get("SpeedSensorFaultEstimate", 0.0), f.hydraulic_actuator,
+                             f.vehicle_speed_sensor, plant_mode)
                 if done:
                     break
+                # the row is written once the next cycle's frames have left: off the lockstep path
                 self.state, _ = tick(state, cmd, base, cfg, t, Ts)
                 driver.after(self, k)
         finally:

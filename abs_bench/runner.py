@@ -172,7 +172,9 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
     if realtime and ecu_cpu is not None and ecu_cpu != plant_cpu:
         # the ECU has a CPU of its own: it spins the whole period instead of sleeping part of
         # it. A process that sleeps between releases computes about twice as slowly on this
-        # VM (cold caches) and wakes with the hypervisor's jitter (README, "Real time")
+        # VM (cold caches) and wakes with the hypervisor's jitter: period jitter p99 ~5 us
+        # instead of 30-700 us. Not the plant as well: with both vCPUs busy all the time the
+        # hypervisor preempted the ECU (p99 0.1-0.7 ms, 0.3-0.5 % deadline misses)
         clock_args = ["--clock-spin-us", repr(Codec(dbc).cycle_s("TorqueCommand") * 1e6)]
     ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
                             "--schedule", "clock" if realtime else "frame", *clock_args,

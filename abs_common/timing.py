@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import time
 from array import array
 from collections.abc import Callable
@@ -30,6 +32,24 @@ def sleep_until(deadline: float, spin_s: float) -> None:
         time.sleep(remaining - spin_s)
     while time.perf_counter() < deadline:
         pass
+
+
+@contextlib.contextmanager
+def no_cyclic_gc():
+    """Python's cyclic garbage collector off for a node's loop: its pauses grow with the heap
+    (a plant holding thousands of trace rows stalled for milliseconds, so its real-time frames
+    left late) and the loops make no reference cycles (reference counting still frees
+    everything). What exists before is collected and frozen first; on exit it is back on."""
+    gc.collect()
+    gc.freeze()
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+        gc.unfreeze()
 
 
 class Recorder:

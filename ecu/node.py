@@ -33,7 +33,6 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 
 from __future__ import annotations
 
-import gc
 import math
 from dataclasses import replace
 import logging
@@ -48,7 +47,7 @@ from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from abs_common.busopen import socket_queued
 from abs_common.rxfifo import RxFifo
-from abs_common.timing import Recorder, sleep_until
+from abs_common.timing import Recorder, no_cyclic_gc, sleep_until
 
 from . import core, degrade, observers, plausibility
 from .params import EcuParams
@@ -376,16 +375,9 @@ class EcuNode:
         # passed it twice in a row (a false step); off here, on in lockstep
         self.gains = replace(self.gains, wheel=replace(self.gains.wheel, jump_radps=math.inf))
         self.idle(time.monotonic())
-        # The control step makes no reference cycles; the cyclic collector's pauses are pure
-        # jitter here, so it is off while the loop runs (refcounting still frees everything).
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        try:
+        # the cyclic collector's pauses are pure jitter here (abs_common.timing.no_cyclic_gc)
+        with no_cyclic_gc():
             self._clock_loop(should_stop, spin_s, Ts)
-        finally:
-            gc.enable()
-            gc.unfreeze()
 
     def _drain(self, now: float, budget_end: float, fifo: RxFifo | None) -> int:
         """Take every frame the interface (or its receive FIFO) has queued, without waiting,

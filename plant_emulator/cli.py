@@ -125,5 +125,6 @@ def plant_result(sc, node: PlantNode, codec: Codec, realtime: bool, status: str,
         result["nodes"]["plant"]["log_errors"] = node.sink_errors.count
     if realtime:
         result["timing"] = {"plant": {"command_latency_s": node.command_latency_s.summary(),
+                                      "tick_late_s": node.tick_late_s.summary(),
                                       "send_jitter_s": send_jitter_s}}
     return result

@@ -38,7 +38,7 @@ from abs_common.errors import NodeError
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
-from abs_common.timing import Recorder, wait_until
+from abs_common.timing import Recorder, no_cyclic_gc, wait_until
 
 from . import physics
 from .config import PlantConfig
@@ -215,7 +215,9 @@ class Realtime:
         if self.send_jitter_s > 0.0:
             wait_until(time.perf_counter() + self.rng.uniform(0.0, self.send_jitter_s), self.spin_s,
                        lambda timeout: self._receive(node, timeout))
-        self.sent_at[counter] = time.perf_counter()
+        now = time.perf_counter()
+        node.tick_late_s.add(now - (self.wall0 + k * node.Ts))
+        self.sent_at[counter] = now
         send()
         return values
 
@@ -249,6 +251,7 @@ class PlantNode:
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
         self._row: tuple | None = None                      # a trace row not yet written
         self.command_latency_s = Recorder(1 << 16)   # real time: WheelSpeed sent -> its command
+        self.tick_late_s = Recorder(1 << 16)         # real time: sensor frames sent after their tick
         self.state = physics.PlantState.rolling(cfg.initial_speed_mps, cfg.params)
         self.wall_time_s = 0.0
 
@@ -346,7 +349,8 @@ class PlantNode:
             self._last_heard = time.monotonic()
             self.stats = FrameStats()          # count the run itself, not the handshake
             self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats, freshness=self.rx_freshness)
-            self._loop(driver, should_stop, cfg, Ts)
+            with no_cyclic_gc():
+                self._loop(driver, should_stop, cfg, Ts)
         finally:
             self._flush_row()
             self._flush_heard()

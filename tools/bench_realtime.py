@@ -207,20 +207,22 @@ def us(x: float | None) -> str:
 
 
 def rt_table(rows: list[tuple[str, dict]], Ts: float) -> list[str]:
-    out = ["| run | period jitter p50 / p99 / max (us) | p99 as % of Ts | late or missed | ECU drain / compute p50 / p99 (us) | data age p50 / p99 / max (us) | stale steps | plant command latency p50 / p99 (us) | CPU steal |",
-           "|---|---|---|---|---|---|---|---|---|"]
+    out = ["| run | period jitter p50 / p99 / max (us) | p99 as % of Ts | late or missed | ECU drain / compute p50 / p99 (us) | data age p50 / p99 / max (us) | stale steps | plant ticks late p99 / max (us) | plant command latency p50 / p99 (us) | CPU steal |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for label, r in rows:
         if "jitter_s" in r:        # the floor
             j = r["jitter_s"]
             out.append(f"| {label} | {us(j['p50'])} / {us(j['p99'])} / {us(j['max'])} | {j['p99'] / Ts:.1%} | "
-                       f"{r['late']} of {r['n']} ({r['late'] / r['n']:.3%}) | | | | | {r['steal_s'] * 1e3:.0f} ms |")
+                       f"{r['late']} of {r['n']} ({r['late'] / r['n']:.3%}) | | | | | | {r['steal_s'] * 1e3:.0f} ms |")
             continue
         e, pl = r["timing"]["ecu"], r["timing"]["plant"]["command_latency_s"]
+        tl = r["timing"]["plant"]["tick_late_s"]
         j, a = e["period_jitter_s"], e["data_age_s"]
         out.append(f"| {label} | {us(j['p50'])} / {us(j['p99'])} / {us(j['max'])} | {j['p99'] / Ts:.1%} | "
                    f"{e['deadline_misses']} of {e['steps']} ({e['deadline_misses'] / max(e['steps'], 1):.3%}) | "
                    f"{us(e['drain_s']['p50'])} / {us(e['compute_s']['p50'])} / {us(e['compute_s']['p99'])} | "
                    f"{us(a['p50'])} / {us(a['p99'])} / {us(a['max'])} | {e['stale_steps']} | "
+                   f"{us(tl['p99'])} / {us(tl['max'])} | "
                    f"{us(pl['p50'])} / {us(pl['p99'])} | {r['steal_s'] * 1e3:.0f} ms |")
     return out
 

@@ -121,7 +121,8 @@ class EcuNode:
         self.drain_overruns = 0          # releases whose drain hit its time budget
         self.rephases = 0                # clock schedule: release phase (re)locked to the sensors
         self.phase = 0.25                # release this fraction of Ts after the sensor frames
-        self.phase_trim_s = 5e-6         # most the phase moves per period once locked
+        self.phase_trim_s = 1e-6         # most the phase moves per period once locked: a clock
+                                         # drift of 500 ppm at Ts = 2 ms (crystals: ~100 ppm)
         self.drain_budget = 0.5          # of Ts: a flood cannot take the step's time
         self._last_ws_stamp = -1e18      # arrival stamp (msg.timestamp) of the newest WheelSpeed
         self._ws_current = True          # the newest wheel speed is young enough to use
@@ -450,7 +451,7 @@ class EcuNode:
                     locked, off_phase, previous = True, 0, None   # no period across a jump
                     self.rephases += 1
                 else:
-                    release -= min(max(0.05 * error, -self.phase_trim_s), self.phase_trim_s)
+                    release -= min(max(0.02 * error, -self.phase_trim_s), self.phase_trim_s)
             behind = time.perf_counter() - release
             if behind > Ts:                     # overran whole periods: skip, and say so
                 missed = int(behind // Ts)

@@ -517,3 +517,39 @@ def test_extended_remote_error_and_misshapen_frames_are_dropped(msg, reason):
     gate, stats = plant_gate()
     assert gate.receive(msg) is None and stats.rejected_by_reason == {reason: 1}
     assert gate.receive(GOOD) is not None             # the same bytes, well formed: genuine
+
+
+def ecu_gate() -> tuple[ReceiveGate, FrameStats]:
+    stats = FrameStats()
+    return ReceiveGate(CODEC, "ABS_ECU", 0.002, stats), stats
+
+
+def wheel(fv: int) -> can.Message:
+    return CODEC.encode("WheelSpeed", {"WheelOmega": 40.0}, fv)
+
+
+def test_a_replay_on_a_stream_not_in_use_is_a_replay_not_a_bad_mac():
+    # a lost stream takes the scanning path; a 16-bit-FreshnessHigh frame scans nothing ahead,
+    # so an old FV finds no candidate at all: that is a replay, counted as one
+    gate, stats = ecu_gate()
+    for fv in (5, 6, 7):
+        assert gate.receive(wheel(fv)) is not None
+    for _ in range(10):
+        gate.tick()                                   # timed out: not in use any more
+    assert not gate.usable("WheelSpeed")
+    assert gate.receive(wheel(6)) is None
+    assert stats.rejected_by_reason == {"replayed": 1}
+
+
+def test_a_sender_further_ahead_than_half_the_window_is_not_taken_for_fresh():
+    # the newest FV accepted is 0; a genuine frame 600,000 FVs on (more than half the
+    # WheelSpeed frame's 983,040 window) cannot be told from one 383,040 behind: refused
+    gate, stats = ecu_gate()
+    assert gate.receive(wheel(0)) is not None
+    for _ in range(10):
+        gate.tick()
+    window = CODEC.frames["WheelSpeed"].fv_modulus
+    assert gate.receive(wheel(window // 2 + 100_000)) is None
+    assert stats.rejected_by_reason == {"replayed": 1}
+    gate.receive(wheel(window // 2 - 100_000))                        # within half: genuine
+    assert gate.last_checked == ("WheelSpeed", window // 2 - 100_000)

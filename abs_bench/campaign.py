@@ -49,7 +49,7 @@ from abs_common.loopback import fresh_channel
 
 from . import inprocess, scenario as scenario_mod
 from .report import campaign_report
-from .runner import run_one
+from .runner import check_interrupted, run_one
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
 
@@ -331,6 +331,7 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
             _run_dask(scheduler, todo, in_process, dbc_text, camp.lockstep_timeout_s, finished)
         elif todo and workers == 1:          # one worker: this process, no pool to start
             for task in todo:
+                check_interrupted()
                 finished(task, execute(task, in_process, dbc_text, camp.lockstep_timeout_s, []))
         elif todo:
             _run_local(workers or max(1, (os.cpu_count() or 2) // (1 if in_process else 2)),
@@ -364,6 +365,7 @@ def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeo
     futures = {pool.submit(execute, t, in_process, dbc_text, timeout_s): t for t in todo}
     try:
         for future in cf.as_completed(futures):
+            check_interrupted()
             finished(futures[future], _files_of(futures[future], future))
     except KeyboardInterrupt:
         for future in futures:
@@ -395,6 +397,7 @@ def _run_dask(address: str, todo: list[Task], in_process: bool, dbc_text, timeou
         futures = {client.submit(execute, t, in_process, dbc_text, timeout_s, [], key=f"abs-{t.key}",
                                  pure=False): t for t in todo}
         for future in as_completed(futures):
+            check_interrupted()
             finished(futures[future], _files_of(futures[future], future))
     except KeyboardInterrupt:
         client.cancel(list(futures))

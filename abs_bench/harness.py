@@ -13,7 +13,6 @@ behind (they get SIGKILL if the harness itself dies).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from abs_common.loopback import fresh_channel
 
 from . import adapters, campaign, gateway, replay, watch, scenario as scenario_mod
 from .report import results
-from .runner import Interrupted, combined_exit, raise_interrupted, run_one
+from .runner import Interrupted, combined_exit, install_interrupt_handlers, run_one
 
 def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path, spec: BusSpec,
             ns: argparse.Namespace) -> dict[str, dict]:
@@ -213,8 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(argv)
-    signal.signal(signal.SIGTERM, raise_interrupted)
-    signal.signal(signal.SIGINT, raise_interrupted)
+    install_interrupt_handlers()
 
     def body() -> int:
         try:

@@ -42,8 +42,29 @@ class Interrupted(KeyboardInterrupt):
         self.signum = signum
 
 
+_signalled: list[int] = []     # signals received: kept, in case the raise below is lost
+
+
 def raise_interrupted(signum, _frame) -> None:
+    """SIGINT/SIGTERM: raise Interrupted where the main thread is. Python drops an exception
+    raised inside a finalizer (a ``__del__`` that the garbage collector runs: a signal landing
+    there was ignored, and a campaign ran on), so the signal is also kept:
+    :func:`check_interrupted` raises it again at the next safe point."""
+    _signalled.append(signum)
     raise Interrupted(signum)
+
+
+def install_interrupt_handlers() -> None:
+    """SIGINT and SIGTERM raise Interrupted from now on (none received yet)."""
+    _signalled.clear()
+    signal.signal(signal.SIGTERM, raise_interrupted)
+    signal.signal(signal.SIGINT, raise_interrupted)
+
+
+def check_interrupted() -> None:
+    """Raise Interrupted if a signal came whose exception may have been lost."""
+    if _signalled:
+        raise Interrupted(_signalled[-1])
 
 
 def _child_setup(cpus: set[int] | None):
@@ -203,6 +224,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
             if injector is not None and injector.poll() is not None:
                 failure = f"abs-sim inject died (exit code {injector.poll()}): {injector.last_line()}"
                 break
+            check_interrupted()
             time.sleep(0.02)
     except Interrupted as signalled:
         interrupted = signalled

@@ -118,11 +118,12 @@ def resolved_interface(spec: BusSpec) -> str:
     return str(resolve(spec)["interface"])
 
 
-# interfaces whose frames wait in the kernel or the daemon, stamped with their arrival, so
-# that a non-blocking read at a time of the node's choosing is cheap and loses nothing. The
-# others (slcan, serial adapters) parse their stream in python-can at read time: a
-# time-triggered node reads them through a receive FIFO thread (abs_common.rxfifo).
-SOCKET_QUEUED = {"udp_loopback", "socketcan", "socketcand"}
+# interfaces whose frames wait in this machine's kernel, stamped with their arrival on this
+# machine's clock, so that a non-blocking read at a time of the node's choosing is cheap and
+# loses nothing. The others (slcan, serial adapters, socketcand, whose stamps are the daemon
+# host's clock) a time-triggered node reads through a receive FIFO thread that stamps them
+# here (abs_common.rxfifo).
+SOCKET_QUEUED = {"udp_loopback", "socketcan"}
 
 
 def socket_queued(bus: can.BusABC) -> bool:

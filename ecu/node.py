@@ -10,9 +10,9 @@ Two schedules, one control step:
   then spin) and handles no frame. At each release it drains what has arrived (non-blocking,
   within half a period: a flood cannot take the step's time), runs every frame through the
   receive gate in arrival order, steps on the latest data and sends. Frames wait where the
-  interface keeps them: in the kernel, stamped with their arrival (udp_loopback, SocketCAN,
-  socketcand), or for interfaces that parse at read time (slcan, serial) in a receive FIFO
-  thread that only queues and stamps them (abs_common.rxfifo). Data age is the release time
+  interface keeps them: in the kernel, stamped with their arrival (udp_loopback, SocketCAN),
+  or, for interfaces that parse at read time (slcan, serial) or stamp on another host's clock
+  (socketcand), in a receive FIFO thread that only queues and stamps them (abs_common.rxfifo). Data age is the release time
   less the arrival of the newest WheelSpeed frame; a wheel speed older than one Ts is not
   used (that step the observers predict; counted as ``stale_steps``). The release phase
   follows the sensor frames: it locks once at ``phase`` x Ts after their arrival, then
@@ -40,13 +40,13 @@ import time
 
 import can
 
+from abs_common.busopen import socket_queued
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import kind_number
 from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
+from abs_common.rxfifo import RxFifo
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
-from abs_common.busopen import socket_queued
-from abs_common.rxfifo import RxFifo
 from abs_common.timing import Recorder, no_cyclic_gc, sleep_until
 
 from . import core, degrade, observers, plausibility

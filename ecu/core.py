@@ -50,6 +50,8 @@ class EcuInputs:
     driver_demand_nm: float = 0.0  # the base-brake demand FAILSAFE hands the brake back to
     omega_fresh: bool = True       # the wheel speed is new since the last step (the clock
                                    # schedule can step on a frame it already used)
+    commanded: bool = True         # the plant applies this ECU's requests (VehicleStatus
+                                   # PlantMode Normal), not the driver's base brake
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,11 +128,11 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
                                wheel.F_x_hat, gains.vehicle, m, Ts)
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
-                                   s.T_hf_nm, gains.hydraulic, p.T_hmax_nm)
+                                   s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=u.commanded)
     T_mavail_now = available_regen_torque_nm(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok
                                              else wheel.omega_hat, u.soc, p.motor)
     motor = obs.hydraulic_step(o.motor, u.T_m_meas_nm if u.brake_ok else None,       # (11)
-                               s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now)
+                               s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now, u.commanded)
     observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
     V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
     f_am = motor.f_ah_hat if p.kind == "aftsmc" else 0.0

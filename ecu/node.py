@@ -42,7 +42,7 @@ import can
 
 from abs_common.busopen import socket_queued
 from abs_common.codec import COUNTER_MODULO, Codec
-from abs_common.contract import kind_number
+from abs_common.contract import PLANT_MODES, kind_number, mode_number
 from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
 from abs_common.rxfifo import RxFifo
 from abs_common.secoc import FreshnessStore
@@ -56,6 +56,7 @@ log = logging.getLogger(__name__)
 
 SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
 SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
+PLANT_NORMAL = mode_number("Normal", PLANT_MODES)      # the DBC's value table
 
 
 
@@ -270,7 +271,8 @@ class EcuNode:
         inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
                                 bf["MotorTorque"], vst["StateOfCharge"], health.wheel_speed,
                                 health.vehicle_speed, health.brake_feedback,
-                                self.degrade_state.mode, vst["DriverBrakeDemand"], fresh)
+                                self.degrade_state.mode, vst["DriverBrakeDemand"], fresh,
+                                vst["PlantMode"] == PLANT_NORMAL)
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1

@@ -268,10 +268,16 @@ def lag_design(Ts_s: float, tau_lag_s: float, tau_s: float = 0.004) -> Hydraulic
 
 
 def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: float,
-                   g: HydraulicGains, T_hmax_nm: float, limit_now: float | None = None) -> HydraulicState:
-    """``T_h_meas`` None (no usable frame): prediction only. ``limit_now``: the actuator's
+                   g: HydraulicGains, T_hmax_nm: float, limit_now: float | None = None,
+                   commanded: bool = True) -> HydraulicState:
+    """``T_h_meas`` None (no usable frame): prediction only. ``commanded`` False: the actuator
+    is not following this ECU's requests (the plant reports base braking): the estimate
+    follows the measurement and the bias is held, since the driver's brake is no evidence of
+    one. ``limit_now``: the actuator's
     limit at this instant (the motor's available torque moves with the wheel speed and clips
     the torque itself)."""
+    if not commanded:
+        return HydraulicState(s.T_h_hat if T_h_meas is None else T_h_meas, s.f_ah_hat)
     # prediction: the actuator follows request + fault through its lag; a brake cannot push
     raw = T_hf_sent_prev + s.f_ah_hat
     u = min(max(raw, 0.0), T_hmax_nm)

@@ -105,3 +105,23 @@ def test_aftsmc_holds_slip_through_the_fig8_faults_where_smc_loses_it():
     _, mae_smc = closed_loop("smc", 60.0)
     ratio, mae = closed_loop("aftsmc", 60.0, m_true=300.0)   # and a mass at m_min
     assert mae_smc > 0.1 and mae < 0.01 and ratio < 1.02
+
+
+def test_the_drivers_base_brake_is_not_learnt_as_an_actuator_fault():
+    """While the plant reports base braking (its VehicleStatus PlantMode), the hydraulic unit
+    follows the driver, not this ECU: a measured 500 N m against whatever the ECU requested is
+    no evidence of a biased actuator. Seen in real time on ice: after an 8 ms stall of the
+    ECU the plant took the brake, and the ECU learnt +1400 N m before it got it back."""
+    params = EcuParams(kind="aftsmc")
+    gains = observers.design(params.Ts_s, params.model)
+
+    def learnt(commanded: bool) -> float:
+        u = core.EcuInputs(40.0, 16.0, 0.0, 0.0, 0.5)
+        s = core.initial_state(u, params)
+        for _ in range(20):
+            s, out = core.step(s, core.EcuInputs(40.0, 16.0, 500.0, 0.0, 0.5, commanded=commanded),
+                               params, gains)
+        return out.f_ah_hat_nm
+
+    assert abs(learnt(True)) > 100.0       # an ECU in command does learn such a mismatch
+    assert learnt(False) == 0.0

@@ -47,10 +47,12 @@ def build_parser():
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--schedule", choices=("frame", "clock"), default="frame",
                         help="frame: a step per WheelSpeed frame (lockstep); clock: a "
-                        "step every Ts on the ECU's own clock (real time)")
+                        "time-triggered step every Ts on the ECU's own clock (real time): frames "
+                        "are taken only at each release")
     parser.add_argument("--clock-spin-us", type=number(0.0, 100_000.0), default=1000.0, metavar="US",
                         help="clock schedule: spin this long before each release instead of "
-                        "sleeping (exact periods; costs that much CPU per period)")
+                        "sleeping (exact periods; costs that much CPU per period; the whole "
+                        "period on a CPU of its own gives the steadiest periods)")
     parser.add_argument("--log", help="record every frame the ECU sends and hears (.asc, .blf, "
                         ".log, .csv ... as python-can's Logger writes them)")
     parser.add_argument("--stats", help="write frame counts and timing as JSON here on exit")

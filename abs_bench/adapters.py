@@ -29,7 +29,7 @@ import tty
 import can
 
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, number, parser as make_parser, run_main
+from abs_common.cli import StopFlag, number, tool_main
 
 SLCAN_BITRATES = {"S0": 10_000, "S1": 20_000, "S2": 50_000, "S3": 100_000, "S4": 125_000,
                   "S5": 250_000, "S6": 500_000, "S7": 800_000, "S8": 1_000_000}
@@ -295,10 +295,7 @@ def adapter_main(ns: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = make_parser("abs-sim adapter", DESCRIPTION)
-    add_adapter_arguments(parser)
-    ns = parser.parse_args(argv)
-    return run_main("abs-sim adapter", lambda: adapter_main(ns), ns)
+    return tool_main("abs-sim adapter", DESCRIPTION, add_adapter_arguments, adapter_main, argv)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import can
 
 from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, number, parser as make_parser, run_main
+from abs_common.cli import StopFlag, number, tool_main
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
@@ -73,12 +73,6 @@ DESCRIPTION = ("Fault-injecting gateway between the ECU's bus and the plant's: f
                "frame both ways, applies [[bus_fault]] rules. Runs until SIGINT/SIGTERM.")
 
 
-def build_parser(prog: str = "abs-sim inject") -> argparse.ArgumentParser:
-    parser = make_parser(prog, DESCRIPTION)
-    add_inject_arguments(parser)
-    return parser
-
-
 def add_inject_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("rules", help="TOML file with [[bus_fault]] tables (a scenario works)")
     add_bus_arguments(parser, "ecu")
@@ -124,8 +118,7 @@ def inject_main(ns: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ns = build_parser().parse_args(argv)
-    return run_main("abs-sim inject", lambda: inject_main(ns), ns)
+    return tool_main("abs-sim inject", DESCRIPTION, add_inject_arguments, inject_main, argv)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from rich.table import Table
 
 from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag
+from abs_common.cli import StopFlag, tool_main
 from abs_common.codec import Codec, frame_bits_worst_case
 from abs_common.contract import ECU_MODES
 from abs_common.errors import ConfigError, FrameError
@@ -148,11 +148,7 @@ def watch_main(ns: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from abs_common.cli import parser as make_parser, run_main
-    parser = make_parser("abs-sim watch", DESCRIPTION)
-    add_watch_arguments(parser)
-    ns = parser.parse_args(argv)
-    return run_main("abs-sim watch", lambda: watch_main(ns), ns)
+    return tool_main("abs-sim watch", DESCRIPTION, add_watch_arguments, watch_main, argv)
 
 
 if __name__ == "__main__":

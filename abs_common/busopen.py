@@ -127,7 +127,7 @@ SOCKET_QUEUED = {"udp_loopback", "socketcan"}
 
 
 def socket_queued(bus: can.BusABC) -> bool:
-    """Do ``bus``'s frames queue in the kernel (or a daemon) with their arrival stamps? A bus
+    """Do ``bus``'s frames queue in this machine's kernel with their arrival stamps? A bus
     says so with a true ``queues_arrivals`` attribute (udp_loopback with kernel stamps; a
     python-can bus opened here on one of SOCKET_QUEUED)."""
     return bool(getattr(bus, "queues_arrivals", False))

@@ -89,6 +89,16 @@ def configure_logging(prog: str, ns) -> None:
     logging.basicConfig(level=value, format=f"{prog}: %(levelname)s: %(message)s", force=True)
 
 
+def tool_main(prog: str, description: str, add_arguments: Callable[[argparse.ArgumentParser], None],
+              body: Callable[[argparse.Namespace], int], argv: list[str] | None = None) -> int:
+    """A standalone tool's entry point: the common flags and ``add_arguments``, then ``body``
+    under :func:`run_main`."""
+    p = parser(prog, description)
+    add_arguments(p)
+    ns = p.parse_args(argv)
+    return run_main(prog, lambda: body(ns), ns)
+
+
 def run_main(prog: str, main: Callable[[], int], ns=None) -> int:
     """Run ``main``; user errors become ``prog: error: ...`` and an exit code, no traceback
     (``--debug`` or ABS_DEBUG=1 for one)."""

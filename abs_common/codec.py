@@ -98,7 +98,6 @@ class Layout:
     frame) is not a field: it is the frame's last bytes."""
 
     def __init__(self, message) -> None:
-        self.dlc = message.length
         self.fields = []
         for sig in message.signals:
             if sig.name == "MAC":

@@ -11,8 +11,9 @@ interface, so two runs on one network hear each other. This bus
   (``receive_own_messages=True``): frames from this bus's send socket are recognised by its
   source port and skipped;
 * stamps each frame with its arrival time in the kernel (``SO_TIMESTAMPING``, software
-  receive stamps, wall-clock seconds, as SocketCAN does), not with the time the node got round to reading it: a
-  time-triggered ECU that drains the socket at its release measures true data age;
+  receive stamps, wall-clock seconds, as SocketCAN does), not with the time the node got
+  round to reading it: a time-triggered ECU that drains the socket at its release measures
+  true data age;
 * with ``spin_s > 0``, ``recv`` busy-polls that long before it sleeps in ``select``: a node
   on a core of its own takes a frame that is due within microseconds without paying the
   scheduler's wake-up latency (the lockstep nodes use it; see README).

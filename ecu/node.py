@@ -336,8 +336,7 @@ class EcuNode:
         try:
             msg = self.bus.recv(timeout=timeout)
         except can.CanError as error:      # counted, never fatal to the loop
-            self.stats.reject("recv_error")
-            log.warning("ECU: receive failed: %s", error)
+            self._receive_failed(error)
             time.sleep(min(timeout, 0.01))
             return
         now = time.monotonic()
@@ -345,6 +344,15 @@ class EcuNode:
             self.idle(now)
         else:
             self.handle(msg, now, trigger)
+        self._print_status(now)
+
+    def _receive_failed(self, error: can.CanError) -> None:
+        self.stats.reject("recv_error")
+        if self.stats.rejected_by_reason["recv_error"] in (1, 10, 100, 1000):
+            log.warning("ECU: receive failed (%d so far): %s", self.stats.rejected_by_reason["recv_error"], error)
+
+    def _print_status(self, now: float) -> None:
+        """A readable status line about once a second, if asked for."""
         if self.status_printer is not None and now - self._last_status_line >= 1.0:
             self._last_status_line = now
             self.status_printer(self.status_line())
@@ -390,9 +398,7 @@ class EcuNode:
             try:
                 msg = fifo.get() if fifo is not None else self.bus.recv(timeout=0.0)
             except can.CanError as error:      # counted, never fatal to the loop
-                self.stats.reject("recv_error")
-                if self.stats.rejected_by_reason["recv_error"] in (1, 100):
-                    log.warning("ECU: receive failed: %s", error)
+                self._receive_failed(error)
                 return taken
             if msg is None:
                 return taken
@@ -440,9 +446,7 @@ class EcuNode:
             else:
                 previous = None
                 self.idle(now)
-            if self.status_printer is not None and now - self._last_status_line >= 1.0:
-                self._last_status_line = now
-                self.status_printer(self.status_line())
+            self._print_status(now)
             release += Ts
             if self._last_ws_stamp != ws_before:
                 # the release phase: lock at phase x Ts after the sensors' arrival, then trim

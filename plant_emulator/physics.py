@@ -108,19 +108,16 @@ def kinetic_energy_j(s: PlantState, p: PlantParams) -> float:
 
 def _derivatives(y: tuple, u_m: float, u_h: float, p: PlantParams) -> tuple:
     _, V, omega, T_m, T_h, _, _, _ = y
-    V = V if V > 0.0 else 0.0
-    omega = omega if omega > 0.0 else 0.0
-    lam = slip(V, omega, p)
-    F_x = mu(lam, V, p.tyre) * p.m_kg * p.g_mps2             # eq (3)
-    F_a = p.c_a * V * V                                     # eq (2)
-    T_b = T_m + T_h                                         # eq (7)
-    dV = -(F_a + F_x) / p.m_kg if V > 0.0 else 0.0          # eq (1)
-    net = F_x * p.R_m - T_b
-    domega = net / p.J_kgm2 if (omega > 0.0 or net > 0.0) else 0.0   # eq (4), lock holds
+    V, omega, dV, domega, loss = _wheel(V, omega, T_m + T_h, _constants(p))   # (1)-(7)
     dT_m = (u_m - T_m) / p.tau_m_s                          # eq (11)
     dT_h = (u_h - T_h) / p.tau_h_s                          # eq (12)
-    return (V, dV, domega, dT_m, dT_h, T_m * omega, T_h * omega,
-            F_x * (V - omega * p.R_m) + F_a * V)
+    return (V, dV, domega, dT_m, dT_h, T_m * omega, T_h * omega, loss)
+
+
+def _constants(p: PlantParams) -> tuple:
+    """What :func:`_wheel` needs of the parameters, unpacked once per bus cycle."""
+    t = p.tyre
+    return (t.C1, t.C2, t.C3, t.C4, p.m_kg, p.J_kgm2, p.R_m, p.c_a, p.v_eps_mps, p.m_kg * p.g_mps2)
 
 
 def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: float,
@@ -141,7 +138,7 @@ def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: fl
     slope = t.C1 * t.C2 * math.exp(-t.C2 * low) + t.C3 + t.C4 * s.V_mps * t.C1
     n = max(1, math.ceil(dt_s * slope * mg * R * R / (J * V_floor) / 0.5))
     h = dt_s / n
-    k = (t.C1, t.C2, t.C3, t.C4, m, J, R, p.c_a, p.v_eps_mps, mg)
+    k = _constants(p)
     d_m, d_m2 = math.exp(-h / p.tau_m_s), math.exp(-0.5 * h / p.tau_m_s)
     d_h, d_h2 = math.exp(-h / p.tau_h_s), math.exp(-0.5 * h / p.tau_h_s)
     x, V, w, T_m, T_h = s.x_m, s.V_mps, s.omega_radps, s.T_m_nm, s.T_h_nm
@@ -167,7 +164,7 @@ def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: fl
 
 def _wheel(V: float, omega: float, T_b: float, k: tuple) -> tuple:
     """(V, omega) clamped, their derivatives (1), (4), and the loss power, at braking torque
-    T_b: what :func:`_derivatives` computes for the mechanical states."""
+    T_b: the mechanical states of both integrators."""
     C1, C2, C3, C4, m, J, R, c_a, v_eps, mg = k
     V = V if V > 0.0 else 0.0
     omega = omega if omega > 0.0 else 0.0

@@ -124,3 +124,20 @@ def test_the_plant_integrator_matches_rk4_on_every_bundled_scenario(tmp_path):
             assert x_ref == recorded["x_m"][-1]          # the replay is the reference run
             assert abs(x_ref - x_new) <= 1e-3, (name, controller)
             assert max(abs(a - b) for a, b in zip(slips_ref, slips_new)) <= 1e-4, (name, controller)
+
+
+@pytest.mark.parametrize("road", sorted(physics.ROAD_PRESETS))
+def test_the_integrators_wheel_is_eqs_1_to_7(road):
+    """Both integrators' mechanical derivatives inline eqs (5)-(6); they must be mu() and
+    slip() exactly as the rest of the plant (and the metrics) compute them."""
+    p = replace(P, tyre=physics.ROAD_PRESETS[road])
+    for V, omega, T_b in ((16.0, 40.0, 800.0), (5.0, 16.0, 200.0), (0.05, 0.0, 900.0), (8.0, 30.0, 0.0)):
+        V_, omega_, dV, domega, loss = physics._wheel(V, omega, T_b, physics._constants(p))
+        lam = slip(V, omega, p)
+        F_x = mu(lam, V, p.tyre) * p.m_kg * p.g_mps2
+        F_a = p.c_a * V * V
+        assert (V_, omega_) == (V, omega)
+        assert dV == pytest.approx(-(F_a + F_x) / p.m_kg, rel=1e-12, abs=1e-12)
+        net = F_x * p.R_m - T_b
+        assert domega == pytest.approx(net / p.J_kgm2 if omega > 0 or net > 0 else 0.0, rel=1e-12, abs=1e-12)
+        assert loss == pytest.approx(F_x * (V - omega * p.R_m) + F_a * V, rel=1e-12, abs=1e-9)

@@ -5,7 +5,8 @@ car in real time wherever it does in lockstep, and what does its schedule look l
     ../shared/tools/isolated python tools/realtime_sweep.py [--write docs/realtime-sweep.md]
 
 Runs, for each road preset and initial speed (390 kg, a -150 N m hydraulic bias from 0.7 s),
-and for each bundled scenario, `abs-sim run --realtime` and the lockstep run of the same
+for other masses and faults (290 and 410 kg; +200 N m from 0.3 s, -300 N m from 1.2 s) on
+wet asphalt and snow at 20 m/s, and for each bundled scenario, `abs-sim run --realtime` and the lockstep run of the same
 scenario, AFTSMC, and prints a row each: both distance ratios and verdicts, and the real-time
 run's period jitter p99, deadline misses, stale steps and data age p99. Short runs have few
 steps, so their data-age p99 includes the 20 ms the ECU bridges after the plant's last frame.
@@ -30,18 +31,20 @@ from abs_common.loopback import fresh_channel  # noqa: E402
 
 ROADS = ("dry-asphalt", "wet-asphalt", "snow", "ice")
 SPEEDS = (10.0, 25.0)
-SCENARIO = """name = "rt-{road}-{speed:g}"
+VARIANTS = [(road, 20.0, mass, fault) for road in ("wet-asphalt", "snow") for mass in (290.0, 410.0)
+            for fault in ((0.3, 200.0), (1.2, -300.0))]
+SCENARIO = """name = "rt-{road}-{speed:g}-{mass:g}kg-{value:g}Nm-at-{start:g}s"
 duration_s = 60.0
 [vehicle]
 initial_speed_mps = {speed!r}
-mass_kg = 390.0
+mass_kg = {mass!r}
 [road]
 preset = "{road}"
 [[fault]]
 target = "hydraulic_actuator"
 kind = "bias"
-start_s = 0.7
-value = -150.0
+start_s = {start!r}
+value = {value!r}
 """
 
 
@@ -67,11 +70,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         paths = []
-        for road in ROADS:
-            for speed in SPEEDS:
-                path = folder / f"rt-{road}-{speed:g}.toml"
-                path.write_text(SCENARIO.format(road=road, speed=speed))
-                paths.append(str(path))
+        cases = [(road, speed, 390.0, (0.7, -150.0)) for road in ROADS for speed in SPEEDS] + VARIANTS
+        for road, speed, mass, (start, value) in cases:
+            text = SCENARIO.format(road=road, speed=speed, mass=mass, start=start, value=value)
+            path = folder / f"{text.split(chr(34))[1]}.toml"
+            path.write_text(text)
+            paths.append(str(path))
         paths += [str(scenario_mod.resolve_path(n)) for n in scenario_mod.bundled_names()]
         for path in paths:
             rt, ls = run(path, folder, True), run(path, folder, False)

@@ -50,6 +50,7 @@ import msgspec
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 
 from abs_common.codec import Codec
+from abs_common.freshness import join
 from abs_common.secoc import Authenticator, nearest
 
 from .scenario import Rule
@@ -58,6 +59,7 @@ from .scenario import Rule
 class InjectorStats:
     forwarded: dict = field(default_factory=lambda: {"to_ecu": 0, "to_plant": 0})
     injected: int = 0
+    unreadable: int = 0                              # frames a rule could not read: forwarded
     applied: list = field(default_factory=list)      # per rule: frames it acted on
 
 
@@ -79,7 +81,8 @@ class Injector:
         self.foreign = copy.copy(codec)              # what a node without the key signs with
         self.foreign.auth = Authenticator(os.urandom(16))
         self.signer = codec if codec.auth is not None else self.foreign
-        self.fv_ref: dict[str, int] = {}              # newest FV seen per sender
+        self.fv_ref: dict[str, int] = {}              # newest message counter per sender
+        self.trip = 0                                 # the newest trip counter seen
 
     def time_s(self, name: str | None, direction: str) -> float:
         cycle = self.ws_count if direction == "to_ecu" else max(self.ws_count - 1, 0)
@@ -103,7 +106,7 @@ class Injector:
                 if rule.probability < 1.0 and self.rngs[n].random() >= rule.probability:
                     continue
                 self.stats.applied[n] += 1
-                frames = [f for frame in frames for f in self._apply(rule, n, name, frame, direction)]
+                frames = [f for frame in frames for f in self._apply_safely(rule, n, name, frame, direction)]
             self.history[name].append(msg)
             if not any(r.frame == name and r.active(t) for r in self.rules):
                 self.last_good[name] = msg
@@ -111,6 +114,20 @@ class Injector:
         if name == "WheelSpeed" and direction == "to_ecu":
             self.ws_count += 1
         return out
+
+    def _apply_safely(self, rule: Rule, n: int, name: str, msg: can.Message, direction: str) -> list:
+        """The rule on one frame. A frame the rule cannot read (a wrong length, bytes that do
+        not decode) is forwarded as it came, counted in ``unreadable``: the gateway survives
+        any frame."""
+        if rule.action not in ("drop", "delay", "corrupt", "replay") and \
+                len(msg.data) != self.codec.frames[name].dlc:
+            self.stats.unreadable += 1
+            return [msg]
+        try:
+            return self._apply(rule, n, name, msg, direction)
+        except Exception:
+            self.stats.unreadable += 1
+            return [msg]
 
     def _apply(self, rule: Rule, n: int, name: str, msg: can.Message, direction: str) -> list:
         action = rule.action
@@ -201,11 +218,20 @@ class Injector:
         return values
 
     def _track(self, name: str, msg: can.Message) -> None:
+        """The bus's freshness as far as a gateway sees it: the trip counter of the newest
+        FreshnessSync, the newest message counter per sender in it."""
         spec = self.codec.frames[name]
-        if spec.auth and len(msg.data) == spec.dlc:
-            truncated = self.codec.truncated_fv(spec, bytes(msg.data))
-            ref = self.fv_ref.get(spec.sender, truncated)
-            self.fv_ref[spec.sender] = max(ref, nearest(truncated, spec.fv_modulus, ref))
+        if not spec.auth or len(msg.data) != spec.dlc:
+            return
+        if spec.sync:
+            if name == "FreshnessSync":
+                trip = int.from_bytes(bytes(msg.data[1:5]), "little")
+                if trip > self.trip:
+                    self.trip, self.fv_ref = trip, {}
+            return
+        truncated = self.codec.truncated_fv(spec, bytes(msg.data))
+        ref = self.fv_ref.get(spec.sender, -1)
+        self.fv_ref[spec.sender] = max(ref, nearest(truncated, spec.fv_modulus, ref))
 
     def _counter(self, msg: can.Message) -> int:
         """The frame's full freshness value (authenticated) or its E2E counter."""
@@ -215,7 +241,7 @@ class Injector:
         truncated = self.codec.truncated_fv(spec, bytes(msg.data)) if spec.auth else msg.data[1] & 0x0F
         if not spec.auth:
             return truncated
-        return nearest(truncated, spec.fv_modulus, self.fv_ref.get(spec.sender, truncated))
+        return join(self.trip, nearest(truncated, spec.fv_modulus, self.fv_ref.get(spec.sender, -1)))
 
     @staticmethod
     def _copy(msg: can.Message, data: bytes | bytearray | None = None) -> can.Message:
@@ -225,6 +251,7 @@ class Injector:
 
     def summary(self) -> dict:
         return {"forwarded": self.stats.forwarded, "injected": self.stats.injected,
+                "unreadable": self.stats.unreadable,
                 "rules": [{**{k: v for k, v in msgspec.structs.asdict(r).items() if v is not None},
                            "applied": a}
                           for r, a in zip(self.rules, self.stats.applied)]}

@@ -148,19 +148,26 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
             cpus: list[int] | None = None, plant_spec: BusSpec | None = None,
             key: bytes | None = None) -> dict:
     """One scenario with one controller as processes; result.json, whatever happened. The
-    nodes share a fresh SecOC key (``key``: that one), in their environment, never in a file,
-    and keep their freshness in a folder of the run's own, removed afterwards. ``spec`` is the
-    ECU's bus, ``plant_spec`` the plant's when it is another (an adapter, a second vcan)."""
+    nodes share a SecOC key, in their environment, never in a file: a fresh one per run, whose
+    freshness state lives in a folder of the run's own, removed afterwards; or ``key``, whose
+    freshness history every run under it shares (the nodes' default state files for that key:
+    abs_common.freshness), so a frame recorded in an earlier run is always a replay. ``spec``
+    is the ECU's bus, ``plant_spec`` the plant's when it is another (an adapter, a second vcan)."""
     prepare_run_folder(out)
-    with tempfile.TemporaryDirectory(prefix="abs-secoc-") as state:
+    with tempfile.TemporaryDirectory(prefix="abs-secoc-") as temporary:
         env = {**os.environ, secoc.KEY_ENV: (key or secoc.new_key()).hex()}
         env.pop(secoc.KEY_FILE_ENV, None)
+        if key is None:
+            state = {"ecu": Path(temporary) / "ecu.fv", "plant": Path(temporary) / "plant.fv"}
+        else:
+            fingerprint = secoc.Authenticator(key).fingerprint
+            state = {n: secoc.default_state_path(fingerprint, n) for n in ("ecu", "plant")}
         return _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
-                          realtime, plant_extra, cpus, env, Path(state), plant_spec)
+                          realtime, plant_extra, cpus, env, state, plant_spec)
 
 
 def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin, realtime,
-               plant_extra, cpus, env: dict, state: Path, plant_spec: BusSpec | None) -> dict:
+               plant_extra, cpus, env: dict, state: dict[str, Path], plant_spec: BusSpec | None) -> dict:
     dbc_args = ["--dbc", dbc] if dbc else []
     interface = resolved_interface(spec)
     injector = None
@@ -199,7 +206,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
         clock_args = ["--clock-spin-us", repr(Codec(dbc).cycle_s("TorqueCommand") * 1e6)]
     ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
                             "--schedule", "clock" if realtime else "frame", *clock_args,
-                            "--stats", str(ecu_stats), "--secoc-state", str(state / "ecu.fv")],
+                            "--stats", str(ecu_stats), "--secoc-state", str(state["ecu"])],
                 out / "ecu.log", ecu_cpu, env)
     plant = None
     failure: str | None = None
@@ -208,7 +215,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
         plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *plant_bus_args, *dbc_args,
                                     "--scenario", sc_path, "--out", str(out), "--quiet",
                                     "--lockstep-timeout", repr(lockstep_timeout_s),
-                                    "--secoc-state", str(state / "plant.fv"),
+                                    "--secoc-state", str(state["plant"]),
                                     *(["--realtime"] if realtime else []), *plant_extra],
                       out / "plant.log", plant_cpu, env)
         while True:

@@ -75,6 +75,8 @@ def load_dbc(path: Path):
 REASONS = ("unknown_id", "bad_dlc", "bad_crc", "decode", "out_of_range")
 COUNTER_MODULO = FV_MODULO_LOW  # P01 counter runs 0..14
 SECOC_FIELDS = ("Counter", "FreshnessHigh", "MAC")
+SYNC_PROFILE = "CMAC24-SYNC"    # freshness management frames (abs_common.freshness)
+MSG_MASK = (1 << 32) - 1        # an FV is trip counter << 32 | message counter
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,8 @@ class FrameSpec:
     mac_offset: int = 0         # the MAC's first byte; the bytes before it are signed
     high_start: int = 0         # FreshnessHigh's start bit (little-endian), if any
     high_bits: int = 0
+    sync: bool = False          # SecOCProfile CMAC24-SYNC: a freshness-management frame
+    cyclic: bool = True         # GenMsgSendType Cyclic (else event-driven; cycle_s its minimum interval)
 
 
 class Layout:
@@ -205,11 +209,12 @@ class Codec:
         key), or the E2E counter of an E2E frame (mod 15, CRC computed)."""
         spec = self.frames[name]
         ranges = self._ranges[name]
-        physical = {"Counter": counter % COUNTER_MODULO}
+        msg_counter = counter & MSG_MASK            # the FV's message counter (auth frames)
+        physical = {"Counter": 0 if spec.sync else msg_counter % COUNTER_MODULO}
         if spec.auth:
             physical["MAC"] = 0
             if spec.high_bits:
-                physical["FreshnessHigh"] = (counter // COUNTER_MODULO) % (1 << spec.high_bits)
+                physical["FreshnessHigh"] = (msg_counter // COUNTER_MODULO) % (1 << spec.high_bits)
         else:
             physical["CRC"] = 0
         for signal, (low, high) in ranges.items():
@@ -298,13 +303,14 @@ def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:
     sender = message.senders[0] if message.senders else ""
     common = (message.name, message.frame_id, message.length, cycle_ms / 1000.0,
               int(attrs["E2EDataID"].value), sender)
+    cyclic = message.send_type in (None, "Cyclic")
     counter = signals["Counter"]
     if "MAC" not in signals:
         if "CRC" not in signals or (signals["CRC"].start, signals["CRC"].length) != (0, 8) \
                 or (counter.start, counter.length) != (8, 4):
             raise ConfigError(f"{path}: message {message.name}: an E2E P01 frame needs CRC at "
                               "bits 0..7 and Counter at 8..11 (or a SecOC MAC)")
-        return FrameSpec(*common)
+        return FrameSpec(*common, cyclic=cyclic)
     mac = signals["MAC"]
     offset = message.length - mac.length // 8
     if mac.byte_order != "big_endian" or mac.length % 8 or mac.start != 8 * offset + 7 \
@@ -315,8 +321,10 @@ def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:
     if high is not None and high.byte_order != "little_endian":
         raise ConfigError(f"{path}: message {message.name}: FreshnessHigh must be little-endian")
     bits = high.length if high is not None else 0
+    profile = attrs.get("SecOCProfile")
     return FrameSpec(*common, auth=True, fv_modulus=COUNTER_MODULO << bits, mac_offset=offset,
-                     high_start=high.start if high is not None else 0, high_bits=bits)
+                     high_start=high.start if high is not None else 0, high_bits=bits,
+                     sync=profile is not None and profile.value == SYNC_PROFILE, cyclic=cyclic)
 
 
 P01_ECU_STATUS = """BO_ 512 EcuStatus: 8 ABS_ECU
@@ -366,7 +374,8 @@ def frame_bits_worst_case(dlc: int, extended: bool = False) -> int:
 
 
 def bus_load(codec: Codec, bitrate: int | None = None) -> float:
-    """Fraction of ``bitrate`` (default: the DBC's Baudrate) the DBC's periodic frames use."""
+    """Fraction of ``bitrate`` (default: the DBC's Baudrate) the DBC's cyclic frames use (the
+    event-driven FreshnessRequest is not counted: it is sent at start and on a resync only)."""
     rate = bitrate or codec.bitrate
-    bits_per_s = sum(frame_bits_worst_case(f.dlc) / f.cycle_s for f in codec.frames.values())
+    bits_per_s = sum(frame_bits_worst_case(f.dlc) / f.cycle_s for f in codec.frames.values() if f.cyclic)
     return bits_per_s / rate

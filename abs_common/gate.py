@@ -45,12 +45,13 @@ import can
 
 from .codec import COUNTER_MODULO, Codec, Decoded, FrameSpec
 from .errors import FrameError
-from .secoc import FreshnessStore, candidates, nearest
+from .freshness import join
+from .secoc import nearest
 from .stats import FrameStats
 
 OK, REPEATED, WRONGSEQUENCE, ERROR, NONEWDATA = "OK", "REPEATED", "WRONGSEQUENCE", "ERROR", "NONEWDATA"
 NODATA, INIT, VALID, INVALID = "NODATA", "INIT", "VALID", "INVALID"
-NOISE = ("bad_dlc", "bad_crc", "bad_mac", "replayed", "repeated", "decode")
+NOISE = ("bad_dlc", "bad_crc", "bad_mac", "replayed", "repeated", "decode", "unsynchronised")
 
 
 @dataclass(frozen=True)
@@ -64,8 +65,6 @@ class GateConfig:
     min_ok_invalid: int = 5
     max_err_invalid: int = 0
     timeout_factor: float = 3.0      # deadline: this many of the frame's DBC cycles
-    scan_frames: int = 1024          # a lost short-FV stream: look this far ahead for its FV
-    scan_max: int = 70               # ... with at most this many MACs per frame
 
 
 class FrameMonitor:
@@ -131,36 +130,38 @@ class FrameMonitor:
 
 
 class RxFreshness:
-    """The freshness a receiver has accepted, per authenticated frame (the last FV) and per
-    sender (the newest FV). It outlives the gate (a new drive keeps it: replays of an
-    earlier drive stay replays) and, with a store file, the process."""
+    """The freshness a receiver has accepted in the current trip (abs_common.freshness): the
+    last message counter per authenticated frame and the newest per sender, -1 for none yet.
+    It outlives the gate (a new drive keeps it); a new trip starts every counter again.
+    ``trip`` None: not synchronised, no authenticated frame is accepted."""
 
-    def __init__(self, codec: Codec, node: str, store: FreshnessStore | None = None) -> None:
+    def __init__(self, codec: Codec, node: str, trip: int | None = 0) -> None:
         self.names = [m.name for m in codec.db.messages
-                      if node in m.receivers and codec.frames[m.name].auth]
-        self.store = store
+                      if node in m.receivers and codec.frames[m.name].auth
+                      and not codec.frames[m.name].sync]
         self.sender_of = {n: codec.frames[n].sender for n in self.names}
-        # the last FV accepted per frame, -1 for none yet (stored as FV + 1: a new file is 0)
-        self.last = {n: (store.get(n) if store is not None else 0) - 1 for n in self.names}
-        self.newest = {sender: max(v for n, v in self.last.items() if self.sender_of[n] == sender)
-                       for sender in set(self.sender_of.values())}              # per sender
+        self.new_trip(trip)
+
+    def new_trip(self, trip: int | None) -> None:
+        self.trip = trip
+        self.last = dict.fromkeys(self.names, -1)
+        self.newest = dict.fromkeys(set(self.sender_of.values()), -1)
 
     def reference(self, name: str) -> int:
-        """The newest FV accepted from the frame's sender; -1 for none yet."""
+        """The newest message counter accepted from the frame's sender; -1 for none yet."""
         return self.newest[self.sender_of[name]]
 
-    def accept(self, name: str, fv: int) -> None:
-        self.last[name] = fv
+    def accept(self, name: str, msg: int) -> None:
+        self.last[name] = msg
         sender = self.sender_of[name]
-        self.newest[sender] = max(self.newest[sender], fv)
-        if self.store is not None:
-            self.store.set(name, fv + 1)
+        if msg > self.newest[sender]:
+            self.newest[sender] = msg
 
 
-def freshness_slots(codec: Codec, node: str) -> tuple[str, ...]:
-    """A node's freshness-file slots: ``tx``, the next FV of its own frames, then the last FV
-    accepted per authenticated frame it receives."""
-    return ("tx",) + tuple(RxFreshness(codec, node).names)
+def freshness_slots(codec: Codec | None = None, node: str = "") -> tuple[str, ...]:
+    """A node's freshness-file slots: the trip counter (the master's own; a slave's newest
+    accepted)."""
+    return ("trip",)
 
 
 class ReceiveGate:
@@ -172,10 +173,12 @@ class ReceiveGate:
         self.codec, self.stats = codec, stats
         self.plausible = plausible      # (name, values, counter) -> bool, for genuine frames
         self.config = config or GateConfig()
-        names = [m.name for m in codec.db.messages if node in m.receivers]
+        names = [m.name for m in codec.db.messages
+                 if node in m.receivers and not codec.frames[m.name].sync]
         self.accepts = {codec.frames[n].frame_id: n for n in names}
         self.specs = {n: codec.frames[n] for n in names}
         self.freshness = freshness or RxFreshness(codec, node)
+        self.resync_wanted = False       # see _noise: the node asks for a new trip and clears it
         self.monitors = {n: FrameMonitor(
             math.ceil(self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9), self.config,
             max(1, round(codec.cycle_s(n) / cycle_s))) for n in names}
@@ -198,9 +201,13 @@ class ReceiveGate:
             self.stats.reject("internal")
             return None
 
-    def _noise(self, monitor: FrameMonitor, reason: str) -> None:
+    def _noise(self, monitor: FrameMonitor, reason: str, name: str | None = None) -> None:
         self.stats.reject(reason)
         monitor.noise += 1
+        if name is not None and not monitor.usable and self.freshness.last[name] >= 0:
+            # a stream accepted in this trip, now lost, and its frames fail: its counter may
+            # have moved further than the truncated value tells. A new trip restarts it.
+            self.resync_wanted = True
 
     def _receive(self, msg: can.Message) -> Decoded | None:
         name = None if msg.is_extended_id else self.accepts.get(msg.arbitration_id)
@@ -239,7 +246,7 @@ class ReceiveGate:
             status = monitor.classify(delta)
             self.stats.lost += monitor.lost - lost_before
             self.freshness.accept(name, fv)
-            counter = fv
+            counter = join(self.freshness.trip, fv)
         self.last_checked = (name, counter)
         if self.plausible is not None and not self.plausible(name, values, counter):
             self.stats.reject("implausible")           # genuine but impossible: the sender is faulty
@@ -256,28 +263,20 @@ class ReceiveGate:
         return Decoded(name, values, counter)
 
     def _authenticate(self, name: str, spec: FrameSpec, monitor: FrameMonitor, data: bytes) -> int | None:
-        """The full FV of an authentic, fresh frame; else None (noise, counted)."""
-        truncated = self.codec.truncated_fv(spec, data)
-        reference = self.freshness.reference(name)
-        last = self.freshness.last[name]
-        if monitor.usable:      # the stream in use: the FV nearest the sender's newest, only
-            fv = nearest(truncated, spec.fv_modulus, reference)
-            if fv <= last:
-                self._noise(monitor, "replayed")
-                return None
-            if self.codec.authentic(spec, data, fv):
-                return fv
-            self._noise(monitor, "bad_mac")
+        """The full FV of an authentic, fresh frame; else None (noise, counted). One FV is
+        tried, the message counter nearest the sender's newest in this trip: one MAC per
+        frame (no look-ahead: a forgery's odds stay the MAC's 2^-24)."""
+        trip = self.freshness.trip
+        if trip is None:
+            self._noise(monitor, "unsynchronised")
             return None
-        # a stream not in use (never heard, lost, or recovering): its FV may be further on
-        # than the nearest value says, so a short FV is also looked for ahead
-        scan = min(self.config.scan_max, self.config.scan_frames // spec.fv_modulus)
-        tried = candidates(truncated, spec.fv_modulus, truncated if reference < 0 else reference,
-                           last, scan)
-        for fv in tried:
-            if self.codec.authentic(spec, data, fv):
-                return fv
-        self._noise(monitor, "bad_mac" if tried else "replayed")
+        msg = nearest(self.codec.truncated_fv(spec, data), spec.fv_modulus, self.freshness.reference(name))
+        if msg <= self.freshness.last[name]:
+            self._noise(monitor, "replayed", name)
+            return None
+        if self.codec.authentic(spec, data, join(trip, msg)):
+            return msg
+        self._noise(monitor, "bad_mac", name)
         return None
 
     def _sequence_e2e(self, monitor: FrameMonitor, counter: int) -> str | None:

@@ -30,6 +30,8 @@ import hashlib
 import hmac
 import mmap
 import os
+import socket
+import stat
 import struct
 from pathlib import Path
 
@@ -130,56 +132,70 @@ def nearest(truncated: int, modulus: int, reference: int) -> int:
     return reference + d
 
 
-def candidates(truncated: int, modulus: int, reference: int, last: int, scan: int) -> list[int]:
-    """Full FVs to try for a frame, nearest first, all above ``last``: the one nearest the
-    sender's newest FV, then (``scan`` > 0: a lost stream) the next ``scan`` values above
-    ``last`` with this residue."""
-    out = []
-    first = nearest(truncated, modulus, reference)
-    if first > last:
-        out.append(first)
-    value = last + 1 + (truncated - (last + 1)) % modulus
-    for _ in range(scan):
-        if value not in out:
-            out.append(value)
-        value += modulus
-    return out
-
-
 class FreshnessStore:
-    """Named 64-bit counters that survive a restart: a small file mapped into memory, so a
-    value is on the file as soon as it is stored, also if the process is killed. The file
-    belongs to one key (its fingerprint is in the header: another key's file starts from 0)
-    and to one process at a time (an exclusive lock; a second node gets a ConfigError).
-    ``path`` None: in memory only (tests, the in-process bench)."""
+    """Named 64-bit counters that survive a restart (abs_common.freshness: the trip counter):
+    a small file mapped into memory, so a value is on the file as soon as it is stored, also
+    if the process is killed. The file belongs to one key (its fingerprint is in the header:
+    another key's file starts from 0) and to one process at a time: an exclusive lock on the
+    file and, since a lock does not survive the file being deleted, a name in the abstract
+    socket namespace derived from the path (a second node on the same path gets a ConfigError
+    even then). Only a regular file that is empty or starts with this format's magic is ever
+    written: anything else is a ConfigError, never truncated. ``created``: the store holds no
+    history (new, another key's, or ``path`` None: in memory only, for tests and the
+    in-process bench)."""
 
-    MAGIC = b"ABSFV001"
+    MAGIC = b"ABSFV002"
     HEADER = 32                     # magic, fingerprint (16 hex bytes), 8 spare
 
     def __init__(self, path: Path | None, names: tuple[str, ...], fingerprint: str) -> None:
         self.names = {n: i for i, n in enumerate(names)}
         size = self.HEADER + 8 * len(names)
-        self.path, self._file = path, None
+        self.path, self._file, self._lock = path, None, None
+        self.created = True
         if path is None:
             self._map = bytearray(size)
             return
+        what = f"--secoc-state {path}"
+        self._lock = _path_lock(Path(path), what)
         try:
             Path(path).parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
         except OSError as error:
-            raise ConfigError(f"--secoc-state {path}: {error.strerror or error}") from None
+            self._release_lock()
+            raise ConfigError(f"{what}: {error.strerror or error}") from None
         try:
+            self._check(fd, what)
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except ConfigError:
+            os.close(fd)
+            self._release_lock()
+            raise
         except OSError:
             os.close(fd)
-            raise ConfigError(f"--secoc-state {path}: in use by another node (one file per node)") from None
+            self._release_lock()
+            raise ConfigError(f"{what}: in use by another node (one file per node)") from None
         header = os.pread(fd, self.HEADER, 0)
         mine = self.MAGIC + fingerprint.encode()[:16].ljust(16, b"0")
-        if header[:24] != mine or os.fstat(fd).st_size != size:     # another key's, or new
-            os.ftruncate(fd, size)
-            os.pwrite(fd, mine.ljust(size, b"\0"), 0)
+        self.created = header[:24] != mine or os.fstat(fd).st_size != size
+        try:
+            if self.created:                       # another key's, an older format's, or new
+                os.ftruncate(fd, size)
+                os.pwrite(fd, mine.ljust(size, b"\0"), 0)
+                os.fsync(fd)
+            self._map = mmap.mmap(fd, size)
+        except OSError as error:
+            os.close(fd)
+            self._release_lock()
+            raise ConfigError(f"{what}: {error.strerror or error}") from None
         self._file = fd
-        self._map = mmap.mmap(fd, size)
+
+    def _check(self, fd: int, what: str) -> None:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"{what}: not a regular file (a freshness state file is one)")
+        if st.st_size and not os.pread(fd, 8, 0).startswith(b"ABSFV"):
+            raise ConfigError(f"{what}: not a freshness state file ({st.st_size} bytes, no "
+                              "abs-sim header): refusing to overwrite it")
 
     def get(self, name: str) -> int:
         return struct.unpack_from("<Q", self._map, self.HEADER + 8 * self.names[name])[0]
@@ -187,11 +203,30 @@ class FreshnessStore:
     def set(self, name: str, value: int) -> None:
         struct.pack_into("<Q", self._map, self.HEADER + 8 * self.names[name], value)
 
+    def _release_lock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
     def close(self) -> None:
         if self._file is not None:
             self._map.close()
             os.close(self._file)
             self._file = None
+        self._release_lock()
+
+
+def _path_lock(path: Path, what: str) -> socket.socket:
+    """A name in the abstract socket namespace for this state file's absolute path: held
+    while the node runs, gone when it dies, and unaffected by the file being deleted."""
+    name = hashlib.sha256(str(path.absolute()).encode()).hexdigest()[:40]
+    lock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    try:
+        lock.bind(b"\0abs-sim-fv-" + name.encode())
+    except OSError:
+        lock.close()
+        raise ConfigError(f"{what}: in use by another node (one file per node)") from None
+    return lock
 
 
 def default_state_path(fingerprint: str, node: str) -> Path:

@@ -43,6 +43,7 @@ import can
 from abs_common.busopen import socket_queued
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import PLANT_MODES, kind_number, mode_number
+from abs_common.freshness import Slave, join, msg_of, trip_of
 from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
 from abs_common.rxfifo import RxFifo
 from abs_common.secoc import FreshnessStore
@@ -70,8 +71,9 @@ class EcuNode:
         self.stats = FrameStats()
         self.gate_config = gate_config or GateConfig()
         self.store = store or FreshnessStore(None, freshness_slots(codec, "ABS_ECU"), "")
-        self.rx_freshness = RxFreshness(codec, "ABS_ECU", self.store)
-        self._tx_fv = self.store.get("tx")          # the next TorqueCommand freshness value
+        self.fvm = Slave(codec, self.store)      # the trip counter, from the plant (the master)
+        self.rx_freshness = RxFreshness(codec, "ABS_ECU", None)   # no trip until synchronised
+        self._tx_msg = 0                         # the next message counter in this trip
         self.plausibility = plausibility.params_from(
             params.model, codec.signal_range("BrakeFeedback", "HydraulicTorque")[1]
             + codec.signal_range("BrakeFeedback", "MotorTorque")[1],
@@ -107,8 +109,8 @@ class EcuNode:
         self._last_ws_wall = -1e9
         self._last_announce = -1e9
         self.bus_log = None              # a can.Listener that sees every frame, if logging
-        self._drive_fv0: int | None = None   # the drive's first WheelSpeed FV, and its wall time
-        self._drive_epoch = 0.0
+        self._ws_steps = 0               # plant cycles since the drive began (its log clock)
+        self._drive_epoch: float | None = None   # the wall time the drive began
         self.log_errors = 0
         self.compute_s = Recorder()      # clock schedule: release to command sent
         self.period_s = Recorder()       # clock schedule: release to release
@@ -135,6 +137,18 @@ class EcuNode:
     def handle(self, msg: can.Message, now: float, trigger: bool = True) -> None:
         """Process one received frame. Never raises: a bad frame is counted and dropped.
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
+        if self.fvm.is_sync(msg):            # freshness management (abs_common.freshness)
+            self._log_frame(msg)
+            rejected = sum(self.fvm.stats.rejected.values())
+            if self.fvm.on_sync(msg):
+                self.rx_freshness.new_trip(self.fvm.trip)
+                self._tx_msg = 0
+            if sum(self.fvm.stats.rejected.values()) > rejected:
+                self.stats.reject("sync_rejected")   # every frame counted: fvm.stats says why
+            else:
+                self.stats.received += 1
+            self._service(now)
+            return
         if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self._sensor_ids:
             if self._standstill():
                 self._new_drive()            # sensor frames after a silence: a new drive
@@ -142,6 +156,9 @@ class EcuNode:
                 self._resume()               # an outage mid-stop: keep what the ECU learnt
             self._last_sensor_wall = now
         decoded = self.gate.receive(msg)     # every check; never raises
+        if self.gate.resync_wanted:          # a lost stream whose frames now fail
+            self.gate.resync_wanted = False
+            self.fvm.resynchronise()
         checked = self.gate.last_checked
         self._log_frame(msg, fv=checked[1] if checked is not None else None)
         if decoded is None:
@@ -149,7 +166,7 @@ class EcuNode:
             # out of sequence, not yet recovered) still marks the plant's cycle: step without it
             if checked is not None and checked[0] == "WheelSpeed" and self.state is not None:
                 self._last_ws_wall, self._last_ws_stamp = now, msg.timestamp
-                self._last_ws_counter = checked[1]
+                self._set_ws_counter(checked[1])
                 if trigger:
                     self._safe_step()
             return
@@ -165,19 +182,30 @@ class EcuNode:
         if decoded.name == "WheelSpeed":
             self._ws_accepted += 1
             self._last_ws_wall, self._last_ws_stamp = now, msg.timestamp
-            self._last_ws_counter = decoded.counter
+            self._set_ws_counter(decoded.counter)
             if trigger:
                 self._safe_step()
 
+    def _set_ws_counter(self, fv: int) -> None:
+        """The newest WheelSpeed FV; the drive's plant cycles advance by its message counter
+        (one across a new trip, where the counter restarts)."""
+        last = self._last_ws_counter
+        if last is not None:
+            self._ws_steps += msg_of(fv) - msg_of(last) if trip_of(fv) == trip_of(last) else 1
+        self._last_ws_counter = fv
+
     def log_time(self, fv: int | None = None) -> float:
         """The ECU's clock for its --log: on the frame schedule (lockstep) the wall time the
-        drive began plus its simulation time (the plant's freshness steps x Ts: a received
-        frame's own, else the latest WheelSpeed's), as the plant stamps its log; on the clock
-        schedule, wall time."""
-        fv = self._last_ws_counter if fv is None else fv
-        if self.clock_schedule or self._drive_fv0 is None or fv is None:
+        drive began plus its simulation time (the plant's cycles: a received frame's FV, else
+        the latest WheelSpeed's), as the plant stamps its log; on the clock schedule, wall
+        time."""
+        ref = self._last_ws_counter
+        if self.clock_schedule or self._drive_epoch is None or ref is None:
             return time.time()
-        return self._drive_epoch + (fv - self._drive_fv0) * self.params.Ts_s
+        steps = self._ws_steps
+        if fv is not None and trip_of(fv) == trip_of(ref):
+            steps += msg_of(fv) - msg_of(ref)
+        return self._drive_epoch + steps * self.params.Ts_s
 
     def _log_frame(self, msg: can.Message, is_rx: bool = True, fv: int | None = None) -> None:
         """A failing log sink (a full disk) is counted and reported once; control goes on."""
@@ -228,13 +256,15 @@ class EcuNode:
         runs stay deterministic)."""
         if self.clock_schedule:
             return self._last_step_wall is not None and time.monotonic() - self._last_step_wall > self.resync_gap_s
-        if self._step_counter is None or self._last_ws_counter is None:
+        if self._step_counter is None or self._last_ws_counter is None \
+                or trip_of(self._step_counter) != trip_of(self._last_ws_counter):
             return False
-        return self._last_ws_counter - self._step_counter > self.gate_config.max_delta_counter
+        return msg_of(self._last_ws_counter) - msg_of(self._step_counter) > self.gate_config.max_delta_counter
 
     def _new_drive(self) -> None:
         self.state = None
-        self._drive_fv0 = None
+        self._drive_epoch = None
+        self._ws_steps = 0
         self._last_ws_counter = None
         self._last_step_wall = None
         self._step_counter = None
@@ -255,8 +285,8 @@ class EcuNode:
 
     def _control_step(self) -> bool:
         """One control period on the latest data; False if there is none to act on."""
-        if self.state is None and (len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None):
-            return False  # a drive starts when every sensor has been heard
+        if len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None:
+            return False  # a drive starts (or resumes) when every sensor has been heard
         if self.state is not None:
             self.gate.tick()                 # deadline monitoring, in this node's cycles
         ok = {n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
@@ -276,7 +306,7 @@ class EcuNode:
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
-            self._drive_fv0, self._drive_epoch = self._last_ws_counter, time.time()
+            self._ws_steps, self._drive_epoch = 0, time.time()
         elif self._resync or self._gap():
             self.state = core.resync(self.state, inputs, self.params, self.gains)
             self.resyncs += 1
@@ -286,7 +316,9 @@ class EcuNode:
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         fv = self._next_fv()                 # one freshness value per step, for both frames
-        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter % COUNTER_MODULO,
+        if fv is None:
+            return True                      # not synchronised: nothing authentic to send
+        self._send("TorqueCommand", {"SyncCounter": msg_of(self._last_ws_counter) % COUNTER_MODULO,
                                      "MotorTorqueRequest": out.T_mf_nm,
                                      "HydraulicTorqueRequest": out.T_hf_nm,
                                      "CommandMode": out.mode}, fv)
@@ -295,12 +327,13 @@ class EcuNode:
         return True
 
     # --- transmit ------------------------------------------------------------------
-    def _next_fv(self) -> int:
-        """A fresh freshness value, on file before any frame carrying it leaves."""
-        fv = self._tx_fv
-        self._tx_fv += 1
-        self.store.set("tx", self._tx_fv)
-        return fv
+    def _next_fv(self) -> int | None:
+        """A fresh freshness value in the current trip; None while not synchronised."""
+        if self.fvm.trip is None:
+            return None
+        msg = self._tx_msg
+        self._tx_msg += 1
+        return join(self.fvm.trip, msg)
 
     def _send(self, name: str, values: dict, fv: int, heartbeat: bool = False) -> None:
         msg = self.codec.encode(name, values, fv)
@@ -326,10 +359,29 @@ class EcuNode:
         self._send("EcuStatus", values, fv, heartbeat)
 
     def idle(self, now: float) -> None:
-        """Called when no frame came for a while: announce presence between drives."""
+        """Between drives, announce presence; and the freshness requests due. Called on every
+        turn of a receive loop, whatever traffic there is."""
+        self._service(now)
         if now - self._last_ws_wall > self.reset_gap_s and now - self._last_announce >= self.announce_period_s:
-            self._last_announce = now
-            self._send_status(None, self._next_fv(), heartbeat=True)
+            fv = self._next_fv()
+            if fv is not None:
+                self._last_announce = now
+                self._send_status(None, fv, heartbeat=True)
+
+    def _service(self, now: float) -> None:
+        """Freshness requests due (abs_common.freshness.Slave)."""
+        for msg in self.fvm.poll(now):
+            self._send_raw(msg)
+
+    def _send_raw(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+            self._log_frame(msg, is_rx=False)
+        except can.CanError as error:
+            self.stats.send_errors += 1
+            if self.stats.send_errors in (1, 10, 100, 1000):
+                log.warning("ECU: send %s failed (%d so far): %s", hex(msg.arbitration_id),
+                            self.stats.send_errors, error)
 
     # --- loops ---------------------------------------------------------------------
     def _receive_one(self, timeout: float, trigger: bool) -> None:
@@ -340,10 +392,9 @@ class EcuNode:
             time.sleep(min(timeout, 0.01))
             return
         now = time.monotonic()
-        if msg is None:
-            self.idle(now)
-        else:
+        if msg is not None:
             self.handle(msg, now, trigger)
+        self.idle(now)                     # whatever the traffic: heartbeats, requests
         self._print_status(now)
 
     def _receive_failed(self, error: can.CanError) -> None:
@@ -433,6 +484,7 @@ class EcuNode:
             self._ws_current = age <= Ts
             active = now - self._last_ws_wall <= self.stale_s
             if active:
+                self._service(now)
                 if self._safe_step():
                     sent = time.perf_counter()
                     self.compute_s.add(sent - start)
@@ -482,7 +534,9 @@ class EcuNode:
         if self._last_ws_counter is None:
             return
         fv = self._next_fv()
-        self._send("TorqueCommand", {"SyncCounter": self._last_ws_counter % COUNTER_MODULO,
+        if fv is None:
+            return
+        self._send("TorqueCommand", {"SyncCounter": msg_of(self._last_ws_counter) % COUNTER_MODULO,
                                      "MotorTorqueRequest": 0.0, "HydraulicTorqueRequest": 0.0,
                                      "CommandMode": core.MODE_STANDBY}, fv)
         self._send_status(None, fv)

@@ -35,6 +35,7 @@ import can
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import PLANT_MODES, mode_number
 from abs_common.errors import NodeError
+from abs_common.freshness import Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
@@ -234,8 +235,10 @@ class PlantNode:
         self.bus, self.codec, self.cfg = bus, codec, cfg
         self.Ts = codec.cycle_s("WheelSpeed")
         self.store = store or FreshnessStore(None, freshness_slots(codec, "PLANT"), "")
-        self.rx_freshness = RxFreshness(codec, "PLANT", self.store)
-        self.fv_base = self.store.get("tx")     # FV of step 0: freshness goes on across runs
+        # the freshness master: a new trip counter at every start, on file before its use
+        self.fvm = Master(codec, self.store, time.monotonic())
+        self.rx_freshness = RxFreshness(codec, "PLANT", self.fvm.trip)
+        self.tx_msg = 0                          # this cycle's message counter in the trip
         self.status_every = max(1, round(codec.cycle_s("VehicleStatus") / self.Ts))
         self.out_dir = out_dir
         self.startup_timeout_s = startup_timeout_s
@@ -271,6 +274,7 @@ class PlantNode:
         """One decoded TorqueCommand, or None on timeout (0: only what is queued); EcuStatus
         frames are taken on the way; bad frames are counted and skipped."""
         deadline = time.monotonic() + timeout_s
+        hard_deadline = deadline + 0.01       # what is queued, under a flood: 10 ms of it
         while True:
             remaining = max(0.0, deadline - time.monotonic())
             try:
@@ -284,14 +288,21 @@ class PlantNode:
             if msg is None:
                 return None
             self._heard.append((msg, self._t_s))
-            decoded = self.gate.receive(msg)      # every check; never raises
-            if decoded is None:
-                continue
-            self._last_heard = time.monotonic()
-            if decoded.name == "EcuStatus":
-                self.ecu_status = decoded.values
-                continue
-            return decoded
+            if self.fvm.is_request(msg):          # freshness management
+                if self.fvm.on_request(msg):
+                    self._last_heard = time.monotonic()
+            else:
+                decoded = self.gate.receive(msg)  # every check; never raises
+                if self.gate.resync_wanted:       # a lost stream whose frames now fail
+                    self.gate.resync_wanted = False
+                    self.fvm.resynchronise()
+                if decoded is not None:
+                    self._last_heard = time.monotonic()
+                    if decoded.name != "EcuStatus":
+                        return decoded
+                    self.ecu_status = decoded.values
+            if time.monotonic() > hard_deadline:   # a flood must not hold the loop
+                return None
 
     def _flush_row(self) -> None:
         """The trace row of the step before, if not yet written."""
@@ -311,6 +322,8 @@ class PlantNode:
                 raise NodeError(f"no ECU heard on {self.bus.channel_info} within "
                                 f"{self.startup_timeout_s:g} s (is abs-ecu running on the "
                                 "same interface and channel?)")
+            for msg in self.freshness_cycle(time.monotonic()):
+                self.buslog.record(msg, self._t_s, is_rx=False)
             if pump is not None:
                 pump()
             self.receive(0.0 if pump is not None else 0.05)
@@ -327,10 +340,24 @@ class PlantNode:
                 return decoded.values
             self.stats.late += 1
 
+    def freshness_cycle(self, now_s: float) -> list[can.Message]:
+        """The freshness master's turn, first in a cycle: sync frames to send, and on a new
+        trip every counter restarts."""
+        changed, syncs = self.fvm.poll(now_s)
+        if changed:
+            self.rx_freshness.new_trip(self.fvm.trip)
+            self.tx_msg = 0
+        for msg in syncs:
+            try:
+                self.bus.send(msg)
+            except can.CanError as error:
+                self.stats.send_errors += 1
+                log.warning("plant: send FreshnessSync failed: %s", error)
+        return syncs
+
     def send_sensors(self, m: Measurements, plant_mode: int, k: int) -> tuple[can.Message, ...]:
-        """Step k's sensor frames, all with FV_k (on file before they leave)."""
-        fv = self.fv_base + k
-        self.store.set("tx", fv + 1)
+        """Step k's sensor frames, all with this cycle's FV."""
+        fv = join(self.fvm.trip, self.tx_msg)
         sent = [self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, fv),
                 self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm, "MotorTorque": m.T_m_nm}, fv)]
         if k % self.status_every == 0:
@@ -365,6 +392,7 @@ class PlantNode:
         self._flush_heard()                   # the handshake's frames, at the old epoch
         self.buslog.epoch = time.time()       # t = 0: the run starts now
         driver.start(self)
+        self.fvm.rebase(0.0)                  # the run's clock: simulation time
         wall0 = time.perf_counter()
         try:
             for k in range(n_steps + 1):
@@ -375,11 +403,12 @@ class PlantNode:
                 done = state.V_mps <= cfg.end_speed_mps or k == n_steps or should_stop()
                 cmd_ok = 0
                 if not done:
-                    counter = (self.fv_base + k) % COUNTER_MODULO
+                    syncs = self.freshness_cycle(t)
+                    counter = self.tx_msg % COUNTER_MODULO
                     mode_now = plant_mode
 
                     def send() -> None:
-                        sent = self.send_sensors(m, mode_now, k)
+                        sent = (*syncs, *self.send_sensors(m, mode_now, k))
                         self._flush_heard()  # book-keeping while the ECU computes
                         for msg in sent:
                             self.buslog.record(msg, t, is_rx=False)
@@ -411,6 +440,7 @@ class PlantNode:
                              f.vehicle_speed_sensor, plant_mode)
                 if done:
                     break
+                self.tx_msg += 1
                 # the row is written once the next cycle's frames have left: off the lockstep path
                 self.state, _ = tick(state, cmd, base, cfg, t, Ts)
                 driver.after(self, k)

@@ -13,9 +13,12 @@ from testkeys import TEST_KEY
 
 CODEC = Codec(key=TEST_KEY)
 AUTHENTICATED = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
-                 "EcuStatus")
+                 "EcuStatus", "FreshnessSync", "FreshnessRequest")
+SYNC_FRAMES = ("FreshnessSync", "FreshnessRequest")
 
 SAMPLES = {
+    "FreshnessSync": {"Reply": 1, "TripCounter": 4_000_000_123},
+    "FreshnessRequest": {"Reason": 2, "Nonce": 3_999_999_999},
     "WheelSpeed": {"WheelOmega": 50.6060606},
     "VehicleSpeed": {"VehicleSpeed": 16.7},
     "BrakeFeedback": {"HydraulicTorque": 1234.56, "MotorTorque": 647.36},
@@ -34,7 +37,8 @@ def test_dbc_loads_strictly_and_every_frame_has_cycle_e2e_and_units():
         assert m.cycle_time, m.name
         assert m.get_signal_by_name("Counter").length == 4 and "E2EDataID" in m.dbc.attributes
         assert m.name in AUTHENTICATED  # every frame: SecOC, a 24-bit MAC last
-        assert m.dbc.attributes["SecOCProfile"].value == "CMAC24-FV"
+        assert m.dbc.attributes["SecOCProfile"].value == ("CMAC24-SYNC" if m.name in SYNC_FRAMES
+                                                           else "CMAC24-FV")
         mac = m.get_signal_by_name("MAC")
         assert (mac.length, mac.start, m.length) == (24, 47, 8)
     units = {s.name: s.unit for m in db.messages for s in m.signals}
@@ -46,7 +50,7 @@ def test_dbc_loads_strictly_and_every_frame_has_cycle_e2e_and_units():
 def test_round_trip_within_resolution(name):
     msg = CODEC.encode(name, SAMPLES[name], counter=5)
     decoded = CODEC.decode(msg)
-    assert decoded.name == name and decoded.counter == 5
+    assert decoded.name == name and decoded.counter == (0 if name in SYNC_FRAMES else 5)
     message = CODEC.db.get_message_by_name(name)
     for signal, value in SAMPLES[name].items():
         resolution = message.get_signal_by_name(signal).scale
@@ -109,7 +113,9 @@ def test_bus_load_at_nominal_bitrate_is_at_most_half():
     assert CODEC.cycle_s("TorqueCommand") == 0.002 == CODEC.cycle_s("WheelSpeed")
     load = bus_load(CODEC)
     assert load <= 0.50
-    assert load == pytest.approx(4 * 135 / 0.002 / 1e6 + 2 * 135 / 0.010 / 1e6)   # 29.7 %
+    # the 2 ms and 10 ms frames and the 100 ms FreshnessSync (the event-driven request not)
+    assert load == pytest.approx(4 * 135 / 0.002 / 1e6 + 2 * 135 / 0.010 / 1e6
+                                 + 135 / 0.100 / 1e6)   # 29.8 %
     assert 4 * 135 / 0.002 / 500e3 > 0.5
 
 

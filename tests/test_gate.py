@@ -13,11 +13,11 @@ from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 from abs_common.codec import Codec, dbc_with_p01_status
 from abs_common.gate import (ERROR, INIT, INVALID, NODATA, NONEWDATA, OK, REPEATED, VALID,
                              WRONGSEQUENCE, FrameMonitor, GateConfig, ReceiveGate, RxFreshness)
-from abs_common.secoc import FreshnessStore
+from abs_common.freshness import join
 from abs_common.stats import FrameStats
 from ecu.node import EcuNode
 from ecu.params import EcuParams
-from testkeys import TEST_KEY
+from testkeys import TEST_KEY, synchronise
 
 CODEC = Codec(key=TEST_KEY)
 OTHER = Codec(key=bytes(range(16)))          # a node that does not hold the bus key
@@ -188,29 +188,6 @@ def test_a_long_fv_replay_is_named_replayed():
     assert gate.stats.rejected_by_reason == {"replayed": 1}
 
 
-def test_the_short_freshness_is_found_again_after_a_long_outage():
-    gate, stats = plant_gate()
-    for fv in range(5):
-        assert gate.receive(command(fv)) is not None
-        gate.tick()
-    for _ in range(300):                              # 300 commands lost: 20 counter wraps
-        gate.tick()
-    assert not gate.usable("TorqueCommand")
-    accepted = [gate.receive(command(fv)) for fv in range(305, 311)]
-    assert gate.freshness.last["TorqueCommand"] == 310 and "bad_mac" not in stats.rejected_by_reason
-    assert accepted[-1] is not None and accepted[-1].counter == 310   # after the recovery rule
-
-
-def test_freshness_beyond_the_scan_window_is_not_found():
-    gate, stats = plant_gate(config=GateConfig(scan_frames=150, scan_max=10))
-    assert gate.receive(command(0)) is not None
-    for _ in range(300):
-        gate.tick()
-    assert gate.receive(command(300)) is None and stats.rejected_by_reason["bad_mac"] == 1
-    gate.receive(command(140))                        # within 10 x 15 ahead of the last
-    assert gate.freshness.last["TorqueCommand"] == 140
-
-
 def test_after_fv_0_the_nearest_window_is_around_0():
     gate, stats = plant_gate()
     assert gate.receive(command(0)) is not None
@@ -226,22 +203,6 @@ def test_a_usable_stream_tries_only_the_nearest_freshness():
     assert stats.rejected_by_reason["replayed"] == 1
     gate.receive(command(2 + 7))                      # 7 ahead: within the nearest window
     assert gate.freshness.last["TorqueCommand"] == 9
-
-
-def test_freshness_survives_a_restart_so_old_frames_stay_replays(tmp_path):
-    names = tuple(RxFreshness(CODEC, "PLANT").names)
-    assert names == ("TorqueCommand", "EcuStatus")
-    store = FreshnessStore(tmp_path / "fv", names, "f" * 16)
-    gate, _ = plant_gate(RxFreshness(CODEC, "PLANT", store))
-    recorded = [command(fv) for fv in range(20)]
-    for msg in recorded:
-        assert gate.receive(msg) is not None
-    store.close()
-    store = FreshnessStore(tmp_path / "fv", names, "f" * 16)        # the node restarted
-    gate, stats = plant_gate(RxFreshness(CODEC, "PLANT", store))
-    assert all(gate.receive(msg) is None for msg in recorded)
-    assert gate.receive(command(20)) is not None
-    assert stats.received == 1
 
 
 def test_noise_does_not_count_against_a_genuine_stream():
@@ -322,13 +283,47 @@ def test_an_e2e_frame_out_of_range_is_noise():
     assert list(gate.monitors["EcuStatus"].window) == [OK] and gate.monitors["EcuStatus"].noise == 1
 
 
-def test_a_first_frame_seeds_the_freshness_of_its_sender():
-    gate = ReceiveGate(CODEC, "ABS_ECU", 0.002, FrameStats())
+def test_a_lost_short_freshness_stream_is_not_guessed_but_resynchronised():
+    gate, stats = plant_gate()
+    for fv in range(5):
+        assert gate.receive(command(fv)) is not None
+        gate.tick()
+    for _ in range(300):                              # 300 commands lost: 20 counter wraps
+        gate.tick()
+    assert not gate.usable("TorqueCommand")
+    # one FV per frame, the nearest: the sender's counter 305.. is not found (no look-ahead)
+    assert all(gate.receive(command(fv)) is None for fv in range(305, 311))
+    assert gate.freshness.last["TorqueCommand"] == 4 and stats.received == 5
+    assert gate.resync_wanted                         # the node asks for a new trip
+    gate.freshness.new_trip(1)                        # ... every counter restarts at 0
+    accepted = [gate.receive(command(join(1, fv))) for fv in range(6)]
+    assert accepted[-1] is not None and accepted[-1].counter == join(1, 5)
+
+
+def test_a_frame_of_an_earlier_trip_is_never_accepted_again():
+    gate, stats = plant_gate()
+    recorded = [command(fv) for fv in range(20)]      # trip 0
+    for msg in recorded:
+        assert gate.receive(msg) is not None
+    gate.freshness.new_trip(1)                        # the master started a new trip
+    assert all(gate.receive(msg) is None for msg in recorded)
+    fresh, stale = RxFreshness(CODEC, "PLANT", 2), RxFreshness(CODEC, "PLANT", None)
+    for freshness in (fresh, stale):                  # a restarted node: newer trip, or none yet
+        other, _ = plant_gate(freshness)
+        assert all(other.receive(msg) is None for msg in recorded)
+    assert other.stats.rejected_by_reason["unsynchronised"] == 20
+    assert gate.receive(command(join(1, 0))) is not None
+
+
+def test_a_trip_starts_its_message_counters_at_0():
+    gate = ReceiveGate(CODEC, "ABS_ECU", 0.002, FrameStats(), freshness=RxFreshness(CODEC, "ABS_ECU", 7))
     assert gate.freshness.reference("WheelSpeed") == -1
-    assert gate.receive(CODEC.encode("WheelSpeed", {}, 500_000)) is not None   # < 15 x 2^16
-    assert gate.freshness.reference("BrakeFeedback") == 500_000
-    assert gate.receive(CODEC.encode("BrakeFeedback", {}, 500_001)) is not None   # mod 240 only
-    assert gate.freshness.last["BrakeFeedback"] == 500_001
+    assert gate.receive(CODEC.encode("WheelSpeed", {}, join(7, 0))) is not None
+    assert gate.freshness.reference("BrakeFeedback") == 0
+    assert gate.receive(CODEC.encode("BrakeFeedback", {}, join(7, 1))) is not None   # mod 240 only
+    assert gate.freshness.last["BrakeFeedback"] == 1
+    # far from 0 at a trip's start: not this trip's (a recording of an old one, or a forgery)
+    assert gate.receive(CODEC.encode("VehicleSpeed", {}, join(7, 500_000))) is None
 
 
 def test_a_failed_plausibility_check_is_an_error_but_still_a_genuine_frame():
@@ -422,6 +417,8 @@ def malformed(rng: random.Random, codec: Codec, counters: dict) -> can.Message:
         data[bit // 8] ^= 1 << (bit % 8)
         return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)
     if kind == 4:                                       # a stale frame, validly protected
+        if spec.sync:                                   # (a repeated sync is news to nobody)
+            name = "WheelSpeed"
         return codec.encode(name, {}, counters.get(name, 0))
     return OTHER.encode(name, {}, counters.get(name, 0) + 1)   # forged with another key
 
@@ -448,6 +445,7 @@ def test_ecu_gate_survives_10000_malformed_frames_and_still_serves():
     rng = random.Random(20261213)
     bus = RecordingBus()
     node = EcuNode(bus, CODEC, EcuParams(kind="aftsmc"))
+    synchronise(node)
     now = 100.0
     for fv in range(5):                                  # a drive under way
         for msg in good_cycle(CODEC, fv):
@@ -464,7 +462,7 @@ def test_ecu_gate_survives_10000_malformed_frames_and_still_serves():
     reasons = node.stats.rejected_by_reason
     for reason in ("not_accepted", "bad_dlc", "bad_mac", "replayed"):
         assert reasons[reason] > 100, reasons
-    assert node.stats.received == 5 * 3 + 1              # not one of them reached the data
+    assert node.stats.received == 1 + 5 * 3 + 1          # the handshake, 5 cycles: no more
     # the genuine stream goes on and is served at once: the noise was no error against it
     for fv in range(5, 25):
         for msg in good_cycle(CODEC, fv):

@@ -102,32 +102,17 @@ def test_the_nearest_value_is_the_one_sent(fv, modulus, offset):
         assert secoc.nearest(fv % modulus, modulus, reference) == fv
 
 
-@given(st.integers(0, 14), st.integers(-1, 10**6), st.integers(0, 70))
-def test_candidates_are_above_the_last_congruent_and_nearest_first(truncated, last, scan):
-    reference = max(last, 0)
-    found = secoc.candidates(truncated, 15, reference, last, scan)
-    assert all(v > last and v % 15 == truncated for v in found)
-    assert len(found) == len(set(found)) <= scan + 1
-    nearest = secoc.nearest(truncated, 15, reference)
-    if nearest > last:
-        assert found[0] == nearest
-    if scan:
-        assert min(found) == last + 1 + (truncated - last - 1) % 15     # the first one above last
-
-
 def test_nearest_window_edges():
     assert secoc.nearest(7, 15, 0) == 7 and secoc.nearest(8, 15, 0) == -7
     assert secoc.nearest(120, 240, 0) == 120 and secoc.nearest(121, 240, 0) == -119   # (-m/2, m/2]
     assert secoc.nearest(3, 15, 100) == 93 and secoc.nearest(3, 15, 1000) == 993
-    assert secoc.candidates(8, 15, 0, 0, 0) == []                      # behind: nothing to try
-    assert secoc.candidates(8, 15, 0, -1, 2) == [8, 23]
 
 
 def test_the_freshness_file_keeps_values_per_key(tmp_path):
     path = tmp_path / "sub" / "dir" / "ecu.fv"
     store = secoc.FreshnessStore(path, ("tx", "WheelSpeed"), "a" * 16)
     assert path.stat().st_size == 32 + 2 * 8 and path.stat().st_mode & 0o777 == 0o600
-    assert path.read_bytes()[:24] == b"ABSFV001" + b"a" * 16
+    assert path.read_bytes()[:24] == b"ABSFV002" + b"a" * 16
     assert store.get("tx") == 0 and store.get("WheelSpeed") == 0
     store.set("tx", 2**64 - 2)                                         # unsigned 64-bit
     assert store.get("tx") == 2**64 - 2
@@ -152,7 +137,7 @@ def test_the_freshness_file_keeps_values_per_key(tmp_path):
     short = secoc.FreshnessStore(tmp_path / "short.fv", ("tx",), "ab")
     short.set("tx", 7)
     short.close()
-    assert (tmp_path / "short.fv").read_bytes()[:24] == b"ABSFV001ab" + b"0" * 14
+    assert (tmp_path / "short.fv").read_bytes()[:24] == b"ABSFV002ab" + b"0" * 14
     long = secoc.FreshnessStore(tmp_path / "short.fv", ("tx",), "ab" + "c" * 30)   # first 16 kept
     long.set("tx", 8)
     long.close()

@@ -12,7 +12,7 @@ from abs_common.codec import Codec
 from abs_common.rxfifo import RxFifo
 from ecu.node import EcuNode
 from ecu.params import EcuParams
-from testkeys import TEST_KEY as KEY
+from testkeys import TEST_KEY as KEY, synchronise
 
 TS = 0.002
 
@@ -71,6 +71,7 @@ def run_clock(bus: ScriptedBus, seconds: float) -> EcuNode:
     """The clock loop for ``seconds`` worth of releases (counted from its first: its start-up
     garbage collection can take a while in a big test process)."""
     node = EcuNode(bus, bus.codec, EcuParams(kind="aftsmc", Ts_s=TS))
+    synchronise(node)
     releases = iter(range(round(seconds / TS)))
     node.run_clock(lambda: next(releases, None) is None, spin_s=0.0005)
     return node

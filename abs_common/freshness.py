@@ -1,0 +1,254 @@
+"""Freshness management, the AUTOSAR way: a trip counter from one master, message counters per sender.
+
+The freshness value (FV) of every authenticated frame is ``trip << 32 | message counter``
+(AUTOSAR SecOC's freshness value manager with a trip counter):
+
+* the **trip counter** belongs to the bus and its key. One node, the freshness **master** (the
+  plant: the vehicle side, where a gateway would hold it on a car), increments it at its every
+  start and at every resynchronisation, writes it to its state file *before* using it, and
+  announces it in an authenticated ``FreshnessSync`` frame: at start, on every new trip and
+  every ``GenMsgCycleTime`` of that frame;
+* the **message counter** counts the sender's cycles since the trip began; frames carry it
+  truncated (``Counter``, ``FreshnessHigh``), the receiver rebuilds it as the one value with
+  that residue nearest the newest it accepted from the sender in this trip, and checks exactly
+  that one FV: one MAC per frame, so a forgery succeeds with the MAC's 2^-24 and no more.
+
+A receiver accepts a newer trip and rejects any older one, so runs that share a key share one
+freshness history: a frame recorded in an earlier trip never verifies again.
+
+Nodes other than the master (**slaves**: the ECU) keep no message counter on file. At start a
+slave is unsynchronised: it sends nothing authenticated and asks for a trip with a
+``FreshnessRequest`` carrying a fresh random nonce; the master starts a new trip and answers
+with a sync whose MAC is bound to that nonce (``Reply`` = 1), which no recording can provide.
+So a slave that lost its file recovers within a few cycles, and a slave that kept it is just
+as safe. A slave keeps the newest trip it has accepted (its state file): if the master's
+answer is not newer (the master lost its own file), the slave reports that trip
+(``Reason`` 2) and the master jumps past it. A report or request can only ever move the trip
+forward, so a replayed one costs at most a resynchronisation (rate-limited to one per
+``GenMsgCycleTime`` of ``FreshnessRequest``).
+
+A stream a receiver has lost and whose frames now fail (its message counter moved further
+than the truncated value can tell) is recovered the same way: the master starts a new trip
+(its own receive side asks directly, a slave sends ``Reason`` 1), every message counter
+restarts at 0 and the nearest value is right again.
+
+Residual risks (docs/security.md): a forged frame verifies with probability 2^-24 per try; a
+stateless slave that meets a master that is stateless too (both files lost under one key)
+cannot tell an old trip from a new one: rotate the key then. The trip counter has 32 bits: at
+one resynchronisation per 50 ms, more than six years of continuous attack.
+
+Pure bookkeeping: time (``now_s``) is passed in, the nonce comes from a generator passed in.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+
+from .codec import MSG_MASK, Codec
+from .errors import FrameError
+from .secoc import FreshnessStore
+
+TRIP_SHIFT = 32
+REASON_START, REASON_LOST, REASON_BEHIND = 0, 1, 2
+SYNC, REQUEST = "FreshnessSync", "FreshnessRequest"
+
+
+def join(trip: int, msg: int) -> int:
+    """The full FV of message counter ``msg`` in trip ``trip``."""
+    return (trip << TRIP_SHIFT) | (msg & MSG_MASK)
+
+
+def trip_of(fv: int) -> int:
+    return fv >> TRIP_SHIFT
+
+
+def msg_of(fv: int) -> int:
+    return fv & MSG_MASK
+
+
+@dataclass
+class FvmStats:
+    syncs_sent: int = 0
+    syncs_accepted: int = 0
+    requests: int = 0            # sent (slave) or accepted (master)
+    reports: int = 0
+    new_trips: int = 0
+    rejected: dict = field(default_factory=dict)
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def as_dict(self) -> dict:
+        return {"syncs_sent": self.syncs_sent, "syncs_accepted": self.syncs_accepted,
+                "requests": self.requests, "reports": self.reports, "new_trips": self.new_trips,
+                "rejected": dict(self.rejected)}
+
+
+def _decode(codec: Codec, msg: can.Message, name: str) -> dict | None:
+    spec = codec.frames[name]
+    if msg.is_error_frame or msg.is_remote_frame or msg.dlc != spec.dlc or len(msg.data) != spec.dlc:
+        return None
+    try:
+        values, _ = codec.decode_data(spec, bytes(msg.data))
+    except FrameError:
+        return None
+    return values
+
+
+class Master:
+    """The freshness master's trip counter (the plant). ``poll`` once per cycle gives the sync
+    frames to send first in that cycle and whether the trip changed."""
+
+    def __init__(self, codec: Codec, store: FreshnessStore, now_s: float = 0.0) -> None:
+        self.codec, self.store = codec, store
+        self.sync_id = codec.frames[SYNC].frame_id
+        self.request_id = codec.frames[REQUEST].frame_id
+        self.sync_period_s = codec.cycle_s(SYNC)
+        self.min_interval_s = codec.cycle_s(REQUEST)
+        self.trip = store.get("trip") + 1                  # a new trip at every start ...
+        store.set("trip", self.trip)                       # ... on file before its first use
+        self.stats = FvmStats(new_trips=1)
+        self._reply: int | None = None                     # the nonce to answer
+        self._floor = 0                                    # a slave knows this trip
+        self._pending = False
+        self.rebase(now_s)
+
+    def rebase(self, now_s: float) -> None:
+        """A new time base (the run's clock starts): sync at once, resync allowed at once."""
+        self._last_sync = -math.inf
+        self._last_new = now_s - self.min_interval_s
+
+    def is_request(self, msg: can.Message) -> bool:
+        return msg.arbitration_id == self.request_id and not msg.is_extended_id
+
+    def on_request(self, msg: can.Message) -> bool:
+        """An authenticated FreshnessRequest: a new trip at the next allowed cycle. False if
+        the frame was not authentic (counted)."""
+        values = _decode(self.codec, msg, REQUEST)
+        if values is None:
+            self.stats.reject("bad_dlc")
+            return False
+        if not self.codec.authentic(self.codec.frames[REQUEST], bytes(msg.data), 0):
+            self.stats.reject("bad_mac")
+            return False
+        nonce, reason = int(values["Nonce"]), int(values["Reason"])
+        if reason == REASON_BEHIND:
+            self.stats.reports += 1
+            if nonce >= self.trip:
+                self._floor, self._pending = max(self._floor, nonce), True
+            return True
+        self.stats.requests += 1
+        self._reply, self._pending = nonce, True
+        return True
+
+    def resynchronise(self) -> None:
+        """Our own receive side lost a stream whose frames now fail: a new trip."""
+        self._pending = True
+
+    def poll(self, now_s: float) -> tuple[bool, list[can.Message]]:
+        """(the trip changed, sync frames to send before this cycle's other frames)."""
+        out: list[can.Message] = []
+        changed = False
+        if self._pending and now_s - self._last_new >= self.min_interval_s - 1e-9:
+            self.trip = max(self.trip + 1, self._floor + 1)
+            self.store.set("trip", self.trip)
+            self.stats.new_trips += 1
+            self._pending, self._last_new, changed = False, now_s, True
+            if self._reply is not None:
+                out.append(self._sync(self._reply))
+                self._reply = None
+            self._last_sync = -math.inf
+        if now_s - self._last_sync >= self.sync_period_s - 1e-9:
+            out.append(self._sync(None))
+            self._last_sync = now_s
+        self.stats.syncs_sent += len(out)
+        return changed, out
+
+    def _sync(self, nonce: int | None) -> can.Message:
+        return self.codec.encode(SYNC, {"Reply": int(nonce is not None), "TripCounter": self.trip},
+                                 join(self.trip, nonce or 0))
+
+
+class Slave:
+    """A node that takes its trip from the master (the ECU). ``trip`` None: not synchronised,
+    send nothing authenticated. ``poll`` gives the requests to send; ``on_sync`` True when a
+    new trip was adopted (every message counter restarts)."""
+
+    def __init__(self, codec: Codec, store: FreshnessStore,
+                 nonce: Callable[[], int] = lambda: secrets.randbits(32)) -> None:
+        self.codec, self.store, self._new_nonce = codec, store, nonce
+        self.sync_id = codec.frames[SYNC].frame_id
+        self.min_interval_s = codec.cycle_s(REQUEST)
+        # the newest trip accepted under this key (-1: no history, any answer is newer)
+        self.known = -1 if store.created else store.get("trip")
+        self.trip: int | None = None
+        self.nonce: int | None = None
+        self.stats = FvmStats()
+        self._want: int | None = REASON_START      # a request to send
+        self._last_request = -math.inf
+
+    def is_sync(self, msg: can.Message) -> bool:
+        return msg.arbitration_id == self.sync_id and not msg.is_extended_id
+
+    def resynchronise(self) -> None:
+        """A stream we receive is lost and its frames fail: ask for a new trip."""
+        if self.trip is not None and self._want is None:
+            self._want = REASON_LOST
+
+    def restart(self) -> None:
+        """As after a restart (a soft reset): unsynchronised until the master answers."""
+        self.trip, self._want = None, REASON_START
+
+    def poll(self, now_s: float) -> list[can.Message]:
+        if self.trip is None and self._want is None:
+            self._want = REASON_START                   # unanswered: ask again
+        if self._want is None or now_s - self._last_request < self.min_interval_s - 1e-9:
+            return []
+        reason, self._want, self._last_request = self._want, None, now_s
+        if reason == REASON_BEHIND:
+            value = max(self.known, 0)
+            self.stats.reports += 1
+        else:
+            value = self.nonce = self._new_nonce() & MSG_MASK
+            self.stats.requests += 1
+        return [self.codec.encode(REQUEST, {"Reason": reason, "Nonce": value}, 0)]
+
+    def on_sync(self, msg: can.Message) -> bool:
+        values = _decode(self.codec, msg, SYNC)
+        if values is None:
+            self.stats.reject("bad_dlc")
+            return False
+        trip, reply = int(values["TripCounter"]), int(values["Reply"])
+        if reply and self.nonce is None:
+            self.stats.reject("unsolicited")
+            return False
+        fv = join(trip, self.nonce if reply else 0)
+        if not self.codec.authentic(self.codec.frames[SYNC], bytes(msg.data), fv):
+            self.stats.reject("bad_mac")
+            return False
+        if self.trip is None:
+            if not reply:                   # unsynchronised: only the answer to our nonce
+                self.stats.reject("unsynchronised")
+                return False
+            if trip <= self.known:          # a fresh answer, an old trip: the master is behind
+                self.stats.reject("master_behind")
+                self._want = REASON_BEHIND
+                return False
+        elif trip <= self.trip:
+            if trip < self.trip:            # a replay, or a master that lost its state
+                self.stats.reject("old_trip")
+                if self._want is None:
+                    self._want = REASON_BEHIND
+            return False
+        self.trip, self.nonce = trip, None
+        self.known = max(self.known, trip)
+        self.store.set("trip", self.known)
+        self.store.created = False
+        self.stats.syncs_accepted += 1
+        self.stats.new_trips += 1
+        return True

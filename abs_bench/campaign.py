@@ -44,6 +44,7 @@ from abs_common.busopen import BusSpec
 from abs_common.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, version
 from abs_common.codec import Codec, load_dbc
 from abs_common.contract import CONTROLLER_KINDS
+from abs_common.files import out_folder
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
 
@@ -407,7 +408,7 @@ def _run_dask(address: str, todo: list[Task], in_process: bool, dbc_text, timeou
 
 
 def cmd_campaign(ns: argparse.Namespace) -> int:
-    out = Path(ns.out) if ns.out else Path("abs-sim-out") / Path(ns.file).stem
+    out = out_folder(ns.out, Path("abs-sim-out") / Path(ns.file).stem)
     file = ns.file
     if not Path(file).exists() and (bundled := _bundled(file)) is not None:
         file = bundled

@@ -21,6 +21,7 @@ from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, resolved_in
 from abs_common.cli import (EXIT_DEGRADED, EXIT_NOT_STOPPED, add_common_arguments, number,
                             parser as make_parser, run_main)
 from abs_common.codec import Codec
+from abs_common.files import out_folder
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
 
@@ -106,7 +107,7 @@ def cmd_run(ns: argparse.Namespace) -> int:
     ns.run_key = secoc.load_key(ns.key_file) if ns.key_file else None
     for where in {spec, ns.plant_spec or spec}:   # fail here, with one line and exit 2, not in a child
         open_bus(where).shutdown()
-    out = Path(ns.out) if ns.out else Path("abs-sim-out") / sc.name
+    out = out_folder(ns.out, Path("abs-sim-out") / sc.name)
     done = run_set(sc_path, sc, kinds, out, spec, ns)
     if len(kinds) == 2 and all(r["status"] == "completed" for r in done.values()):
         made = write_figures(out, sc, done, spec, ns)
@@ -218,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             return ns.func(ns)
         except Interrupted as signalled:
-            print(f"abs-sim: interrupted ({signalled}); children stopped, results written",
-                  file=sys.stderr)
+            where = f"results in {signalled.written}" if signalled.written else "no result written"
+            print(f"abs-sim: interrupted ({signalled}); children stopped, {where}", file=sys.stderr)
             return 128 + signalled.signum
 
     return run_main("abs-sim", body, ns)

@@ -6,7 +6,10 @@ are grouped into cycles, each ending with its WheelSpeed frame, as the plant sen
 ``abs-ecu`` is started on a bus of its own (a fresh udp_loopback channel, or ``--interface``
 and ``--channel`` with ``--no-ecu`` for an ECU already on an adapter); each cycle is sent and
 the ECU's answer awaited (``--timeout``). The recorded run must have been authenticated with
-a key you have (``abs-sim run --key-file``); give the same one here.
+a key you have (``abs-sim run --key-file``); give the same one here: a log whose frames do not
+verify under it is refused at once. The replay is the ECU's freshness master for the recorded
+trip (abs_common.freshness): it answers the ECU's FreshnessRequest with that trip, bound to the
+request's nonce, so an ECU with no freshness history takes the recording as it was made.
 
 Commands are compared frame by frame on their payload: every signal but the freshness
 ``Counter`` and the ``MAC`` (the replayed ECU signs with its own freshness, so those differ by
@@ -29,7 +32,9 @@ from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, spec_from_a
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError, NodeError
 from abs_common.loopback import fresh_channel
-from abs_common import secoc
+from abs_common import freshness, secoc
+
+from .runner import _child_setup as child_setup
 
 DESCRIPTION = __doc__.split("\n\n")[0]
 
@@ -62,6 +67,23 @@ def read_log(path: str, codec: Codec) -> tuple[list[list[can.Message]], list[can
     return cycles, commands
 
 
+def recorded_trip(codec: Codec, cycles: list, path: str) -> int:
+    """The trip counter of the log's first FreshnessSync, checked against the key: a log
+    recorded under another key is one line and exit 2, not a minute of unanswered cycles."""
+    spec = codec.frames[freshness.SYNC]
+    for msg in (m for cycle in cycles for m in cycle):
+        if msg.arbitration_id != spec.frame_id or len(msg.data) != spec.dlc:
+            continue
+        values = codec.decode(msg).values
+        trip = int(values["TripCounter"])
+        if not values["Reply"] and codec.authentic(spec, bytes(msg.data), freshness.join(trip, 0)):
+            return trip
+        if not values["Reply"]:
+            raise ConfigError(f"{path}: its frames do not verify under this key (recorded under "
+                              "another one? give the run's --key-file)")
+    raise ConfigError(f"{path}: no FreshnessSync frame: not a run recorded with this bus contract")
+
+
 def payload(codec: Codec, msg: can.Message) -> dict:
     message = codec.db.get_message_by_frame_id(msg.arbitration_id)
     values = message.decode(bytes(msg.data), decode_choices=False)
@@ -87,6 +109,7 @@ def replay_main(ns: argparse.Namespace) -> int:
     key = secoc.load_key(ns.key_file)
     codec = Codec(ns.dbc, key=key)
     cycles, recorded = read_log(ns.log, codec)
+    trip = recorded_trip(codec, cycles, ns.log)
     spec = spec_from_args(ns)
     if ns.no_ecu and not spec.channel:
         raise ConfigError("--no-ecu: name the ECU's bus with --interface/--channel")
@@ -103,8 +126,9 @@ def replay_main(ns: argparse.Namespace) -> int:
                                     "--slip-setpoint", ns.slip_setpoint, "--quiet",
                                     "--secoc-state", str(Path(state.name) / "ecu.fv"),
                                     *(["--dbc", ns.dbc] if ns.dbc else [])],
-                                   env=env, stdin=subprocess.DEVNULL)
-        answers = play(bus, codec, cycles, ns.timeout, ecu)
+                                   env=env, stdin=subprocess.DEVNULL,
+                                   preexec_fn=child_setup(None))   # never outlives us
+        answers = play(bus, codec, cycles, ns.timeout, ecu, trip)
     finally:
         if ecu is not None:
             ecu.terminate()
@@ -114,15 +138,22 @@ def replay_main(ns: argparse.Namespace) -> int:
     return compare(codec, recorded, answers, ns.log)
 
 
-def play(bus: can.BusABC, codec: Codec, cycles: list, timeout_s: float, ecu) -> list:
-    """Each cycle sent, then the ECU's answer to it (None if none came in time)."""
+def play(bus: can.BusABC, codec: Codec, cycles: list, timeout_s: float, ecu, trip: int) -> list:
+    """Each cycle sent, then the ECU's answer to it (None if none came in time). First the
+    ECU is given the recorded trip: the answer to its FreshnessRequest."""
     status_id = codec.frames["EcuStatus"].frame_id
     command_id = codec.frames["TorqueCommand"].frame_id
+    request = codec.frames[freshness.REQUEST]
     deadline = time.monotonic() + 30.0
     while True:                                        # the ECU announces itself
         if ecu is not None and ecu.poll() is not None:
             raise NodeError(f"abs-ecu exited with code {ecu.returncode} before the replay")
         msg = bus.recv(0.1)
+        if msg is not None and msg.arbitration_id == request.frame_id and len(msg.data) == request.dlc \
+                and codec.authentic(request, bytes(msg.data), 0):
+            nonce = int(codec.decode(msg).values["Nonce"])
+            bus.send(codec.encode(freshness.SYNC, {"Reply": 1, "TripCounter": trip},
+                                  freshness.join(trip, nonce)))
         if msg is not None and msg.arbitration_id == status_id:
             break
         if time.monotonic() > deadline:

@@ -40,6 +40,7 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, signum: int) -> None:
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
+        self.written: Path | None = None     # the interrupted run's result.json, once written
 
 
 _signalled: list[int] = []     # signals received: kept, in case the raise below is lost
@@ -59,6 +60,25 @@ def install_interrupt_handlers() -> None:
     _signalled.clear()
     signal.signal(signal.SIGTERM, raise_interrupted)
     signal.signal(signal.SIGINT, raise_interrupted)
+
+
+def _keep(signum, _frame) -> None:
+    _signalled.append(signum)
+
+
+class shielded:
+    """While cleaning up after a signal (stopping children, writing result.json), further
+    SIGINT/SIGTERM are kept, not raised: a second signal (``timeout`` sends one, a user may
+    press Ctrl-C twice) must not cut the cleanup short. They are raised after, at the next
+    :func:`check_interrupted`."""
+
+    def __enter__(self):
+        self.saved = [signal.signal(s, _keep) for s in (signal.SIGTERM, signal.SIGINT)]
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in zip((signal.SIGTERM, signal.SIGINT), self.saved):
+            signal.signal(s, handler)
 
 
 def check_interrupted() -> None:
@@ -235,7 +255,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
             time.sleep(0.02)
     except Interrupted as signalled:
         interrupted = signalled
-    finally:
+    with shielded():
         if plant is not None:
             plant.stop()       # SIGTERM: the plant writes its interrupted result and closes its logs
         code = ecu.stop()
@@ -243,9 +263,15 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
             failure = f"abs-ecu exited with code {code}: {ecu.last_line()}"
         if injector is not None:
             injector.stop()
-    result = _merge(out, sc, controller, ecu_stats, failure, interrupted, Codec(dbc).cycle_s("WheelSpeed"))
-    results.write(out / "result.json", result)
+        result = _merge(out, sc, controller, ecu_stats, failure, interrupted, Codec(dbc).cycle_s("WheelSpeed"))
+        try:
+            results.write(out / "result.json", result)
+        except OSError as error:
+            raise ConfigError(f"--out {out}: result.json not written: {error.strerror or error}") from None
+    if interrupted is None and _signalled:        # a signal during the cleanup, kept
+        interrupted = Interrupted(_signalled[-1])
     if interrupted is not None:
+        interrupted.written = out / "result.json"
         raise interrupted
     return result
 

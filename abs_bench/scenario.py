@@ -236,7 +236,13 @@ def bundled_names() -> list[str]:
 def resolve_path(name_or_path: str) -> Path:
     """A bundled scenario name, or a path to a TOML file."""
     candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.exists() or "/" in name_or_path:
+    if not name_or_path.strip() or "\0" in name_or_path:
+        raise ConfigError(f"{name_or_path!r}: not a scenario name or path")
+    try:
+        exists = candidate.exists()
+    except OSError as error:                   # a name too long for the file system
+        raise ConfigError(f"{name_or_path[:60]}...: {error.strerror or error}") from None
+    if candidate.suffix == ".toml" or exists or "/" in name_or_path:
         return candidate
     bundled = resources.files("abs_bench") / "scenarios" / f"{name_or_path}.toml"
     if not bundled.is_file():

@@ -22,9 +22,9 @@ from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
-from abs_common import secoc
+from abs_common import freshness, secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, tool_main
+from abs_common.cli import number, StopFlag, tool_main
 from abs_common.codec import Codec, frame_bits_worst_case
 from abs_common.contract import ECU_MODES
 from abs_common.errors import ConfigError, FrameError
@@ -44,6 +44,7 @@ class Watch:
         self.stats = {"ABS_ECU": FrameStats(), "PLANT": FrameStats()}
         self.gates = {node: ReceiveGate(codec, node, codec.cycle_s("WheelSpeed"), st)
                       for node, st in self.stats.items()} if self.authenticated else {}
+        self.trips = freshness.Observer(codec)
         self.receiver = {name: next(iter(m.receivers), "") for name, m in
                          ((m.name, m) for m in codec.db.messages)}
         self.latest: dict[str, dict] = {}
@@ -60,6 +61,14 @@ class Watch:
             self.seen.popleft()
         if name is None:
             self.rejected[label] += 1
+            return
+        if self.authenticated and self.codec.frames[name].sync:   # freshness management
+            if self.trips.is_sync(msg):                            # follow the trip
+                if self.trips.on_sync(msg):
+                    for gate in self.gates.values():
+                        gate.freshness.new_trip(self.trips.trip)
+            elif len(msg.data) != 8 or not self.codec.authentic(self.codec.frames[name], bytes(msg.data), 0):
+                self.rejected[label] += 1                          # a request that fails
             return
         if self.authenticated:
             gate = self.gates.get(self.receiver[name])
@@ -106,7 +115,11 @@ class Watch:
         for column in ("frame", "frames/s", "rejected"):
             frames.add_column(column, justify="right" if column != "frame" else "left")
         rates = self.rates()
-        for label in sorted(set(rates) | set(self.rejected)):
+        def order(label: str) -> tuple:          # the control loop's frames first
+            spec = self.codec.frames.get(label)
+            return (spec is None, spec is not None and spec.sync, label)
+
+        for label in sorted(set(rates) | set(self.rejected), key=order):
             frames.add_row(label, f"{rates[label] / self.window_s:.0f}", str(self.rejected[label]))
         return Group(state, frames)
 
@@ -115,7 +128,8 @@ def add_watch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--key-file", metavar="FILE",
                         help=f"the bus key, to check MACs (default: ${secoc.KEY_ENV}; none: decode only)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
-    parser.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    parser.add_argument("--duration", type=number(0.0, 1e7, open_low=True), metavar="S",
+                        help="stop after S seconds")
     add_bus_arguments(parser)
 
 

@@ -133,6 +133,9 @@ def socket_queued(bus: can.BusABC) -> bool:
     return bool(getattr(bus, "queues_arrivals", False))
 
 
+UDP_LOOPBACK_KWARGS = frozenset({"port", "fd", "spin_s"})
+
+
 def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 0.0,
              default_bitrate: int | None = None) -> can.BusABC:
     """Open the bus ``spec`` names; raise BusOpenError with one readable line on failure.
@@ -141,6 +144,13 @@ def open_bus(spec: BusSpec, receive_own_messages: bool = False, spin_s: float = 
     config = resolve(spec)
     interface = config.pop("interface")
     channel = config.pop("channel", None)
+    if channel is not None and not str(channel).strip():
+        raise BusOpenError("--channel: empty (name a channel, or leave the flag out for the default)")
+    if interface == DEFAULT_INTERFACE:
+        unknown = sorted(set(k for k, _ in spec.kwargs) - UDP_LOOPBACK_KWARGS)
+        if unknown:
+            raise BusOpenError(f"--bus-kwargs {unknown[0]}: not an option of udp_loopback "
+                               f"(it takes {', '.join(sorted(UDP_LOOPBACK_KWARGS))})")
     if config.get("bitrate") is None and default_bitrate and interface not in NO_BITRATE:
         config["bitrate"] = default_bitrate
     if spin_s > 0 and interface != DEFAULT_INTERFACE:

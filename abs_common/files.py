@@ -24,6 +24,25 @@ def read_limited(path: Path, limit: int, what: str = "file") -> bytes:
     return data
 
 
+def out_folder(text: str | None, default: Path | None, what: str = "--out") -> Path | None:
+    """The output folder a user named (``default`` if none), checked: not empty, not the
+    file system's root (a run writes and clears its files there), not an existing file.
+    It need not exist yet."""
+    if text is None:
+        return default
+    if not text.strip():
+        raise ConfigError(f"{what}: empty (name a folder, or leave the flag out for the default)")
+    path = Path(text)
+    try:
+        if path.resolve() == Path(path.resolve().anchor):
+            raise ConfigError(f"{what} {text}: the file system's root: name a folder of its own")
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"{what} {text}: exists and is not a folder")
+    except OSError as error:
+        raise ConfigError(f"{what} {text[:80]}: {error.strerror or error}") from None
+    return path
+
+
 def clear_folder(out: Path, names: tuple[str, ...]) -> None:
     """Create ``out`` and remove the files ``names`` an earlier run left there."""
     try:

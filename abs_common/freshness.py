@@ -75,6 +75,7 @@ def msg_of(fv: int) -> int:
 class FvmStats:
     syncs_sent: int = 0
     syncs_accepted: int = 0
+    syncs_received: int = 0      # slave: every FreshnessSync frame heard
     requests: int = 0            # sent (slave) or accepted (master)
     reports: int = 0
     new_trips: int = 0
@@ -85,6 +86,7 @@ class FvmStats:
 
     def as_dict(self) -> dict:
         return {"syncs_sent": self.syncs_sent, "syncs_accepted": self.syncs_accepted,
+                "syncs_received": self.syncs_received,
                 "requests": self.requests, "reports": self.reports, "new_trips": self.new_trips,
                 "rejected": dict(self.rejected)}
 
@@ -126,9 +128,12 @@ class Master:
     def is_request(self, msg: can.Message) -> bool:
         return msg.arbitration_id == self.request_id and not msg.is_extended_id
 
-    def on_request(self, msg: can.Message) -> bool:
-        """An authenticated FreshnessRequest: a new trip at the next allowed cycle. False if
-        the frame was not authentic (counted)."""
+    def on_request(self, msg: can.Message, trip_used: bool = True) -> bool:
+        """An authenticated FreshnessRequest: answered at the next cycle, with a new trip
+        (when allowed) if ``trip_used``: a frame of another node has been accepted in this
+        trip, so a restarted node's counters from 0 could repeat its earlier ones. Else the
+        answer carries this trip (two requests that crossed an answer cost no new trip).
+        False if the frame was not authentic (counted)."""
         values = _decode(self.codec, msg, REQUEST)
         if values is None:
             self.stats.reject("bad_dlc")
@@ -139,11 +144,12 @@ class Master:
         nonce, reason = int(values["Nonce"]), int(values["Reason"])
         if reason == REASON_BEHIND:
             self.stats.reports += 1
-            if nonce >= self.trip:
+            if nonce > self.trip:         # the master is behind a trip a slave knows
                 self._floor, self._pending = max(self._floor, nonce), True
             return True
         self.stats.requests += 1
-        self._reply, self._pending = nonce, True
+        self._reply = nonce
+        self._pending = self._pending or trip_used
         return True
 
     def resynchronise(self) -> None:
@@ -163,6 +169,9 @@ class Master:
                 out.append(self._sync(self._reply))
                 self._reply = None
             self._last_sync = -math.inf
+        elif self._reply is not None:                        # answered in this trip
+            out.append(self._sync(self._reply))
+            self._reply = None
         if now_s - self._last_sync >= self.sync_period_s - 1e-9:
             out.append(self._sync(None))
             self._last_sync = now_s
@@ -219,6 +228,7 @@ class Slave:
         return [self.codec.encode(REQUEST, {"Reason": reason, "Nonce": value}, 0)]
 
     def on_sync(self, msg: can.Message) -> bool:
+        self.stats.syncs_received += 1
         values = _decode(self.codec, msg, SYNC)
         if values is None:
             self.stats.reject("bad_dlc")
@@ -235,7 +245,10 @@ class Slave:
             if not reply:                   # unsynchronised: only the answer to our nonce
                 self.stats.reject("unsynchronised")
                 return False
-            if trip <= self.known:          # a fresh answer, an old trip: the master is behind
+            # a fresh answer (bound to our nonce) with a trip before the newest we know: the
+            # master is behind. The newest itself is fine: the master answers with the
+            # current trip only while no frame of ours was accepted in it
+            if trip < self.known:
                 self.stats.reject("master_behind")
                 self._want = REASON_BEHIND
                 return False
@@ -245,10 +258,33 @@ class Slave:
                 if self._want is None:
                     self._want = REASON_BEHIND
             return False
-        self.trip, self.nonce = trip, None
+        self.trip, self.nonce, self._want = trip, None, None   # a new trip answers every request
         self.known = max(self.known, trip)
         self.store.set("trip", self.known)
         self.store.created = False
         self.stats.syncs_accepted += 1
         self.stats.new_trips += 1
+        return True
+
+
+class Observer:
+    """A node that only listens (the live view, a logger with the key): follows the trip of
+    every authentic unsolicited FreshnessSync, newer or older (it holds no history to guard)."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec, self.spec = codec, codec.frames[SYNC]
+        self.trip: int | None = None
+
+    def is_sync(self, msg: can.Message) -> bool:
+        return msg.arbitration_id == self.spec.frame_id and not msg.is_extended_id
+
+    def on_sync(self, msg: can.Message) -> bool:
+        """True when the trip changed; False for a reply, a repeat or a frame that fails."""
+        values = _decode(self.codec, msg, SYNC)
+        if values is None or values["Reply"]:
+            return False
+        trip = int(values["TripCounter"])
+        if trip == self.trip or not self.codec.authentic(self.spec, bytes(msg.data), join(trip, 0)):
+            return False
+        self.trip = trip
         return True

@@ -117,7 +117,7 @@ def write_stats(path: Path, node: EcuNode, params: EcuParams, schedule: str) -> 
         path.write_text(json.dumps(
             {"node": "ecu", "controller": params.kind, "schedule": schedule,
              "drives": node.drives, "heartbeats": node.heartbeats, "resumes": node.resumes,
-             "resyncs": node.resyncs, **node.stats.as_dict(),
+             "resyncs": node.resyncs, **node.stats.as_dict(), "freshness": node.fvm.stats.as_dict(),
              "timing": node.timing() if schedule == "clock" else None}, indent=2) + "\n")
     except OSError as error:
         log.warning("--stats %s: %s", path, error.strerror or error)

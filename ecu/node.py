@@ -139,14 +139,9 @@ class EcuNode:
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
         if self.fvm.is_sync(msg):            # freshness management (abs_common.freshness)
             self._log_frame(msg)
-            rejected = sum(self.fvm.stats.rejected.values())
-            if self.fvm.on_sync(msg):
+            if self.fvm.on_sync(msg):            # counted in fvm.stats (--stats "freshness")
                 self.rx_freshness.new_trip(self.fvm.trip)
                 self._tx_msg = 0
-            if sum(self.fvm.stats.rejected.values()) > rejected:
-                self.stats.reject("sync_rejected")   # every frame counted: fvm.stats says why
-            else:
-                self.stats.received += 1
             self._service(now)
             return
         if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self._sensor_ids:

@@ -20,7 +20,7 @@ from abs_common.gate import freshness_slots
 from abs_common.codec import Codec, bus_load
 from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
-from abs_common.files import clear_folder
+from abs_common.files import out_folder, clear_folder
 
 from .node import Lockstep, PlantNode, Realtime
 
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         sc = scenario_mod.load(ns.scenario, codec)
         if ns.send_jitter_us and not ns.realtime:
             raise ConfigError(f"--send-jitter-us {ns.send_jitter_us:g}: needs --realtime")
-        out = Path(ns.out) if ns.out else None
+        out = out_folder(ns.out, None)
         if out:
             prepare_out(out)
         stop = StopFlag()
@@ -99,7 +99,11 @@ def main(argv: list[str] | None = None) -> int:
         result = plant_result(sc, node, codec, ns.realtime, status, reason,
                               ns.send_jitter_us * 1e-6)
         if out:
-            results.write(out / "result.json", result)
+            try:
+                results.write(out / "result.json", result)
+            except OSError as error:
+                raise NodeError(f"--out {out}: result.json not written: "
+                                f"{error.strerror or error}") from None
         if not ns.quiet:
             print(results.one_line(result), flush=True)
         if status == "failed":
@@ -114,10 +118,15 @@ def main(argv: list[str] | None = None) -> int:
 def plant_result(sc, node: PlantNode, codec: Codec, realtime: bool, status: str,
                  reason: str | None, send_jitter_s: float = 0.0) -> dict:
     """result.json as the plant saw the run (the harness adds the ECU's counts)."""
+    if node.sink_errors.count and status == "completed":
+        # the verdict is computed from what the plant holds, but the files are not the run:
+        # a run whose recording failed says so and exits 1
+        status, reason = "failed", f"recording incomplete ({node.sink_errors.first})"
     kind = node.ecu_status.get("ControllerKind")
     result = results.summarise(sc, node.trace.columns(), node.state.E_regen_j, node.state.E_hyd_j,
                                CONTROLLER_KINDS.get(int(kind)) if kind is not None else None,
-                               node.Ts, node.wall_time_s, {"plant": node.stats.as_dict()},
+                               node.Ts, node.wall_time_s,
+                               {"plant": {**node.stats.as_dict(), "freshness": node.fvm.stats.as_dict()}},
                                status, reason)
     result["bus"] = {"bitrate": codec.bitrate, "load": bus_load(codec)}
     result["mode"] = "realtime" if realtime else "lockstep"

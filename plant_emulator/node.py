@@ -35,7 +35,7 @@ import can
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import PLANT_MODES, mode_number
 from abs_common.errors import NodeError
-from abs_common.freshness import Master, join
+from abs_common.freshness import FvmStats, Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
@@ -88,10 +88,12 @@ class SinkErrors:
 
     def __init__(self) -> None:
         self.count = 0
+        self.first: str | None = None       # what failed first, for result.json
 
     def failed(self, what: str, error: Exception) -> None:
         self.count += 1
         if self.count == 1:
+            self.first = f"{what}: {getattr(error, 'strerror', None) or error}"
             log.warning("plant: %s failed, recording goes on without it: %s", what, error)
 
 
@@ -246,6 +248,10 @@ class PlantNode:
         self._last_heard = time.monotonic()
         self.stats = FrameStats()
         self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats, freshness=self.rx_freshness)
+        # no fresh valid command applied for this many cycles: the driver's brake (the
+        # TorqueCommand deadline of the receive gate: 3 of its DBC cycles)
+        self.command_deadline = self.gate.monitors["TorqueCommand"].timeout_cycles
+        self.command_age = 0                 # cycles the applied command is behind the sensors
         self.ecu_status: dict = {}
         self.sink_errors = SinkErrors()
         self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors)
@@ -289,7 +295,8 @@ class PlantNode:
                 return None
             self._heard.append((msg, self._t_s))
             if self.fvm.is_request(msg):          # freshness management
-                if self.fvm.on_request(msg):
+                used = any(n >= 0 for n in self.rx_freshness.newest.values())
+                if self.fvm.on_request(msg, used):
                     self._last_heard = time.monotonic()
             else:
                 decoded = self.gate.receive(msg)  # every check; never raises
@@ -319,9 +326,10 @@ class PlantNode:
         deadline = time.monotonic() + self.startup_timeout_s
         while not should_stop():
             if time.monotonic() > deadline:
+                heard = self.refusals()
                 raise NodeError(f"no ECU heard on {self.bus.channel_info} within "
-                                f"{self.startup_timeout_s:g} s (is abs-ecu running on the "
-                                "same interface and channel?)")
+                                f"{self.startup_timeout_s:g} s" + (heard or " (is abs-ecu running "
+                                "on the same interface and channel?)"))
             for msg in self.freshness_cycle(time.monotonic()):
                 self.buslog.record(msg, self._t_s, is_rx=False)
             if pump is not None:
@@ -330,15 +338,47 @@ class PlantNode:
             if self.ecu_status:
                 return
 
+    def refusals(self) -> str:
+        """What was heard from the ECU's frames and why it was refused, for an error line
+        ('' if nothing was refused)."""
+        reasons = {**self.stats.rejected_by_reason}
+        reasons.pop("not_accepted", None)
+        for reason, n in self.fvm.stats.rejected.items():
+            reasons[f"FreshnessRequest {reason}"] = n
+        if not reasons:
+            return ""
+        listed = ", ".join(f"{reason} {n}" for reason, n in sorted(reasons.items(), key=lambda kv: -kv[1]))
+        hint = ""
+        if any("bad_mac" in r for r in reasons):
+            hint = " (a MAC that never verifies: the ECU holds another key)"
+        elif "unsynchronised" in reasons or "replayed" in reasons:
+            hint = " (frames of another trip: the ECU has not synchronised its freshness)"
+        return f"; its frames were heard and refused: {listed}{hint}"
+
     def await_command(self, sync: int, timeout_s: float) -> dict | None:
+        """The command answering this cycle's sensors (SyncCounter ``sync``). If none comes
+        within ``timeout_s``, the newest late one that answers one of the last
+        ``command_deadline`` cycles (what a real plant applies: the latest valid command it
+        has), counted ``late``; else None."""
         deadline = time.monotonic() + timeout_s
+        late, late_age = None, COUNTER_MODULO
         while True:
             decoded = self.receive(max(0.0, deadline - time.monotonic()))
             if decoded is None:
-                return None
-            if decoded.values["SyncCounter"] == sync:
+                if late is not None:                      # applied, and counted late
+                    self.stats.late += 1
+                    self.command_age = late_age
+                return late
+            age = (sync - decoded.values["SyncCounter"]) % COUNTER_MODULO
+            if age == 0:
+                self.command_age = 0
+                self.stats.late += late is not None      # a late one it supersedes
                 return decoded.values
-            self.stats.late += 1
+            self.stats.late += 1                          # late: kept only if the newest
+            if age <= self.command_deadline and age <= late_age:
+                self.stats.late -= 1
+                self.stats.late += late is not None
+                late, late_age = decoded.values, age
 
     def freshness_cycle(self, now_s: float) -> list[can.Message]:
         """The freshness master's turn, first in a cycle: sync frames to send, and on a new
@@ -375,6 +415,7 @@ class PlantNode:
             self.wait_for_ecu(should_stop, getattr(driver, "pump", None))
             self._last_heard = time.monotonic()
             self.stats = FrameStats()          # count the run itself, not the handshake
+            self.fvm.stats = FvmStats(new_trips=0)
             self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats, freshness=self.rx_freshness)
             with no_cyclic_gc():
                 self._loop(driver, should_stop, cfg, Ts)
@@ -388,6 +429,7 @@ class PlantNode:
     def _loop(self, driver, should_stop, cfg: PlantConfig, Ts: float) -> None:
         plant_mode = PLANT_NORMAL
         cmd = Command()
+        since_applied = self.command_deadline + 1    # no command applied yet
         n_steps = int(round(cfg.duration_s / Ts))
         self._flush_heard()                   # the handshake's frames, at the old epoch
         self.buslog.epoch = time.time()       # t = 0: the run starts now
@@ -416,17 +458,22 @@ class PlantNode:
 
                     values = driver.exchange(self, k, counter, send)
                     if values is None:
+                        since_applied += 1
                         if time.monotonic() - self._last_heard > self.silent_abort_s:
                             raise NodeError(f"ECU silent: no frame from it for "
-                                            f"{self.silent_abort_s:g} s at t = {t:.3f} s")
+                                            f"{self.silent_abort_s:g} s at t = {t:.3f} s"
+                                            f"{self.refusals()}")
                     else:
-                        cmd_ok = 1
+                        cmd_ok, since_applied = 1, 0
                         cmd = Command(values["MotorTorqueRequest"], values["HydraulicTorqueRequest"],
                                       int(values["CommandMode"]))
                     self.gate.tick()
-                    # actuator side: no valid command within its deadline, or the ECU handing
-                    # back (Standby): base braking without modulation
-                    usable = self.gate.usable("TorqueCommand") and cmd.mode != STANDBY
+                    # actuator side: no fresh valid command applied within its deadline
+                    # (whatever the gate thinks of the frames: a command answering old sensor
+                    # frames, or none at all), or the ECU handing back (Standby): base braking
+                    # without modulation, never a held command that lets the car coast
+                    usable = (self.gate.usable("TorqueCommand") and since_applied <= self.command_deadline
+                              and cmd.mode != STANDBY)
                     plant_mode = PLANT_NORMAL if usable else PLANT_BASE_BRAKING
                 base = plant_mode == PLANT_BASE_BRAKING
                 applied = Command(0.0, cfg.driver_demand_nm, STANDBY) if base else cmd

@@ -286,7 +286,7 @@ def test_figures_are_written(both_fig8):
 
 def test_a_failing_log_sink_never_stops_control(tmp_path, channel):
     """A full disk under --log and an unwritable --stats: counted and reported once; the car
-    still stops under control and both nodes exit normally."""
+    still stops under control, the ECU exits normally and the plant reports the lost record."""
     full = tmp_path / "full.asc"
     full.symlink_to("/dev/full")
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
@@ -299,9 +299,11 @@ def test_a_failing_log_sink_never_stops_control(tmp_path, channel):
     finally:
         ecu.send_signal(signal.SIGTERM)
         _, ecu_err = ecu.communicate(timeout=10)
-    assert plant.returncode == 0, plant.stderr
+    # control went on; the run says its record is incomplete, and exits 1 (never a silent 0)
+    assert plant.returncode == 1, plant.stderr
     result = load(tmp_path / "out")
-    assert result["status"] == "completed" and result["verdict"] == "stopped"
+    assert result["status"] == "failed" and result["verdict"] == "stopped"
+    assert result["reason"].startswith("recording incomplete (bus log: No space left on device")
     assert result["nodes"]["plant"]["log_errors"] > 0
     assert plant.stderr.count("bus log failed") == 1
     assert ecu.returncode == 0, ecu_err

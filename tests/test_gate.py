@@ -458,11 +458,12 @@ def test_ecu_gate_survives_10000_malformed_frames_and_still_serves():
     for _ in range(n):
         node.handle(malformed(rng, CODEC, counters), now)   # never raises
     assert len(bus.sent) == commands_before              # and never triggers a step
-    assert node.stats.received + node.stats.rejected - base == n    # every frame counted
+    fvm = node.fvm.stats                                 # sync frames: counted there
+    assert node.stats.received + node.stats.rejected + sum(fvm.rejected.values()) - base == n
     reasons = node.stats.rejected_by_reason
     for reason in ("not_accepted", "bad_dlc", "bad_mac", "replayed"):
         assert reasons[reason] > 100, reasons
-    assert node.stats.received == 1 + 5 * 3 + 1          # the handshake, 5 cycles: no more
+    assert node.stats.received == 5 * 3 + 1              # not one of them reached the data
     # the genuine stream goes on and is served at once: the noise was no error against it
     for fv in range(5, 25):
         for msg in good_cycle(CODEC, fv):

@@ -100,8 +100,9 @@ def test_sigterm_stops_the_ecu_cleanly_with_a_complete_log(tmp_path, channel):
     counts = json.loads(stats.read_text())
     frames = list(can.ASCReader(str(log)))
     sent = [m for m in frames if not m.is_rx]
-    assert len(sent) == counts["sent"] + counts["heartbeats"]
-    assert len(frames) - len(sent) == counts["received"] + counts["rejected"]
+    fvm = counts["freshness"]                                 # FreshnessRequest / FreshnessSync
+    assert len(sent) == counts["sent"] + counts["heartbeats"] + fvm["requests"] + fvm["reports"]
+    assert len(frames) - len(sent) == counts["received"] + counts["rejected"] + fvm["syncs_received"]
     db = cantools.database.load_file(str(DBC_PATH))
     last = [m for m in sent if m.arbitration_id == 0x100][-1]
     decoded = db.decode_message(0x100, bytes(last.data), decode_choices=False)

@@ -43,7 +43,7 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
     mae = metrics.slip_mae(t, v, lam, target) if t.size else None
     sim_time = float(t[-1]) if t.size else 0.0
     modes = modes_timeline(trace)
-    degraded = sorted({m["mode"] for m in modes if m["mode"] in DEGRADED_MODES and m["t_s"] > 0.01})
+    degraded = sorted({m["mode"] for m in degraded_changes(modes, Ts_s)})
     verdict = ("not-stopped" if distance is None else "stopped-degraded" if degraded else "stopped")
     return {
         "scenario": scenario.name,
@@ -75,6 +75,22 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
     }
+
+
+STARTUP_CYCLES = 4     # the plant's command deadline (3 cycles) and the cycle it is noticed in
+
+
+def degraded_changes(modes: list[dict], Ts_s: float) -> list[dict]:
+    """Every change into a degraded mode, at any time. One start-up transient is not one:
+    base braking from t = 0 that ends within the plant's command deadline (real time: the
+    first sensor frames are on their way while the first tick applies the driver's brake).
+    Base braking from t = 0 that lasts longer (the ECU never took over) is degraded."""
+    out = [m for m in modes if m["mode"] in DEGRADED_MODES]
+    plant = [m for m in modes if m["node"] == "plant"]
+    if plant and plant[0]["t_s"] == 0.0 and plant[0]["mode"] == "BaseBraking" and len(plant) > 1 \
+            and plant[1]["t_s"] <= STARTUP_CYCLES * Ts_s + 1e-9:
+        out = [m for m in out if m is not plant[0]]
+    return out
 
 
 def modes_timeline(trace: dict) -> list[dict]:
@@ -149,9 +165,8 @@ def one_line(result: dict) -> str:
         return "n/a" if value is None else format(value, fmt)
     rec = ", ".join("never" if r is None else f"{r * 1e3:.0f} ms" for r in result["recovery_time_s"])
     degraded = {}
-    for change in result.get("modes", []):
-        if change["mode"] in DEGRADED_MODES and change["t_s"] > 0.01:
-            degraded.setdefault(f"{change['node']} {change['mode']}", change["t_s"])
+    for change in degraded_changes(result.get("modes", []), result.get("Ts_s") or 0.0):
+        degraded.setdefault(f"{change['node']} {change['mode']}", change["t_s"])
     modes = "".join(f", {name} from {t:.3f} s" for name, t in degraded.items())
     if result["status"] != "completed":
         head = f"{result['status'].upper()} ({result['reason']}); "

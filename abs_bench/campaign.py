@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import csv
+import ctypes
 import hashlib
 import json
 import math
@@ -162,7 +163,14 @@ _SLOT: list[int] | None = None     # the CPUs of this worker process
 
 def _init_worker(slots) -> None:
     global _SLOT
-    signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent handles Ctrl-C
+    signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent handles Ctrl-C ...
+    # ... and SIGTERM: a worker that gets one (a SIGTERM to the process group, what `timeout`
+    # and schedulers send) just ends; the parent stops the pool and records what finished
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    try:                                             # never outlive the campaign (kill -9)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
     try:
         _SLOT = slots.get_nowait()
     except Exception:
@@ -220,16 +228,39 @@ def stored(out: Path, task: Task) -> dict | None:
 
 def store(out: Path, task: Task, files: dict) -> dict:
     """Write a finished task's files into a fresh folder, then rename it into place: a run is
-    stored whole or not at all."""
+    stored whole or not at all, also when two campaigns store the same run at once (an older
+    copy is renamed aside first, then removed). A store that cannot be written is one
+    ConfigError line naming the folder; no staging folder is left behind."""
     runs = out / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{task.key}-", dir=runs))
-    for name, text in files.items():
-        (staging / name).write_text(text)
-    final = runs / task.key
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(staging, final)
+    staging = None
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f".{task.key}-", dir=runs))
+        for name, text in files.items():
+            (staging / name).write_text(text)
+        final = runs / task.key
+        for _ in range(100):
+            try:
+                os.rename(staging, final)              # into place, if nothing is there
+                staging = None
+                break
+            except OSError:
+                if not final.exists():
+                    continue
+            aside = runs / f".{task.key}-old-{os.getpid()}-{os.urandom(4).hex()}"
+            try:
+                os.rename(final, aside)                # atomic: another store may win the race
+            except FileNotFoundError:
+                continue
+            shutil.rmtree(aside, ignore_errors=True)
+        else:
+            raise OSError(f"{final}: kept changing under us")
+    except OSError as error:
+        raise ConfigError(f"--out {out}: cannot store run {task.key}: "
+                          f"{getattr(error, 'strerror', None) or error}") from None
+    finally:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
     return json.loads(files["result.json"])
 
 
@@ -280,6 +311,7 @@ class Summary:
     failed: int = 0
     not_stopped: int = 0
     interrupted: bool = False
+    signum: int | None = None        # the signal that interrupted it (SIGTERM: exit 143)
 
     def line(self) -> str:
         extra = f", {self.not_stopped} did not stop" if self.not_stopped else ""
@@ -290,10 +322,29 @@ class Summary:
     @property
     def exit_code(self) -> int:
         if self.interrupted:
-            return EXIT_INTERRUPTED
+            return 128 + self.signum if self.signum else EXIT_INTERRUPTED
         if self.failed:
             return EXIT_FAILED
         return EXIT_NOT_STOPPED if self.not_stopped else 0
+
+
+def writable(out: Path) -> None:
+    """The campaign's folder exists and takes a file, or one ConfigError line (read-only,
+    a plain file, a device, a full disk), before any run starts."""
+    probe = out / f".write-test-{os.getpid()}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with open(probe, "w") as f:
+            f.write("x" * 4096)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as error:
+        raise ConfigError(f"--out {out}: cannot write there: {error.strerror or error}") from None
+    finally:
+        try:
+            probe.unlink(missing_ok=True)
+        except OSError:
+            pass
 
 
 def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: str | None = None,
@@ -302,7 +353,7 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
     codec = Codec(dbc)
     camp, tasks = load(path, codec)       # everything validated before the first run
     dbc_text = load_dbc(Path(dbc)).as_dbc_string() if dbc else None
-    out.mkdir(parents=True, exist_ok=True)
+    writable(out)
     summary = Summary(total=len(tasks))
     found: dict[str, dict] = {}
     todo = []
@@ -337,8 +388,9 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
         elif todo:
             _run_local(workers or max(1, (os.cpu_count() or 2) // (1 if in_process else 2)),
                        todo, in_process, dbc_text, camp.lockstep_timeout_s, finished)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as error:
         summary.interrupted = True
+        summary.signum = getattr(error, "signum", None)
     finally:
         if bar is not None:
             bar.close()
@@ -346,9 +398,13 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
     summary.not_stopped = sum(1 for t in tasks if t.key in found
                               and found[t.key].get("status") == "completed"
                               and found[t.key].get("verdict") == "not-stopped")
-    write_runs_csv(out, rows)
-    if report:
-        campaign_report.write(out, camp, tasks, found, path)
+    try:
+        write_runs_csv(out, rows)
+        if report:
+            campaign_report.write(out, camp, tasks, found, path)
+    except OSError as error:
+        raise ConfigError(f"--out {out}: runs.csv or report.md not written: "
+                          f"{error.strerror or error}") from None
     return summary
 
 
@@ -368,10 +424,17 @@ def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeo
         for future in cf.as_completed(futures):
             check_interrupted()
             finished(futures[future], _files_of(futures[future], future))
-    except KeyboardInterrupt:
+    except BaseException:
+        # a signal, or a store that failed: stop the pool without waiting on a worker that
+        # may be blocked writing to it, and never leave one behind
         for future in futures:
             future.cancel()
-        pool.shutdown(wait=True, cancel_futures=True)
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(5)
         raise
     pool.shutdown(wait=True)
 

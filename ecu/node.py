@@ -273,9 +273,12 @@ class EcuNode:
     def _safe_step(self) -> bool:
         try:
             return self._control_step()
-        except Exception:
-            log.exception("ECU: control step failed")
+        except Exception as error:         # counted, one line; the traceback at debug level
             self.stats.reject("internal")
+            if self.stats.rejected_by_reason["internal"] in (1, 10, 100, 1000):
+                log.error("ECU: control step failed (%d so far): %s: %s",
+                          self.stats.rejected_by_reason["internal"], type(error).__name__, error)
+            log.debug("control step failed", exc_info=True)
             return False
 
     def _control_step(self) -> bool:

@@ -1,0 +1,164 @@
+"""The bench around faults of its own processes and files: a campaign whose folder cannot be
+written, a store racing itself, a campaign stopped by SIGTERM to its process group or killed;
+an ECU stopped (SIGSTOP) for a while mid-stop, in lockstep and in real time; the plant killed.
+The car stops, the verdict matches the trace, and nothing recorded is lost."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from abs_bench import campaign
+from abs_common.errors import ConfigError
+from abs_common.loopback import fresh_channel
+from testkeys import TEST_KEY
+
+HARNESS = "import sys; from abs_bench.harness import main; sys.exit(main())"
+TINY = """
+name = "tiny"
+base = "nominal"
+controllers = ["aftsmc"]
+[axes]
+"vehicle.initial_speed_mps" = [6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0]
+"""
+
+
+def harness(*args, timeout=120, **kw):
+    return subprocess.run([sys.executable, "-c", HARNESS, *args], capture_output=True, text=True,
+                          timeout=timeout, **kw)
+
+
+@pytest.mark.parametrize("where", ["file", "/dev/full", "/proc/version"])
+def test_a_campaign_folder_that_cannot_be_written_is_one_line_and_exit_2(tmp_path, where):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    if where == "file":
+        where = str(tmp_path / "plain")
+        Path(where).write_text("not a folder")
+    proc = harness("campaign", str(tmp_path / "tiny.toml"), "--in-process", "--out", where)
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+
+
+def test_a_read_only_folder_is_refused_before_any_run(tmp_path):
+    if os.geteuid() == 0:
+        pytest.skip("root writes into read-only folders")
+    (tmp_path / "ro").mkdir(mode=0o500)
+    with pytest.raises(ConfigError, match="cannot write there"):
+        campaign.writable(tmp_path / "ro" / "out")
+
+
+def test_two_stores_of_one_run_at_once_never_raise_nor_leave_staging_folders(tmp_path):
+    task = campaign.Task("abcdef0123456789", "aftsmc", {}, {"name": "x"}, "x")
+    files = {"result.json": json.dumps({"status": "completed"}), "trace.csv": "t_s\n0\n" * 200}
+    errors = []
+
+    def worker():
+        for _ in range(150):
+            try:
+                campaign.store(tmp_path, task, files)
+            except Exception as error:           # noqa: BLE001 - counted, asserted below
+                errors.append(error)
+
+    threads = [threading.Thread(target=worker) for _ in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert errors == []
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [task.key]
+    assert json.loads((tmp_path / "runs" / task.key / "result.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("how", ["group-sigterm", "kill-9"])
+def test_a_campaign_stopped_by_its_group_or_killed_leaves_no_process_and_says_so(tmp_path, how):
+    (tmp_path / "tiny.toml").write_text(TINY.replace("nominal", "paper-fig8"))
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-c", HARNESS, "campaign", str(tmp_path / "tiny.toml"),
+                             "--workers", "2", "--out", str(out), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not (out / "runs").is_dir() or not any(p.name[0] != "." for p in (out / "runs").iterdir()):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGTERM if how == "group-sigterm" else signal.SIGKILL)
+    try:
+        _, err = proc.communicate(timeout=30)       # exits, promptly
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    if how == "group-sigterm":
+        assert proc.returncode == 143, err           # 128 + SIGTERM
+        assert "Traceback" not in err
+        rows = list(csv.DictReader(open(out / "runs.csv")))
+        assert rows and all(r["status"] in ("completed", "failed") for r in rows)
+    time.sleep(1.0)
+    left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True).stdout.split()
+    assert left == [], f"processes left behind: {left}"
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("realtime", [False, True])
+@pytest.mark.parametrize("pause_s", [0.02, 0.3, 2.0])
+def test_an_ecu_stopped_for_a_while_mid_stop_hands_over_and_takes_back_the_brake(tmp_path, realtime, pause_s):
+    channel = fresh_channel()
+    out = tmp_path / "run"
+    env = {**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()}
+    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel, "--scenario",
+                              "nominal", "--out", str(out), "--quiet", "--lockstep-timeout", "0.05",
+                              *(["--realtime"] if realtime else [])], env=env)
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
+                            "--secoc-state", str(tmp_path / "ecu.fv"),
+                            *(["--schedule", "clock"] if realtime else [])], env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 150:
+            assert time.monotonic() < deadline and plant.poll() is None
+            time.sleep(0.005)
+        ecu.send_signal(signal.SIGSTOP)
+        time.sleep(pause_s)
+        ecu.send_signal(signal.SIGCONT)
+        plant.wait(120)
+    finally:
+        for p in (plant, ecu):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    result = json.loads((out / "result.json").read_text())
+    with open(out / "trace.csv") as f:
+        trace = list(csv.DictReader(f))
+    assert result["status"] == "completed" and result["stopped"], result["reason"]
+    base = any(r["plant_mode"] == "1" for r in trace)
+    # the verdict says what the trace shows: a pause long enough for the deadline is the
+    # driver's brake, reported; then ABS again
+    assert (result["verdict"] == "stopped-degraded") == (base or bool(result["degraded_modes"]))
+    assert trace[-2]["plant_mode"] == "0"
+    assert result["distance_ratio"] < 1.10
+    assert plant.returncode == {"stopped": 0, "stopped-degraded": 4}[result["verdict"]]
+
+
+@pytest.mark.process
+def test_a_killed_plant_is_a_failed_run_with_the_trace_it_recorded(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-c", HARNESS, "run", "paper-fig8", "--controller", "aftsmc",
+                             "--realtime", "--out", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 200:
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.01)
+    found = subprocess.run(["pgrep", "-f", f"plant_emulator.*{out}"], capture_output=True, text=True)
+    os.kill(int(found.stdout.split()[0]), signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    result = json.loads((out / "result.json").read_text())
+    assert proc.returncode == 1 and result["status"] == "failed" and "abs-plant" in result["reason"]
+    assert result["sim_time_s"] > 0.3                # what it recorded is there, and said
+    assert "Traceback" not in err

@@ -58,8 +58,10 @@ def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: 
     ecu.idle(time.monotonic())
 
     def ecu_take() -> None:
+        batch = []
         while (msg := ecu_bus.recv(0.0)) is not None:
-            ecu.handle(msg, time.monotonic())
+            batch.append(msg)
+        ecu.handle_batch(batch, time.monotonic())     # as the node's own receive loop does
         ecu.idle(time.monotonic())
 
     def forward(source: can.BusABC, direction: str) -> None:

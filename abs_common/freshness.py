@@ -18,14 +18,16 @@ freshness history: a frame recorded in an earlier trip never verifies again.
 
 Nodes other than the master (**slaves**: the ECU) keep no message counter on file. At start a
 slave is unsynchronised: it sends nothing authenticated and asks for a trip with a
-``FreshnessRequest`` carrying a fresh random nonce; the master starts a new trip and answers
-with a sync whose MAC is bound to that nonce (``Reply`` = 1), which no recording can provide.
+``FreshnessRequest`` carrying a fresh random nonce; the master answers with the current trip
+in a sync whose MAC is bound to that nonce (``Reply`` = 1), which no recording can provide. A
+slave that restarted within a trip starts its counters at 0 again: its receivers take those
+as replays, its stream is lost and failing to them, and that starts a new trip (below).
 So a slave that lost its file recovers within a few cycles, and a slave that kept it is just
 as safe. A slave keeps the newest trip it has accepted (its state file): if the master's
 answer is not newer (the master lost its own file), the slave reports that trip
-(``Reason`` 2) and the master jumps past it. A report or request can only ever move the trip
-forward, so a replayed one costs at most a resynchronisation (rate-limited to one per
-``GenMsgCycleTime`` of ``FreshnessRequest``).
+(``Reason`` 2) and the master jumps past it. A start request or a report can only be
+answered or move the trip forward, so a replayed one costs nothing; a lost-stream request is
+bound to its trip (rate-limited to one new trip per ``GenMsgCycleTime`` of ``FreshnessRequest``).
 
 A stream a receiver has lost and whose frames now fail (its message counter moved further
 than the truncated value can tell) is recovered the same way: the master starts a new trip
@@ -128,20 +130,23 @@ class Master:
     def is_request(self, msg: can.Message) -> bool:
         return msg.arbitration_id == self.request_id and not msg.is_extended_id
 
-    def on_request(self, msg: can.Message, trip_used: bool = True) -> bool:
-        """An authenticated FreshnessRequest: answered at the next cycle, with a new trip
-        (when allowed) if ``trip_used``: a frame of another node has been accepted in this
-        trip, so a restarted node's counters from 0 could repeat its earlier ones. Else the
-        answer carries this trip (two requests that crossed an answer cost no new trip).
-        False if the frame was not authentic (counted)."""
+    def on_request(self, msg: can.Message) -> bool:
+        """An authenticated FreshnessRequest. Reason 0 (a node starting): answered with the
+        current trip, bound to its nonce; no new trip: a restarted node's counters from 0
+        are replays to its receivers, whose stream is then lost and failing, and that asks
+        for one (so a replayed start request costs nothing). Reason 1 (a stream lost and
+        failing), its MAC bound to the current trip (a recording of an earlier trip's does
+        not verify): a new trip. Reason 2 (a node knows a newer trip): the trip jumps past
+        it. False if the frame was not authentic (counted)."""
         values = _decode(self.codec, msg, REQUEST)
         if values is None:
             self.stats.reject("bad_dlc")
             return False
-        if not self.codec.authentic(self.codec.frames[REQUEST], bytes(msg.data), 0):
+        nonce, reason = int(values["Nonce"]), int(values["Reason"])
+        fv = join(self.trip, 0) if reason == REASON_LOST else 0
+        if not self.codec.authentic(self.codec.frames[REQUEST], bytes(msg.data), fv):
             self.stats.reject("bad_mac")
             return False
-        nonce, reason = int(values["Nonce"]), int(values["Reason"])
         if reason == REASON_BEHIND:
             self.stats.reports += 1
             if nonce > self.trip:         # the master is behind a trip a slave knows
@@ -149,7 +154,7 @@ class Master:
             return True
         self.stats.requests += 1
         self._reply = nonce
-        self._pending = self._pending or trip_used
+        self._pending = self._pending or reason == REASON_LOST
         return True
 
     def resynchronise(self) -> None:
@@ -219,13 +224,16 @@ class Slave:
         if self._want is None or now_s - self._last_request < self.min_interval_s - 1e-9:
             return []
         reason, self._want, self._last_request = self._want, None, now_s
+        fv = 0
         if reason == REASON_BEHIND:
             value = max(self.known, 0)
             self.stats.reports += 1
         else:
             value = self.nonce = self._new_nonce() & MSG_MASK
             self.stats.requests += 1
-        return [self.codec.encode(REQUEST, {"Reason": reason, "Nonce": value}, 0)]
+            if reason == REASON_LOST:     # bound to the trip: a later trip cannot replay it
+                fv = join(self.trip, 0)
+        return [self.codec.encode(REQUEST, {"Reason": reason, "Nonce": value}, fv)]
 
     def on_sync(self, msg: can.Message) -> bool:
         self.stats.syncs_received += 1
@@ -246,8 +254,8 @@ class Slave:
                 self.stats.reject("unsynchronised")
                 return False
             # a fresh answer (bound to our nonce) with a trip before the newest we know: the
-            # master is behind. The newest itself is fine: the master answers with the
-            # current trip only while no frame of ours was accepted in it
+            # master is behind. The newest itself is fine: the current trip, where frames of
+            # ours from before a restart make our new ones replays, and a new trip follows
             if trip < self.known:
                 self.stats.reject("master_behind")
                 self._want = REASON_BEHIND

@@ -204,9 +204,12 @@ class ReceiveGate:
     def _noise(self, monitor: FrameMonitor, reason: str, name: str | None = None) -> None:
         self.stats.reject(reason)
         monitor.noise += 1
-        if name is not None and not monitor.usable and self.freshness.last[name] >= 0:
-            # a stream accepted in this trip, now lost, and its frames fail: its counter may
-            # have moved further than the truncated value tells. A new trip restarts it.
+        if name is not None and monitor.state != NODATA and not monitor.usable \
+                and self.freshness.last[name] >= 0:
+            # a stream this gate used in this trip, now lost, and its frames fail: its
+            # counter may have moved further than the truncated value tells (or its sender
+            # restarted within the trip). A new trip restarts it. (Noise on a stream this
+            # gate has not started asks nothing.)
             self.resync_wanted = True
 
     def _receive(self, msg: can.Message) -> Decoded | None:

@@ -58,6 +58,7 @@ log = logging.getLogger(__name__)
 SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
 SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
 PLANT_NORMAL = mode_number("Normal", PLANT_MODES)      # the DBC's value table
+MAX_BATCH = 4096        # frames taken in one turn of the frame schedule's receive loop
 
 
 
@@ -88,6 +89,7 @@ class EcuNode:
         self.resync_gap_s = 0.1            # a step after this long without one re-synchronises
         self._last_step_wall: float | None = None
         self._resync = False
+        self._ws_pending = False           # a wheel speed in the batch being handled
         self.resumes = 0                   # outages mid-stop the ECU came back from
         self.clock_schedule = False
         self._step_counter: int | None = None
@@ -164,6 +166,8 @@ class EcuNode:
                 self._set_ws_counter(checked[1])
                 if trigger:
                     self._safe_step()
+                else:
+                    self._ws_pending = True
             return
         self.latest[decoded.name] = decoded.values
         self._last_sensor_wall = now
@@ -180,6 +184,8 @@ class EcuNode:
             self._set_ws_counter(decoded.counter)
             if trigger:
                 self._safe_step()
+            else:
+                self._ws_pending = True
 
     def _set_ws_counter(self, fv: int) -> None:
         """The newest WheelSpeed FV; the drive's plant cycles advance by its message counter
@@ -382,16 +388,34 @@ class EcuNode:
                             self.stats.send_errors, error)
 
     # --- loops ---------------------------------------------------------------------
-    def _receive_one(self, timeout: float, trigger: bool) -> None:
+    def handle_batch(self, msgs: list[can.Message], now: float) -> None:
+        """Frames that arrived together, in arrival order; then one step if a wheel speed
+        was among them, on the newest data. In lockstep a batch is one cycle's frames; after
+        a stall (a stopped or descheduled process) it is the backlog, which is not stepped
+        through: those commands would answer cycles the plant has long left behind."""
+        self._ws_pending = False
+        for msg in msgs:
+            self.handle(msg, now, trigger=False)
+        if self._ws_pending:
+            self._ws_pending = False
+            self._safe_step()
+
+    def _receive_batch(self, timeout: float) -> None:
+        """Wait for a frame, then take what else has arrived, without waiting (at most
+        ``MAX_BATCH``: a flood cannot hold the loop)."""
+        batch: list[can.Message] = []
         try:
             msg = self.bus.recv(timeout=timeout)
+            while msg is not None:
+                batch.append(msg)
+                msg = self.bus.recv(timeout=0.0) if len(batch) < MAX_BATCH else None
         except can.CanError as error:      # counted, never fatal to the loop
             self._receive_failed(error)
-            time.sleep(min(timeout, 0.01))
-            return
+            if not batch:
+                time.sleep(min(timeout, 0.01))
         now = time.monotonic()
-        if msg is not None:
-            self.handle(msg, now, trigger)
+        if batch:
+            self.handle_batch(batch, now)
         self.idle(now)                     # whatever the traffic: heartbeats, requests
         self._print_status(now)
 
@@ -420,7 +444,7 @@ class EcuNode:
         """Frame schedule: receive loop until ``should_stop()``."""
         self.idle(time.monotonic())
         while not should_stop():
-            self._receive_one(0.05, trigger=True)
+            self._receive_batch(0.05)
 
     def run_clock(self, should_stop, spin_s: float = 0.0003) -> None:
         """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""

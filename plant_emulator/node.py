@@ -295,8 +295,7 @@ class PlantNode:
                 return None
             self._heard.append((msg, self._t_s))
             if self.fvm.is_request(msg):          # freshness management
-                used = any(n >= 0 for n in self.rx_freshness.newest.values())
-                if self.fvm.on_request(msg, used):
+                if self.fvm.on_request(msg):
                     self._last_heard = time.monotonic()
             else:
                 decoded = self.gate.receive(msg)  # every check; never raises

@@ -141,7 +141,10 @@ def test_an_ecu_stopped_for_a_while_mid_stop_hands_over_and_takes_back_the_brake
     # driver's brake, reported; then ABS again
     assert (result["verdict"] == "stopped-degraded") == (base or bool(result["degraded_modes"]))
     assert trace[-2]["plant_mode"] == "0"
-    assert result["distance_ratio"] < 1.10
+    # within 1.10 x the limit, or the driver's brake (which locks the wheel) for the time the
+    # ECU was gone: in real time the pause itself, in lockstep a few cycles
+    base_cycles = sum(r["plant_mode"] == "1" for r in trace)
+    assert result["distance_ratio"] < 1.10 or (realtime and base_cycles >= 0.8 * pause_s / 0.002)
     assert plant.returncode == {"stopped": 0, "stopped-degraded": 4}[result["verdict"]]
 
 

@@ -61,7 +61,7 @@ def build_parser():
 
 
 def params_from_args(ns: argparse.Namespace, codec: Codec) -> EcuParams:
-    return from_settings(codec, ns.controller, ns.slip_setpoint, ns.smc_k, ns.smc_epsilon)
+    return from_settings(codec, ns.controller, ns.slip_setpoint, ns.smc_k, ns.smc_epsilon, ns.schedule)
 
 
 def main(argv: list[str] | None = None) -> int:

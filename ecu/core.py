@@ -19,7 +19,7 @@ the brake to the driver's demand only when both are gone.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from abs_common.contract import CONTROLLER_KINDS, ECU_MODES, mode_number
 from abs_common.regen import available_regen_torque_nm
@@ -52,6 +52,9 @@ class EcuInputs:
                                    # schedule can step on a frame it already used)
     commanded: bool = True         # the plant applies this ECU's requests (VehicleStatus
                                    # PlantMode Normal), not the driver's base brake
+    advance: int = 1               # plant cycles since the last step (> 1: cycles to predict)
+    sample_lag: int = 0            # plant cycles the measurements are older than this step's
+                                   # instant (the one its command is applied from)
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +86,7 @@ class EcuState:
     omega_prev: float | None = None   # last measured wheel speed, less its offset
     V_prev: float = 0.0
     free_steps: int = 0        # consecutive steps with no tyre force (a free-rolling wheel)
+    prev_ticks: int = 0        # plant cycles from omega_prev's sample to this state's instant
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
@@ -113,11 +117,59 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
                     s.T_hf_nm, s.peak, s.T_mavail_nm, None, vehicle.V_hat, 0)
 
 
+def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, ticks: int) -> EcuState:
+    """``ticks`` plant cycles with no measurement (a wheel-speed frame lost, a release
+    skipped): every observer predicts, the requests held as sent."""
+    m, Ts = p.model, p.Ts_s
+    o = s.observers
+    wheel, vehicle, hydraulic, motor = o.wheel, o.vehicle, o.hydraulic, o.motor
+    for _ in range(ticks):
+        T_b = hydraulic.T_h_hat + motor.T_h_hat
+        wheel = obs.wheel_step(wheel, None, T_b, gains.wheel, m, Ts)
+        vehicle = obs.vehicle_step(vehicle, None, wheel.F_x_hat, gains.vehicle, m, Ts)
+        hydraulic = obs.hydraulic_step(hydraulic, None, s.T_hf_nm, gains.hydraulic, p.T_hmax_nm,
+                                       commanded=u.commanded)
+        motor = obs.hydraulic_step(motor, None, s.T_mf_nm, gains.motor, s.T_mavail_nm,
+                                   s.T_mavail_nm, u.commanded)
+    return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), s.T_b_meas_nm,
+                    s.T_mf_nm, s.T_hf_nm, s.peak, s.T_mavail_nm, s.omega_prev, vehicle.V_hat,
+                    s.free_steps, s.prev_ticks + ticks)
+
+
+def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
+    """Measurements ``u.sample_lag`` cycles old, moved to this step's instant by the model the
+    observers run: the wheel by eq (4) under the measured torque and the estimated tyre force,
+    the vehicle by (2)-(3), each actuator through its lag (11), (12) towards the request that
+    was applied meanwhile (exact discretisation). What the measurement adds (its innovation)
+    is the same as for a fresh one; only its instant is right."""
+    m, L = p.model, u.sample_lag * p.Ts_s
+    o = s.observers
+    T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else o.hydraulic.T_h_hat + o.motor.T_h_hat
+    omega = max(u.omega_meas_radps + L * (m.R_m * o.wheel.F_x_hat - T_b) / m.J_kgm2, 0.0) \
+        if u.omega_meas_radps > 0.0 else 0.0           # a locked wheel stays locked
+    V = max(u.V_meas_mps - L * o.vehicle.theta_hat * (m.c_a * u.V_meas_mps ** 2 + o.wheel.F_x_hat), 0.0)
+    a_h, a_m = math.exp(-L / m.tau_h_s), math.exp(-L / m.tau_m_s)
+    T_h_to = max(s.T_hf_nm + o.hydraulic.f_ah_hat, 0.0)
+    T_m_to = min(max(s.T_mf_nm + o.motor.f_ah_hat, 0.0), s.T_mavail_nm)
+    T_h = T_h_to + (u.T_h_meas_nm - T_h_to) * a_h
+    T_m = T_m_to + (u.T_m_meas_nm - T_m_to) * a_m
+    return replace(u, omega_meas_radps=omega, V_meas_mps=V, T_h_meas_nm=T_h, T_m_meas_nm=T_m)
+
+
 def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> tuple[EcuState, EcuOutputs]:
-    """One control period. ``gains`` come from ``observers.design(p.Ts_s, p.model)``."""
+    """One control period. ``gains`` come from ``observers.design(p.Ts_s, p.model)``.
+    ``u.advance`` > 1: the cycles between are predicted first; ``u.sample_lag`` > 0: the
+    measurements are moved to this step's instant (:func:`_bring_forward`). Both 0 and 1 on
+    the frame schedule, where the plant waits for each answer; the clock schedule and lost
+    frames set them from the sensors' freshness counters (ecu.node)."""
     if p.kind not in KINDS:
         raise ValueError(f"controller kind {p.kind!r} is not one of {KINDS}")
     m, Ts = p.model, p.Ts_s
+    if u.advance > 1:
+        s = _predict(s, u, p, gains, u.advance - 1)
+    raw = u                                   # the samples as taken, for the road's samples
+    if u.sample_lag > 0:
+        u = _bring_forward(s, u, p)
     o = s.observers
     if u.brake_ok:
         T_b_meas = u.T_h_meas_nm + u.T_m_meas_nm                 # (7), as measured
@@ -143,12 +195,14 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # from the measured speed difference (a constant sensor offset cancels) and the measured
     # torque: unlike F_x_hat it does not lag a fast transient; its slip is the step's midpoint
     lam_hat = (V_hat_now - wheel.omega_hat * m.R_m) / max(V_hat_now, p.smc.v_floor_mps)
-    omega_now = u.omega_meas_radps - wheel.f_sw_hat
+    omega_now = raw.omega_meas_radps - wheel.f_sw_hat
+    # cycles between this sample and the previous one (1, unless frames were lost or late)
+    gap = s.prev_ticks + 1 - raw.sample_lag
     sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
-                 and s.omega_prev is not None)
+                 and s.omega_prev is not None and gap >= 1)
     mu_obs, lam_mid = 0.0, lam_hat
     if sample_ok:
-        F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / Ts) / m.R_m
+        F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
         mu_obs = F_direct * vehicle.theta_hat / m.g_mps2
         omega_mid = 0.5 * (omega_now + s.omega_prev)
         V_mid = 0.5 * (V_hat_now + s.V_prev)
@@ -190,8 +244,9 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
+    fresh = u.omega_ok and u.omega_fresh
     state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
-                     omega_now if u.omega_ok and u.omega_fresh else None, V_hat_now, free)
+                     omega_now if fresh else None, V_hat_now, free, raw.sample_lag)
     return state, out
 
 

@@ -59,6 +59,7 @@ SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
 SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
 PLANT_NORMAL = mode_number("Normal", PLANT_MODES)      # the DBC's value table
 MAX_BATCH = 4096        # frames taken in one turn of the frame schedule's receive loop
+MAX_SAMPLE_LAG = 4      # plant cycles a measurement may be older than the step's instant
 
 
 
@@ -90,6 +91,9 @@ class EcuNode:
         self._last_step_wall: float | None = None
         self._resync = False
         self._ws_pending = False           # a wheel speed in the batch being handled
+        self._instant: int | None = None   # the last step's instant, in plant cycles (ws msg counter)
+        self._instant_trip = -1
+        self._skipped_since_step = 0       # clock schedule: releases skipped since the last step
         self.resumes = 0                   # outages mid-stop the ECU came back from
         self.clock_schedule = False
         self._step_counter: int | None = None
@@ -307,6 +311,7 @@ class EcuNode:
                                 health.vehicle_speed, health.brake_feedback,
                                 self.degrade_state.mode, vst["DriverBrakeDemand"], fresh,
                                 vst["PlantMode"] == PLANT_NORMAL)
+        resynced = self.state is None          # a new drive: this step is its first instant
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
@@ -314,9 +319,11 @@ class EcuNode:
         elif self._resync or self._gap():
             self.state = core.resync(self.state, inputs, self.params, self.gains)
             self.resyncs += 1
+            resynced = True
         self._resync = False
         self._last_step_wall = time.monotonic()
         self._step_counter = self._last_ws_counter
+        inputs = replace(inputs, **self._cycles(resynced))
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         fv = self._next_fv()                 # one freshness value per step, for both frames
@@ -329,6 +336,31 @@ class EcuNode:
         if self.state.k % self.status_every == 1 or self.status_every == 1:
             self._send_status(out, fv)
         return True
+
+    def _cycles(self, restart: bool) -> dict:
+        """This step's instant in plant cycles, and what it asks of the control step: the
+        cycles to ``advance`` since the last step and the measurements' ``sample_lag``. The
+        instant is the newest wheel speed's message counter plus ``command_delay_cycles``
+        (when the plant will apply this step's command), or, on the clock schedule when no
+        newer sample came, one cycle on from the last step (and the releases skipped)."""
+        fv = self._last_ws_counter
+        skipped, self._skipped_since_step = self._skipped_since_step, 0
+        if fv is None:
+            return {}
+        sample = msg_of(fv)
+        target = sample + self.params.command_delay_cycles
+        if restart or self._instant is None or trip_of(fv) != self._instant_trip:
+            instant, advance = target, 1
+        else:
+            instant = max(self._instant + 1 + skipped if self.clock_schedule else target, target)
+            advance = instant - self._instant
+            if advance > self.gate_config.max_delta_counter + 1:
+                advance = 1            # beyond what the observers bridge: _gap() resynchronises
+        lag = instant - sample
+        if lag > MAX_SAMPLE_LAG:       # the clock ran ahead of the samples: anchor on them again
+            instant, lag = target, self.params.command_delay_cycles
+        self._instant, self._instant_trip = instant, trip_of(fv)
+        return {"advance": max(advance, 1), "sample_lag": lag}
 
     # --- transmit ------------------------------------------------------------------
     def _next_fv(self) -> int | None:
@@ -450,22 +482,21 @@ class EcuNode:
         """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""
         Ts = self.params.Ts_s
         self.clock_schedule = True
-        # the actuator lead inverts the lags on torques measured this cycle; on the clock
-        # schedule the data are up to a period old and jittered, and the lead turned that
-        # into oscillation (tests/test_realtime.py): off here
-        self.params = replace(self.params, lag_speedup=1.0)
-        # likewise the wheel-speed sensor-step test: it compares one sample with a one-step
-        # prediction, and a frame sent up to a jitter late during the fast onset deceleration
-        # passed it twice in a row (a false step); off here, on in lockstep
-        self.gains = replace(self.gains, wheel=replace(self.gains.wheel, jump_radps=math.inf))
+        # one algorithm on both schedules: every estimator and detector runs; what differs
+        # is the instant a step computes for (params.command_delay_cycles, set by abs-ecu
+        # --schedule clock) and the measurements' age in plant cycles, from their freshness
+        # counters (_cycles)
         self.idle(time.monotonic())
         # the cyclic collector's pauses are pure jitter here (abs_common.timing.no_cyclic_gc)
         with no_cyclic_gc():
             self._clock_loop(should_stop, spin_s, Ts)
 
-    def _drain(self, now: float, budget_end: float, fifo: RxFifo | None) -> int:
+    def _drain(self, now: float, budget_end: float, fifo: RxFifo | None, wall: float) -> int:
         """Take every frame the interface (or its receive FIFO) has queued, without waiting,
-        until the queue is empty or the budget is spent (the rest waits for the next release)."""
+        until the queue is empty or the budget is spent (the rest waits for the next release).
+        A sensor frame that arrived longer ago than ``stale_s`` (the backlog of a stall: the
+        process was stopped or descheduled) is dropped unread, counted ``stale``: no step is
+        computed on it, and the freshest data are reached at once."""
         taken = 0
         while True:
             try:
@@ -475,7 +506,10 @@ class EcuNode:
                 return taken
             if msg is None:
                 return taken
-            self.handle(msg, now, trigger=False)
+            if wall - msg.timestamp > self.stale_s and msg.arbitration_id in self._sensor_ids:
+                self.stats.reject("stale")
+            else:
+                self.handle(msg, now, trigger=False)
             taken += 1
             if time.perf_counter() > budget_end:
                 self.drain_overruns += 1
@@ -500,7 +534,7 @@ class EcuNode:
             start = time.perf_counter()
             wall, now = time.time(), time.monotonic()
             ws_before = self._last_ws_stamp
-            self.drained.add(self._drain(now, start + self.drain_budget * Ts, fifo))
+            self.drained.add(self._drain(now, start + self.drain_budget * Ts, fifo, wall))
             self.drain_s.add(time.perf_counter() - start)
             age = wall - self._last_ws_stamp    # release to the newest wheel speed's arrival
             self._ws_current = age <= Ts
@@ -536,6 +570,7 @@ class EcuNode:
             if behind > Ts:                     # overran whole periods: skip, and say so
                 missed = int(behind // Ts)
                 self.skipped_releases += missed
+                self._skipped_since_step += missed
                 self.deadline_misses += missed if active else 0
                 release += missed * Ts
 

@@ -65,10 +65,16 @@ class EcuParams:
     free_mu: float = 0.004        # |tyre force| / (m g) below this: the wheel rolls freely
     free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
     lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
+    # cycles from a sample to the plant applying the command that answers it: 0 on the frame
+    # schedule (the plant waits for the answer), 1 on the clock schedule (the plant applies
+    # the latest command at its next tick). The one thing the schedules do differently: the
+    # instant the control step computes for (ecu.core.step, sample_lag)
+    command_delay_cycles: int = 0
 
 
 def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",
-                  k: float | None = None, eps: float | None = None) -> EcuParams:
+                  k: float | None = None, eps: float | None = None,
+                  schedule: str = "frame") -> EcuParams:
     """The ECU's parameters from its settings (abs-ecu's flags; the in-process bench uses the
     same): Ts is the DBC's TorqueCommand cycle, the motor request limit the DBC's range."""
     Ts = codec.cycle_s("TorqueCommand")
@@ -79,4 +85,5 @@ def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",
     smc = replace(base, slip_setpoint=base.slip_setpoint if adaptive else float(slip_setpoint),
                   k=base.k if k is None else k, eps=base.eps if eps is None else eps)
     return EcuParams(Ts_s=Ts, kind=kind, smc=smc, adaptive_setpoint=adaptive,
-                     T_mcmd_max_nm=codec.signal_range("TorqueCommand", "MotorTorqueRequest")[1])
+                     T_mcmd_max_nm=codec.signal_range("TorqueCommand", "MotorTorqueRequest")[1],
+                     command_delay_cycles=1 if schedule == "clock" else 0)

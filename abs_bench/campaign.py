@@ -195,7 +195,7 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
         out = folder / "run"
         error = None
         try:
-            if in_process:
+            if in_process or sc.timing.schedule == "clock":     # virtual time: one process
                 if cpus and hasattr(os, "sched_setaffinity"):
                     os.sched_setaffinity(0, set(cpus))
                 inprocess.run(sc, task.controller, out, dbc)

@@ -25,7 +25,7 @@ from abs_common.files import out_folder
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
 
-from . import adapters, campaign, gateway, replay, watch, scenario as scenario_mod
+from . import adapters, campaign, gateway, inprocess, replay, watch, scenario as scenario_mod
 from .report import results
 from .runner import Interrupted, combined_exit, install_interrupt_handlers, run_one
 
@@ -36,6 +36,12 @@ def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path
     for kind in kinds:
         target = out / kind if len(kinds) > 1 else out
         timeout = ns.lockstep_timeout or (0.05 if sc.bus_faults else 0.25)
+        if sc.timing.schedule == "clock" and not ns.realtime:
+            # [timing] schedule = "clock": the clock schedule in simulated time, in this process
+            result = inprocess.run(sc, kind, target, ns.dbc, key=ns.run_key)
+            print(results.one_line(result), flush=True)
+            done[kind] = result
+            continue
         try:
             result = run_one(sc_path, sc, kind, target, spec, ns.dbc, timeout,
                              pin=not ns.no_pin, realtime=ns.realtime, plant_spec=ns.plant_spec,

@@ -26,6 +26,9 @@ from ecu.params import EcuParams, from_settings
 from plant_emulator.cli import plant_result, prepare_out
 from plant_emulator.node import Lockstep, PlantNode
 
+from abs_common.errors import ConfigError
+
+from . import virtual
 from .injector import Injector
 from .report import results
 from .scenario import Scenario
@@ -37,13 +40,56 @@ def _virtual(channel: str) -> can.BusABC:
     return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
 
 
-def ecu_params(sc: Scenario, controller: str, codec: Codec) -> EcuParams:
+def ecu_params(sc: Scenario, controller: str, codec: Codec, schedule: str = "frame") -> EcuParams:
     """What ``abs-ecu`` builds from the flags the harness passes (ecu.params.from_settings)."""
-    return from_settings(codec, controller, sc.slip_setpoint, sc.controller.k, sc.controller.epsilon)
+    return from_settings(codec, controller, sc.slip_setpoint, sc.controller.k, sc.controller.epsilon,
+                         schedule)
 
 
 def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0,
         key: bytes | None = None) -> dict:
+    """One run in this process: lockstep, or with ``[timing] schedule = "clock"`` the clock
+    schedule in simulated time (abs_bench.virtual)."""
+    if sc.timing.schedule == "clock":
+        return run_virtual(sc, controller, out, dbc, key)
+    return run_lockstep(sc, controller, out, dbc, seed, key)
+
+
+def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None,
+                key: bytes | None = None) -> dict:
+    """The clock schedule in simulated time: deterministic, at lockstep speed."""
+    if sc.bus_faults:
+        raise ConfigError(f"{sc.source}: [[bus_fault]] with [timing] schedule = \"clock\" is not "
+                          "supported yet: run it with abs-sim run --realtime")
+    codec = Codec(dbc, key=key or new_key())
+    prepare_out(out)
+    wire = virtual.Wire()
+    ecu_bus, plant_bus = wire.ends
+    ecu = EcuNode(ecu_bus, codec, ecu_params(sc, controller, codec, "clock"))
+    driver = virtual.VirtualClock(sc.timing, ecu, wire, codec.cycle_s("WheelSpeed"))
+    node = PlantNode(plant_bus, codec, sc.plant_config(), out)
+    status, reason = "completed", None
+    try:
+        node.run(driver)
+    except Exception as error:          # recorded, never lost: the campaign goes on
+        status, reason = "failed", f"{type(error).__name__}: {error}"
+    finally:
+        for end in wire.ends:
+            end.shutdown()
+    result = plant_result(sc, node, codec, False, status, reason)
+    result["mode"] = "virtual-clock"
+    result["timing"] = {"schedule": "clock", **{k: getattr(sc.timing, k) for k in (
+        "ecu_phase_us", "ecu_drift_ppm", "sensor_jitter_us", "bus_latency_us", "seed")},
+        "stalls": len(sc.timing.stall), "ecu": ecu.timing()}
+    result["nodes"]["ecu"] = {k: v for k, v in ecu.stats.as_dict().items()}
+    result["ecu_params"] = {"command_delay_cycles": ecu.params.command_delay_cycles}
+    result["controller"] = result["controller"] or controller
+    results.write(out / "result.json", result)
+    return result
+
+
+def run_lockstep(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0,
+                 key: bytes | None = None) -> dict:
     """Run ``sc`` with ``controller``; write result.json, trace.csv and bus.asc to ``out``.
     ``key``: the SecOC key (default a fresh one per run, as the harness gives its nodes)."""
     codec = Codec(dbc, key=key or new_key())

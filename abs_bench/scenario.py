@@ -180,6 +180,33 @@ class Rule(Struct, forbid_unknown_fields=True, frozen=True):
         return t_s >= self.start_s and (self.end_s is None or t_s < self.end_s)
 
 
+class Stall(Struct, forbid_unknown_fields=True, frozen=True):
+    """One ``[[timing.stall]]``: a node that stops for a while (preempted, a GC pause, a
+    slow flash write); what was due meanwhile happens when it ends."""
+    node: Literal["ecu", "plant"]
+    at_s: _num(0.0, 600.0)
+    duration_ms: _num(0.0, 10_000.0, open_low=True)
+
+
+class Timing(Struct, forbid_unknown_fields=True, frozen=True):
+    """``[timing]``: the schedule a run uses (abs_bench.virtual). ``frame`` (the default):
+    lockstep, the plant waits for each answer. ``clock``: the ECU releases every Ts on its own
+    simulated clock and takes only what has arrived; the plant ticks on its own."""
+    schedule: Literal["frame", "clock"] = "frame"
+    ecu_phase_us: _num(0.0, 1e6) = 500.0     # the ECU's first release after the plant's tick 0
+    ecu_drift_ppm: _num(-2000.0, 2000.0) = 0.0   # its clock's rate error
+    sensor_jitter_us: _num(0.0, 100_000.0) = 0.0  # each tick's frames leave up to this late
+    bus_latency_us: _num(0.0, 100_000.0) = 100.0  # every frame's transit
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1)] = 0
+    stall: list[Stall] = []
+
+    def __post_init__(self) -> None:
+        if len(self.stall) > MAX_FAULTS:
+            raise ValueError(f"at most {MAX_FAULTS} stalls")
+        if self.schedule == "frame" and (self.stall or self.sensor_jitter_us):
+            raise ValueError("stall and sensor_jitter_us need schedule = \"clock\"")
+
+
 class Scenario(Struct, forbid_unknown_fields=True, frozen=True):
     name: str = ""
     description: Annotated[str, Meta(max_length=4096)] = ""
@@ -191,6 +218,7 @@ class Scenario(Struct, forbid_unknown_fields=True, frozen=True):
     driver: Driver = Driver()
     fault: list[FaultSpec] = []
     bus_fault: list[Rule] = []
+    timing: Timing = Timing()
     source: str = ""                  # set by the loader: the file it came from
 
     def __post_init__(self) -> None:

@@ -136,6 +136,8 @@ class EcuNode:
         self._last_ws_stamp = -1e18      # arrival stamp (msg.timestamp) of the newest WheelSpeed
         self._ws_current = True          # the newest wheel speed is young enough to use
         self.stale_s = max(10 * params.Ts_s, 0.02)   # clock schedule: no step on older data
+        self.clock = time                # perf_counter, time, monotonic: the wall clock, or a
+                                         # simulated one (abs_bench.virtual)
         self.status_printer = None       # called with a readable line about once a second
         self._last_status_line = time.monotonic()
 
@@ -260,7 +262,7 @@ class EcuNode:
         WheelSpeed counter that moved more than the gate's tolerated gap (counted, so lockstep
         runs stay deterministic)."""
         if self.clock_schedule:
-            return self._last_step_wall is not None and time.monotonic() - self._last_step_wall > self.resync_gap_s
+            return self._last_step_wall is not None and self.clock.monotonic() - self._last_step_wall > self.resync_gap_s
         if self._step_counter is None or self._last_ws_counter is None \
                 or trip_of(self._step_counter) != trip_of(self._last_ws_counter):
             return False
@@ -321,7 +323,7 @@ class EcuNode:
             self.resyncs += 1
             resynced = True
         self._resync = False
-        self._last_step_wall = time.monotonic()
+        self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
         inputs = replace(inputs, **self._cycles(resynced))
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
@@ -489,7 +491,7 @@ class EcuNode:
         self.idle(time.monotonic())
         # the cyclic collector's pauses are pure jitter here (abs_common.timing.no_cyclic_gc)
         with no_cyclic_gc():
-            self._clock_loop(should_stop, spin_s, Ts)
+            self._clock_loop(should_stop, spin_s)
 
     def _drain(self, now: float, budget_end: float, fifo: RxFifo | None, wall: float) -> int:
         """Take every frame the interface (or its receive FIFO) has queued, without waiting,
@@ -511,38 +513,45 @@ class EcuNode:
             else:
                 self.handle(msg, now, trigger=False)
             taken += 1
-            if time.perf_counter() > budget_end:
+            if self.clock.perf_counter() > budget_end:
                 self.drain_overruns += 1
                 return taken
 
-    def _clock_loop(self, should_stop, spin_s: float, Ts: float) -> None:
+    def _clock_loop(self, should_stop, spin_s: float) -> None:
         # frames stamped with their arrival: by the kernel, or by the receive FIFO's thread
         fifo = None if socket_queued(self.bus) else RxFifo(self.bus)
         self.data_age_from = "arrival" if fifo is None else "receive FIFO"
         try:
-            self._tt_loop(should_stop, Ts, spin_s, fifo)
+            for release in self.clock_releases(should_stop, fifo=fifo):
+                sleep_until(release, spin_s)     # no frame is handled while waiting
         finally:
             if fifo is not None:
                 fifo.close()
 
-    def _tt_loop(self, should_stop, Ts: float, spin_s: float, fifo: RxFifo | None) -> None:
-        release = time.perf_counter() + Ts
+    def clock_releases(self, should_stop, fifo: RxFifo | None = None,
+                       first_release: float | None = None):
+        """The clock schedule as a generator on ``self.clock``: it yields each release time
+        and is resumed once that time has come (``run_clock`` waits on the wall clock,
+        abs_bench.virtual on a simulated one: the same schedule either way)."""
+        clock, Ts = self.clock, self.params.Ts_s
+        self.clock_schedule = True
+        release = clock.perf_counter() + Ts if first_release is None else first_release
         previous = None
         locked, off_phase = False, 0
         while not should_stop():
-            sleep_until(release, spin_s)         # no frame is handled while waiting
-            start = time.perf_counter()
-            wall, now = time.time(), time.monotonic()
+            yield release
+            start = clock.perf_counter()
+            wall, now = clock.time(), clock.monotonic()
             ws_before = self._last_ws_stamp
             self.drained.add(self._drain(now, start + self.drain_budget * Ts, fifo, wall))
-            self.drain_s.add(time.perf_counter() - start)
+            self.drain_s.add(clock.perf_counter() - start)
             age = wall - self._last_ws_stamp    # release to the newest wheel speed's arrival
             self._ws_current = age <= Ts
             active = now - self._last_ws_wall <= self.stale_s
             if active:
                 self._service(now)
                 if self._safe_step():
-                    sent = time.perf_counter()
+                    sent = clock.perf_counter()
                     self.compute_s.add(sent - start)
                     self.data_age_s.add(age)
                     self.stale_steps += not self._ws_current
@@ -566,7 +575,7 @@ class EcuNode:
                     self.rephases += 1
                 else:
                     release -= min(max(0.02 * error, -self.phase_trim_s), self.phase_trim_s)
-            behind = time.perf_counter() - release
+            behind = clock.perf_counter() - release
             if behind > Ts:                     # overran whole periods: skip, and say so
                 missed = int(behind // Ts)
                 self.skipped_releases += missed

@@ -1,0 +1,84 @@
+"""Virtual real time (abs_bench.virtual, a scenario's ``[timing]``): the clock schedule in
+simulated time is deterministic, keeps every mechanism of the ECU on, and a stall behaves as
+on the wall clock (the plant's deadline, base braking, the ECU's resume), all reported."""
+
+import csv
+
+import pytest
+
+from abs_bench import campaign, inprocess
+from abs_bench.scenario import from_dict
+from abs_common.codec import Codec
+from abs_common.errors import ConfigError
+
+CODEC = Codec()
+BASE = {"duration_s": 8.0, "vehicle": {"initial_speed_mps": 16.7}, "road": {"preset": "paper-dry"}}
+
+
+def run(tmp_path, name, timing, **extra):
+    sc = from_dict({**BASE, "name": name, "timing": timing, **extra}, name, CODEC)
+    result = inprocess.run(sc, "aftsmc", tmp_path / name)
+    with open(tmp_path / name / "trace.csv") as f:
+        return result, list(csv.DictReader(f))
+
+
+CLOCK = {"schedule": "clock", "sensor_jitter_us": 800.0, "ecu_drift_ppm": 200.0, "seed": 3}
+
+
+def test_the_clock_schedule_in_simulated_time_is_the_same_bit_for_bit(tmp_path):
+    fault = [{"target": "wheel_speed_sensor", "start_s": 0.2, "value": -3.0}]
+    a, _ = run(tmp_path, "a", CLOCK, fault=fault)
+    b, _ = run(tmp_path, "b", CLOCK, fault=fault)
+    assert (tmp_path / "a" / "trace.csv").read_bytes() == (tmp_path / "b" / "trace.csv").read_bytes()
+    assert a["mode"] == "virtual-clock" and a["ecu_params"]["command_delay_cycles"] == 1
+    assert a["verdict"] == "stopped" and a["distance_ratio"] < 1.04
+    # one algorithm: the wheel-speed step is found on the clock schedule too
+    assert a["timing"]["ecu"]["steps"] > 900 and a["timing"]["ecu"]["stale_steps"] > 0
+    other, _ = run(tmp_path, "c", {**CLOCK, "seed": 4}, fault=fault)
+    assert other["distance_ratio"] != a["distance_ratio"]        # the seed is the jitter's
+
+
+def test_an_ecu_stall_longer_than_the_deadline_is_the_drivers_brake_then_abs_again(tmp_path):
+    timing = {**CLOCK, "stall": [{"node": "ecu", "at_s": 0.5, "duration_ms": 30.0}]}
+    result, trace = run(tmp_path, "ecu-stall", timing)
+    base = [float(r["t_s"]) for r in trace if r["plant_mode"] == "1" and float(r["t_s"]) > 0.01]
+    assert base and 0.5 < base[0] < 0.52 and base[-1] < 0.56      # within the stall, and after it
+    assert result["verdict"] == "stopped-degraded" and "BaseBraking" in result["degraded_modes"]
+    assert trace[-2]["plant_mode"] == "0" and result["distance_ratio"] < 1.10
+    short, _ = run(tmp_path, "short", {**CLOCK, "stall": [{"node": "ecu", "at_s": 0.5, "duration_ms": 4.0}]})
+    assert short["verdict"] == "stopped"                             # inside the deadline: bridged
+
+
+def test_a_plant_stall_is_caught_up_and_the_ecu_resumes(tmp_path):
+    timing = {**CLOCK, "stall": [{"node": "plant", "at_s": 0.6, "duration_ms": 20.0}]}
+    result, _ = run(tmp_path, "plant-stall", timing)
+    assert result["status"] == "completed" and result["stopped"] and result["distance_ratio"] < 1.10
+
+
+@pytest.mark.parametrize("timing, problem", [
+    ({"schedule": "frame", "sensor_jitter_us": 100.0}, "need schedule"),
+    ({"schedule": "clock", "ecu_drift_ppm": 1e6}, "ecu_drift_ppm"),
+    ({"schedule": "clock", "stall": [{"node": "gateway", "at_s": 0.1, "duration_ms": 5.0}]}, "node"),
+    ({"schedule": "clock", "jitter": 5}, "unknown key"),
+])
+def test_a_bad_timing_table_is_one_line_naming_it(timing, problem):
+    with pytest.raises(ConfigError, match=problem):
+        from_dict({**BASE, "name": "bad", "timing": timing}, "bad.toml", CODEC)
+
+
+def test_a_campaign_runs_both_schedules_side_by_side(tmp_path):
+    (tmp_path / "both.toml").write_text('''
+name = "both"
+base = "nominal"
+controllers = ["aftsmc"]
+[axes]
+"timing.schedule" = ["frame", "clock"]
+"vehicle.initial_speed_mps" = [10.0, 16.7]
+''')
+    summary = campaign.run_campaign(str(tmp_path / "both.toml"), tmp_path / "out", workers=1,
+                                    in_process=True, progress=False)
+    assert summary.executed == 4 and summary.failed == 0
+    rows = list(csv.DictReader(open(tmp_path / "out" / "runs.csv")))
+    by = {(r["timing.schedule"], r["vehicle.initial_speed_mps"]): float(r["distance_ratio"]) for r in rows}
+    for speed in ("10.0", "16.7"):    # the clock schedule's command acts a cycle later
+        assert abs(by[("clock", speed)] - by[("frame", speed)]) <= 0.015

@@ -34,9 +34,10 @@ from dataclasses import dataclass
 from importlib import resources
 from itertools import product
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import msgspec
+import numpy as np
 import tomli_w
 from msgspec import Meta
 from tqdm import tqdm
@@ -55,6 +56,9 @@ from .runner import check_interrupted, run_one
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
 
+MAX_RUNS = 100_000
+
+
 class Linspace(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     start: float
     stop: float
@@ -66,16 +70,29 @@ class Linspace(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         return [self.start + (self.stop - self.start) * i / (self.num - 1) for i in range(self.num)]
 
 
+class Sample(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """``[sample]``: ``n`` points drawn instead of (or on top of) a grid. ``ranges``: a
+    scenario key (dotted, as axes) to [low, high], drawn by a seeded Latin hypercube (``lhs``,
+    each range cut into n strata, each stratum drawn once) or independently (``uniform``).
+    ``choices``: a key to a list of values, one drawn per point (uniform); a value may hold
+    ``{ uniform = [low, high] }`` tables anywhere (a fault's size and onset, drawn for that
+    point). Ranges apply after choices; a range whose path the point's document lacks (a
+    ``fault[0]`` of a point drawn without one) is left out for that point."""
+    n: Annotated[int, Meta(ge=1, le=MAX_RUNS)]
+    method: Literal["lhs", "uniform"] = "lhs"
+    seed: Annotated[int, Meta(ge=0, le=2**63 - 1)] = 0
+    ranges: dict[str, Annotated[list[float], Meta(min_length=2, max_length=2)]] = {}
+    choices: dict[str, Annotated[list[Any], Meta(min_length=1)]] = {}
+
+
 class CampaignFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     name: str
     base: str
     controllers: list[str] = msgspec.field(default_factory=lambda: ["aftsmc"])   # checked below
     axes: dict[str, list[Any] | Linspace] = {}
+    sample: Sample | None = None
     heatmap: list[str] = []
     lockstep_timeout_s: Annotated[float, Meta(gt=0.0, le=60.0)] = 0.25
-
-
-MAX_RUNS = 100_000
 
 
 @dataclass(frozen=True)
@@ -123,16 +140,20 @@ def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
     except ConfigError as error:
         raise ConfigError(f"{source}: base: {error}") from None
     axes = {axis: _axis_values(axis, spec) for axis, spec in camp.axes.items()}
-    count = math.prod(len(v) for v in axes.values()) * len(camp.controllers)
+    points = sample_points(camp.sample) if camp.sample is not None else [{}]
+    count = math.prod(len(v) for v in axes.values()) * len(camp.controllers) * len(points)
     if count > MAX_RUNS:
         raise ConfigError(f"{source}: axes: {count} runs is more than {MAX_RUNS}")
     dbc_hash = hashlib.sha256(codec.db.as_dbc_string().encode()).hexdigest()[:16]
     tasks = []
     names = list(axes)
-    for combo in product(*axes.values()):
+    for combo, point in product(product(*axes.values()), points):
         values = dict(zip(names, combo))
         try:
             doc = scenario_mod.with_overrides(base_doc, values)
+            if point:
+                doc, drawn = apply_point(doc, point)
+                values = {**values, **drawn}
         except KeyError as error:
             raise ConfigError(f"{source}: axes: {error.args[0]}") from None
         doc.pop("name", None)
@@ -150,6 +171,56 @@ def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
             tasks.append(Task(key, controller, values, {**doc_c, "name": f"{camp.name}-{key}"},
                               sc.name))
     return camp, tasks
+
+
+def sample_points(s: Sample) -> list[dict]:
+    """The ``n`` points of a ``[sample]``, seeded: per point, the choice drawn for each key
+    (its nested ``uniform`` tables drawn too) and a value for each range."""
+    rng = np.random.default_rng(s.seed)
+    n = s.n
+    drawn: dict[str, np.ndarray] = {}
+    for key, (low, high) in s.ranges.items():
+        if s.method == "lhs":
+            u = (rng.permutation(n) + rng.random(n)) / n
+        else:
+            u = rng.random(n)
+        drawn[key] = low + (high - low) * u
+    points = []
+    for i in range(n):
+        point = {"choices": {}, "ranges": {k: round(float(v[i]), 6) for k, v in drawn.items()}}
+        for key, options in s.choices.items():
+            index = int(rng.integers(len(options)))
+            point["choices"][key] = (index, _draw(options[index], rng))
+        points.append(point)
+    return points
+
+
+def _draw(value, rng):
+    """``{ uniform = [low, high] }`` tables anywhere in ``value`` drawn; the rest as given."""
+    if isinstance(value, dict):
+        if set(value) == {"uniform"} and isinstance(value["uniform"], list) and len(value["uniform"]) == 2:
+            low, high = value["uniform"]
+            return round(float(low + (high - low) * rng.random()), 6)
+        return {k: _draw(v, rng) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_draw(v, rng) for v in value]
+    return value
+
+
+def apply_point(doc: dict, point: dict) -> tuple[dict, dict]:
+    """The document with a sample point's choices, then its ranges (a range whose path the
+    document lacks is left out); and the values to report for it."""
+    reported = {}
+    for key, (index, value) in point["choices"].items():
+        doc = scenario_mod.with_overrides(doc, {key: value})
+        reported[key] = value
+    for key, value in point["ranges"].items():
+        try:
+            doc = scenario_mod.with_overrides(doc, {key: value})
+            reported[key] = value
+        except KeyError:
+            reported[key] = None
+    return doc, reported
 
 
 def _short(value) -> str:

@@ -26,8 +26,6 @@ from ecu.params import EcuParams, from_settings
 from plant_emulator.cli import plant_result, prepare_out
 from plant_emulator.node import Lockstep, PlantNode
 
-from abs_common.errors import ConfigError
-
 from . import virtual
 from .injector import Injector
 from .report import results
@@ -58,12 +56,10 @@ def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: 
 def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None,
                 key: bytes | None = None) -> dict:
     """The clock schedule in simulated time: deterministic, at lockstep speed."""
-    if sc.bus_faults:
-        raise ConfigError(f"{sc.source}: [[bus_fault]] with [timing] schedule = \"clock\" is not "
-                          "supported yet: run it with abs-sim run --realtime")
     codec = Codec(dbc, key=key or new_key())
     prepare_out(out)
-    wire = virtual.Wire()
+    injector = Injector(sc.bus_faults, codec, sc.timing.seed) if sc.bus_faults else None
+    wire = virtual.Wire(injector)
     ecu_bus, plant_bus = wire.ends
     ecu = EcuNode(ecu_bus, codec, ecu_params(sc, controller, codec, "clock"))
     driver = virtual.VirtualClock(sc.timing, ecu, wire, codec.cycle_s("WheelSpeed"))
@@ -82,6 +78,8 @@ def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None
         "ecu_phase_us", "ecu_drift_ppm", "sensor_jitter_us", "bus_latency_us", "seed")},
         "stalls": len(sc.timing.stall), "ecu": ecu.timing()}
     result["nodes"]["ecu"] = {k: v for k, v in ecu.stats.as_dict().items()}
+    if injector is not None:
+        result["nodes"]["injector"] = injector.summary()
     result["ecu_params"] = {"command_delay_cycles": ecu.params.command_delay_cycles}
     result["controller"] = result["controller"] or controller
     results.write(out / "result.json", result)

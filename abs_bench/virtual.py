@@ -11,6 +11,8 @@ received before it), on a simulated clock instead of the wall clock:
   later; the ECU's frames arrive ``bus_latency_us`` after its release (its compute time is 0);
 * the ECU's clock runs ``ecu_drift_ppm`` fast or slow and its first release is at
   ``ecu_phase_us``; its release phase then locks to the sensors as on the wall clock;
+* ``[[bus_fault]]`` rules act between the two ends, in the same rules engine the gateway
+  node runs (abs_bench.injector), on the frames in the order they leave;
 * ``[[timing.stall]]`` stops a node for a while: an ECU release or a plant tick due inside
   it happens at its end (the ECU then skips the releases it missed, the plant catches up
   tick by tick), so the plant's command deadline, base braking and the ECU's resume behave
@@ -38,8 +40,9 @@ class Wire:
     """Both ends of one simulated bus segment: each frame is delivered at its arrival time,
     in arrival order, to the other end. ``ends[0]`` is the ECU's, ``ends[1]`` the plant's."""
 
-    def __init__(self) -> None:
+    def __init__(self, injector=None) -> None:
         self.now = 0.0
+        self.injector = injector              # abs_bench.injector.Injector, or None
         self.ends = (End(self, 0), End(self, 1))
         self._seq = itertools.count()
 
@@ -65,7 +68,16 @@ class End(can.BusABC):
         self.channel_info = f"virtual time, end {side}"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.wire.deliver(1 - self.side, self.wire.now + self.delay(self.wire.now), msg)
+        arrival = self.wire.now + self.delay(self.wire.now)
+        injector = self.wire.injector
+        if injector is None:
+            self.wire.deliver(1 - self.side, arrival, msg)
+            return
+        # the fault-injecting gateway between the segments, as abs_bench.gateway: its rules
+        # engine on every frame, in order (a delayed frame leaves with a later one)
+        for where, frame in injector.process(msg, "to_plant" if self.side == 0 else "to_ecu"):
+            self.wire.deliver(1 if where == "to_plant" else 0, arrival, frame)
+            injector.stats.forwarded[where] += 1
 
     def _recv_internal(self, timeout):
         if self.queue and self.queue[0][0] <= self.wire.now + 1e-12:

@@ -5,18 +5,18 @@ A frame the DBC gives a ``MAC`` signal is an authentic PDU (AUTOSAR SecOC):
 * the MAC is the first ``MAC``-length bits of AES-128-CMAC (``cryptography``) over
   data ID (2 bytes, big-endian) | the frame's bytes before the MAC | the full freshness value
   (8 bytes, big-endian): truncation keeps the most significant bits, as SecOC does;
-* the freshness value (FV) is a 64-bit counter of the sending node, one step per cycle of its
-  fastest frame, shared by all of its authentic frames (one SecOC freshness value ID per
-  sender). The frame carries it truncated: the E2E alive ``Counter`` is FV mod 15 and the
-  optional ``FreshnessHigh`` signal (h bits) is (FV // 15) mod 2^h, so the frame carries
-  FV mod 15 * 2^h.
+* the freshness value (FV) is 64 bits: the bus's trip counter (from the freshness master's
+  FreshnessSync frame) in the high 32, the sender's message counter in this trip in the low
+  32, one step per cycle of its fastest frame, shared by all of its authentic frames
+  (abs_common.freshness). The frame carries the message counter truncated: the E2E alive
+  ``Counter`` is msg mod 15 and the optional ``FreshnessHigh`` signal (h bits) is
+  (msg // 15) mod 2^h, so the frame carries msg mod 15 * 2^h.
 
-The receiver rebuilds the full FV as the value with that residue nearest to the newest FV it
-accepted from the sender, accepts only an FV above the last accepted one of that frame
-(replay protection) and only with a matching MAC. Where a stream has been lost long enough
-that the nearest value may be wrong (short FVs: the torque command's 15), it also scans ahead
-(``scan`` candidates at most, each one CMAC). State survives a restart in a
-:class:`FreshnessStore` file; it is kept per key (a new key starts a new freshness space).
+The receiver rebuilds the message counter as the value with that residue nearest to the
+newest it accepted from the sender in this trip, accepts only one above the last accepted
+of that frame (replay protection) and only with a matching MAC: one FV, one MAC per frame.
+The trip counter survives a restart in a :class:`FreshnessStore` file; it is kept per key
+(a new key starts a new freshness space).
 
 Keys: 16 bytes from ``--key-file FILE`` (32 hex digits, or 16 raw bytes) or the environment:
 ``ABS_SECOC_KEY`` (32 hex digits) or ``ABS_SECOC_KEY_FILE``. ``--no-auth`` uses the public

@@ -53,8 +53,10 @@ class EcuInputs:
     commanded: bool = True         # the plant applies this ECU's requests (VehicleStatus
                                    # PlantMode Normal), not the driver's base brake
     advance: int = 1               # plant cycles since the last step (> 1: cycles to predict)
-    sample_lag: int = 0            # plant cycles the measurements are older than this step's
+    sample_lag: int = 0            # plant cycles the wheel speed is older than this step's
                                    # instant (the one its command is applied from)
+    V_lag: int = 0                 # ... the vehicle speed
+    brake_lag: int = 0             # ... the torque feedback
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,13 +144,14 @@ def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
     the vehicle by (2)-(3), each actuator through its lag (11), (12) towards the request that
     was applied meanwhile (exact discretisation). What the measurement adds (its innovation)
     is the same as for a fresh one; only its instant is right."""
-    m, L = p.model, u.sample_lag * p.Ts_s
+    m, Ts = p.model, p.Ts_s
+    L, L_V, L_b = u.sample_lag * Ts, u.V_lag * Ts, u.brake_lag * Ts
     o = s.observers
     T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else o.hydraulic.T_h_hat + o.motor.T_h_hat
     omega = max(u.omega_meas_radps + L * (m.R_m * o.wheel.F_x_hat - T_b) / m.J_kgm2, 0.0) \
         if u.omega_meas_radps > 0.0 else 0.0           # a locked wheel stays locked
-    V = max(u.V_meas_mps - L * o.vehicle.theta_hat * (m.c_a * u.V_meas_mps ** 2 + o.wheel.F_x_hat), 0.0)
-    a_h, a_m = math.exp(-L / m.tau_h_s), math.exp(-L / m.tau_m_s)
+    V = max(u.V_meas_mps - L_V * o.vehicle.theta_hat * (m.c_a * u.V_meas_mps ** 2 + o.wheel.F_x_hat), 0.0)
+    a_h, a_m = math.exp(-L_b / m.tau_h_s), math.exp(-L_b / m.tau_m_s)
     T_h_to = max(s.T_hf_nm + o.hydraulic.f_ah_hat, 0.0)
     T_m_to = min(max(s.T_mf_nm + o.motor.f_ah_hat, 0.0), s.T_mavail_nm)
     T_h = T_h_to + (u.T_h_meas_nm - T_h_to) * a_h
@@ -168,7 +171,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     if u.advance > 1:
         s = _predict(s, u, p, gains, u.advance - 1)
     raw = u                                   # the samples as taken, for the road's samples
-    if u.sample_lag > 0:
+    if u.sample_lag > 0 or u.V_lag > 0 or u.brake_lag > 0:
         u = _bring_forward(s, u, p)
     o = s.observers
     if u.brake_ok:

@@ -93,6 +93,7 @@ class EcuNode:
         self._ws_pending = False           # a wheel speed in the batch being handled
         self._instant: int | None = None   # the last step's instant, in plant cycles (ws msg counter)
         self._instant_trip = -1
+        self._latest_fv: dict[str, int] = {}   # the FV of each frame's newest accepted sample
         self._skipped_since_step = 0       # clock schedule: releases skipped since the last step
         self.resumes = 0                   # outages mid-stop the ECU came back from
         self.clock_schedule = False
@@ -176,6 +177,7 @@ class EcuNode:
                     self._ws_pending = True
             return
         self.latest[decoded.name] = decoded.values
+        self._latest_fv[decoded.name] = decoded.counter
         self._last_sensor_wall = now
         if decoded.name in self._stuck:
             signal = "WheelOmega" if decoded.name == "WheelSpeed" else "VehicleSpeed"
@@ -362,7 +364,15 @@ class EcuNode:
         if lag > MAX_SAMPLE_LAG:       # the clock ran ahead of the samples: anchor on them again
             instant, lag = target, self.params.command_delay_cycles
         self._instant, self._instant_trip = instant, trip_of(fv)
-        return {"advance": max(advance, 1), "sample_lag": lag}
+
+        def lag_of(name: str) -> int:  # each frame's own sample (a lost one: the one before)
+            other = self._latest_fv.get(name)
+            if other is None or trip_of(other) != trip_of(fv):
+                return lag
+            return min(max(instant - msg_of(other), 0), MAX_SAMPLE_LAG)
+
+        return {"advance": max(advance, 1), "sample_lag": lag,
+                "V_lag": lag_of("VehicleSpeed"), "brake_lag": lag_of("BrakeFeedback")}
 
     # --- transmit ------------------------------------------------------------------
     def _next_fv(self) -> int | None:

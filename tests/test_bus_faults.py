@@ -228,3 +228,28 @@ def test_a_rule_naming_an_unknown_frame_is_one_line_and_exit_2(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1
     assert "'WheelSpeeed'" in lines[0] and str(bad) in lines[0] and "frame" in lines[0]
+
+
+def test_the_injector_survives_any_frame_under_every_rule():
+    """A DLC-0 (or any misshapen) frame under every action, 64 rules at once: forwarded or
+    dropped, never an exception (the gateway survives any frame)."""
+    import random as _random
+
+    from abs_bench.injector import Injector
+    from abs_bench.scenario import Rule
+    from abs_common.codec import Codec
+    from testkeys import TEST_KEY
+    codec = Codec(key=TEST_KEY)
+    actions = [("drop", {}), ("delay", {"delay_cycles": 1}), ("freeze", {}), ("corrupt", {"bits": 64}),
+               ("replay", {"delay_cycles": 2}), ("offset", {"signal": "WheelOmega", "value": 1.0}),
+               ("set", {"signal": "WheelOmega", "value": 1.0}), ("spoof", {"signal": "WheelOmega", "value": 3.0})]
+    rules = tuple(Rule(frame="WheelSpeed", action=a, **kw) for a, kw in actions) * 8
+    injector = Injector(rules, codec)
+    rng = _random.Random(1)
+    for n in range(2000):
+        dlc = rng.choice([0, 1, 7, 8, 8, 8])
+        msg = can.Message(arbitration_id=0x110, is_extended_id=False, dlc=dlc,
+                          data=bytes(rng.randrange(256) for _ in range(dlc)))
+        out = injector.process(msg, "to_ecu")
+        assert all(isinstance(m, can.Message) for _, m in out)
+    assert injector.stats.unreadable > 0

@@ -165,3 +165,83 @@ def test_a_killed_plant_is_a_failed_run_with_the_trace_it_recorded(tmp_path):
     assert proc.returncode == 1 and result["status"] == "failed" and "abs-plant" in result["reason"]
     assert result["sim_time_s"] > 0.3                # what it recorded is there, and said
     assert "Traceback" not in err
+
+
+# --- availability around the bench -------------------------------------------------------
+class Flooder(threading.Thread):
+    """Other traffic on the bus at ``rate_hz``: frames of ``frame_id``, random bytes."""
+
+    def __init__(self, channel: str, frame_id: int, rate_hz: float) -> None:
+        super().__init__(daemon=True)
+        from abs_common.loopback import UdpLoopbackBus
+        self.bus = UdpLoopbackBus(channel=channel)
+        self.frame_id, self.period = frame_id, 1.0 / rate_hz
+        self.stop = threading.Event()
+        self.sent = 0
+
+    def run(self) -> None:
+        import can
+        rng = __import__("random").Random(5)
+        burst = max(1, int(0.001 / self.period))          # frames per millisecond
+        while not self.stop.is_set():
+            for _ in range(burst):
+                self.bus.send(can.Message(arbitration_id=self.frame_id, is_extended_id=False,
+                                          data=bytes(rng.randrange(256) for _ in range(8))))
+                self.sent += 1
+            time.sleep(max(self.period * burst, 0.0005))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.join(5)
+        self.bus.shutdown()
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("frame_id, rate_hz", [(0x7FF, 30.0), (0x100, 20_000.0)])
+def test_a_run_starts_and_completes_on_a_bus_with_other_traffic(tmp_path, frame_id, rate_hz):
+    channel = fresh_channel()
+    flood = Flooder(channel, frame_id, rate_hz)
+    flood.start()
+    time.sleep(0.3)                                         # traffic before the run starts
+    try:
+        proc = harness("run", "nominal", "--controller", "aftsmc", "--channel", channel,
+                       "--out", str(tmp_path / "run"), timeout=180)
+    finally:
+        flood.close()
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert result["verdict"] == "stopped" and result["distance_ratio"] < 1.05
+    assert flood.sent > 5
+
+
+@pytest.mark.process
+def test_a_plant_that_never_gets_an_answer_in_time_brakes_with_the_driver_never_coasts(tmp_path):
+    proc = harness("run", "nominal", "--controller", "aftsmc", "--lockstep-timeout", "1e-9",
+                   "--out", str(tmp_path / "run"), timeout=180)
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    with open(tmp_path / "run" / "trace.csv") as f:
+        trace = list(csv.DictReader(f))
+    coasting = [r for r in trace if r["plant_mode"] == "0" and float(r["T_hf_cmd_nm"]) == 0.0
+                and float(r["T_mf_cmd_nm"]) == 0.0 and float(r["V_mps"]) > 1.0]
+    assert len(coasting) <= 3                                 # the deadline, not a whole stop
+    assert result["stopped"] and proc.returncode in (0, 4)
+    assert proc.returncode == {"stopped": 0, "stopped-degraded": 4}[result["verdict"]]
+
+
+@pytest.mark.process
+def test_nodes_with_different_keys_say_what_was_heard_and_why_it_was_refused(tmp_path):
+    channel = fresh_channel()
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet"],
+                           env={**os.environ, "ABS_SECOC_KEY": "00112233445566778899aabbccddeeff"})
+    try:
+        plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+                                "--scenario", "nominal", "--startup-timeout", "3", "--quiet"],
+                               capture_output=True, text=True, timeout=60,
+                               env={**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()})
+    finally:
+        ecu.kill()
+        ecu.wait()
+    assert plant.returncode == 1
+    line = plant.stderr.strip().splitlines()[-1]
+    assert "no ECU heard" in line and "bad_mac" in line and "another key" in line, line
+    assert "is abs-ecu running" not in line

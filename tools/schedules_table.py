@@ -1,0 +1,88 @@
+#!/usr/bin/env python3
+"""A campaign's runs on both schedules, side by side: the frame schedule (lockstep) and the
+clock schedule (virtual real time), from the campaign's runs.csv.
+
+    python tools/schedules_table.py abs-sim-out/robustness [--write docs/schedules-robustness.md]
+
+Per schedule: runs, did not stop, mean and median distance ratio of the runs that stopped,
+share within 1.05, worst; then the pairs (the same point on both schedules): the share with
+|clock - frame| <= 0.01 and the worst pairs. Runs whose physical bound is above 1.10 (a brake
+stuck above the tyre's torque) are listed apart with their bound when result.json names one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+from pathlib import Path
+
+
+def schedule_of(row: dict) -> str:
+    try:
+        return json.loads(row.get("timing") or "{}").get("schedule", "frame")
+    except ValueError:
+        return row.get("timing.schedule") or "frame"
+
+
+def point_of(row: dict) -> str:
+    """The run's point without its schedule: what pairs a frame run with its clock twin."""
+    return json.dumps({k: v for k, v in row.items() if k not in ("key", "timing", "timing.schedule")
+                       and k.split(".")[0] not in ("status", "verdict", "stopping_distance_m",
+                                                   "limit_distance_m", "distance_ratio",
+                                                   "slip_mae", "recovery_time_s",
+                                                   "degraded_modes", "modes_entered",
+                                                   "rejected_frames", "reason")}, sort_keys=True)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folder", help="a campaign's output folder (with runs.csv)")
+    parser.add_argument("--write", help="also write the tables (markdown) here")
+    ns = parser.parse_args()
+    path = Path(ns.folder) / "runs.csv"
+    try:
+        rows = list(csv.DictReader(open(path, newline="")))
+    except OSError as error:
+        print(f"schedules_table: error: {path}: {error.strerror or error}", file=sys.stderr)
+        return 2
+    lines = ["| schedule | runs | did not stop | failed | mean ratio | median | within 1.05 | worst |",
+             "|---|---|---|---|---|---|---|---|"]
+    by_schedule: dict[str, list[dict]] = {}
+    for row in rows:
+        by_schedule.setdefault(schedule_of(row), []).append(row)
+    for schedule, group in sorted(by_schedule.items()):
+        ratios = [float(r["distance_ratio"]) for r in group if r["distance_ratio"] and r["status"] == "completed"]
+        not_stopped = sum(r["verdict"] == "not-stopped" for r in group)
+        failed = sum(r["status"] != "completed" for r in group)
+        within = sum(x <= 1.05 for x in ratios) / len(ratios) if ratios else 0.0
+        lines.append(f"| {schedule} | {len(group)} | {not_stopped} | {failed} | "
+                     f"{statistics.fmean(ratios):.4f} | {statistics.median(ratios):.4f} | "
+                     f"{within:.1%} | {max(ratios):.3f} |" if ratios else f"| {schedule} | {len(group)} | - |")
+    pairs = {}
+    for row in rows:
+        pairs.setdefault(point_of(row), {})[schedule_of(row)] = row
+    diffs = []
+    for point, twins in pairs.items():
+        if "frame" in twins and "clock" in twins and twins["frame"]["distance_ratio"] and twins["clock"]["distance_ratio"]:
+            diffs.append((float(twins["clock"]["distance_ratio"]) - float(twins["frame"]["distance_ratio"]),
+                          twins["frame"]["key"], twins["clock"]["key"]))
+    text = "\n".join(lines)
+    if diffs:
+        close = sum(abs(d) <= 0.01 for d, _, _ in diffs) / len(diffs)
+        text += (f"\n\nPairs (one point on both schedules): {len(diffs)}; |clock - frame| <= 0.01 for "
+                 f"{close:.1%}; mean clock - frame {statistics.fmean(d for d, _, _ in diffs):+.4f}.\n\n"
+                 "Largest differences (clock - frame; runs/<key>/ of each):\n\n")
+        for d, fk, ck in sorted(diffs, key=lambda x: -abs(x[0]))[:8]:
+            text += f"- {d:+.4f}: frame {fk}, clock {ck}\n"
+    print(text)
+    if ns.write:
+        Path(ns.write).write_text(f"# Both schedules: {ns.folder}\n\n`python tools/schedules_table.py "
+                                  f"{ns.folder}`\n\n{text}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -96,7 +96,7 @@ class Injector:
         if name == "WheelSpeed" and direction == "to_ecu":
             out += self._release()
             out += self._flood(t)
-        frames = [msg]
+        frames, extra = [msg], []
         if name is not None:
             self._track(name, msg)
             for n, rule in enumerate(self.rules):
@@ -106,11 +106,17 @@ class Injector:
                 if rule.probability < 1.0 and self.rngs[n].random() >= rule.probability:
                     continue
                 self.stats.applied[n] += 1
-                frames = [f for frame in frames for f in self._apply_safely(rule, n, name, frame, direction)]
+                # the next rule acts on the frame as this one forwards it; what a rule injects
+                # besides (a replay's old frame, a spoof) goes out as it is: 64 replay rules
+                # add 64 frames, not 2^64
+                done = self._apply_safely(rule, n, name, frames[0], direction)
+                frames, extra = done[:1], extra + done[1:]
+                if not frames:
+                    break
             self.history[name].append(msg)
             if not any(r.frame == name and r.active(t) for r in self.rules):
                 self.last_good[name] = msg
-        out += [(direction, f) for f in frames]
+        out += [(direction, f) for f in frames + extra]
         if name == "WheelSpeed" and direction == "to_ecu":
             self.ws_count += 1
         return out

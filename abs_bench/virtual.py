@@ -160,8 +160,25 @@ class VirtualClock:
             self.wire.now = max(when, self.wire.now)
             self.next_release = self.clock.sim(self.releases.send(None))
 
+    def _tick_time(self, k: int) -> float:
+        return max(self.t0 + stalled_until(self.timing.stall, "plant", k * self.Ts), self.tick_t)
+
+    def arrivals(self, node: PlantNode, k: int) -> list[tuple[float, dict]]:
+        """The commands that arrived at the plant since tick k - 1, with when (s after it):
+        the ECU's releases before tick k run first (they need only frames already sent)."""
+        t = self._tick_time(k)
+        self._run_ecu_until(t)
+        end, out = self.wire.ends[1], []
+        while end.queue and end.queue[0][0] <= t + 1e-12:
+            self.wire.now = end.queue[0][0]
+            while (decoded := node.receive(0.0)) is not None:
+                self.latest, self.new = decoded.values, True
+                out.append((self.wire.now - self.tick_t, decoded.values))
+        self.wire.now = t
+        return out
+
     def exchange(self, node: PlantNode, k: int, counter: int, send) -> dict | None:
-        t = max(self.t0 + stalled_until(self.timing.stall, "plant", k * self.Ts), self.tick_t)
+        t = self._tick_time(k)
         self._run_ecu_until(t)
         self.wire.now = self.tick_t = t
         while (decoded := node.receive(0.0)) is not None:

@@ -65,10 +65,11 @@ class EcuParams:
     free_mu: float = 0.004        # |tyre force| / (m g) below this: the wheel rolls freely
     free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
     lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
-    # cycles from a sample to the plant applying the command that answers it: 0 on the frame
-    # schedule (the plant waits for the answer), 1 on the clock schedule (the plant applies
-    # the latest command at its next tick). The one thing the schedules do differently: the
-    # instant the control step computes for (ecu.core.step, sample_lag)
+    # cycles from a sample to the plant applying the command that answers it: the instant
+    # the control step computes for (ecu.core.step, sample_lag). 0 on both schedules: in
+    # lockstep the plant waits for the answer, in real time it applies a command when it
+    # arrives (a fraction of a cycle later). 1 for a plant that only takes commands at its
+    # next tick (a tick-based actuator of another bench)
     command_delay_cycles: int = 0
 
 
@@ -86,4 +87,4 @@ def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",
                   k=base.k if k is None else k, eps=base.eps if eps is None else eps)
     return EcuParams(Ts_s=Ts, kind=kind, smc=smc, adaptive_setpoint=adaptive,
                      T_mcmd_max_nm=codec.signal_range("TorqueCommand", "MotorTorqueRequest")[1],
-                     command_delay_cycles=1 if schedule == "clock" else 0)
+                     command_delay_cycles=0)

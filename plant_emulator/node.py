@@ -201,6 +201,14 @@ class Realtime:
         self.latest: dict | None = None
         self.new = False
         self.sent_at: list[float | None] = [None] * COUNTER_MODULO
+        self.interval_start = self.wall0
+        self.arrived: list[tuple[float, dict]] = []
+
+    def arrivals(self, node: "PlantNode", k: int) -> list[tuple[float, dict]]:
+        """The commands received since tick k - 1 began, with when (s after it): the actuators
+        take each when it arrives (PlantNode._advance)."""
+        out, self.arrived = self.arrived, []
+        return out
 
     def _receive(self, node: "PlantNode", timeout_s: float) -> None:
         decoded = node.receive(timeout_s)
@@ -208,6 +216,7 @@ class Realtime:
             return
         now = time.perf_counter()
         self.latest, self.new = decoded.values, True
+        self.arrived.append((now - self.interval_start, decoded.values))
         sent = self.sent_at[decoded.values["SyncCounter"]]
         if sent is not None:
             node.command_latency_s.add(now - sent)
@@ -215,6 +224,7 @@ class Realtime:
 
     def exchange(self, node: "PlantNode", k: int, counter: int, send: Callable[[], None]) -> dict | None:
         values, self.new = (self.latest if self.new else None), False
+        self.interval_start = self.wall0 + k * node.Ts
         if self.send_jitter_s > 0.0:
             wait_until(time.perf_counter() + self.rng.uniform(0.0, self.send_jitter_s), self.spin_s,
                        lambda timeout: self._receive(node, timeout))
@@ -354,6 +364,30 @@ class PlantNode:
             hint = " (frames of another trip: the ECU has not synchronised its freshness)"
         return f"; its frames were heard and refused: {listed}{hint}"
 
+    def _advance(self, state: physics.PlantState, cmd: Command, base: bool, t: float,
+                 arrived) -> physics.PlantState:
+        """One cycle on from ``state`` at ``t``: ``cmd`` (or base braking) from its start, and
+        each command that arrived during it from when it arrived (``arrived``: (s after the
+        cycle's start, values)), as real actuators take a command when it comes, not at the
+        emulator's next tick. Lockstep has none: its command is there at the tick."""
+        cfg, Ts = self.cfg, self.Ts
+        if base or not arrived:
+            return tick(state, cmd, base, cfg, t, Ts)[0]
+        start, current = 0.0, cmd
+        for offset, values in arrived:
+            new = Command(values["MotorTorqueRequest"], values["HydraulicTorqueRequest"],
+                          int(values["CommandMode"]))
+            if new.mode == STANDBY:          # a hand-back takes effect at the tick (base braking)
+                continue
+            offset = min(max(offset, start), Ts)
+            if offset > start:
+                state = tick(state, current, False, cfg, t + start, offset - start)[0]
+                start = offset
+            current = new
+        if Ts > start:
+            state = tick(state, current, False, cfg, t + start, Ts - start)[0]
+        return state
+
     def await_command(self, sync: int, timeout_s: float) -> dict | None:
         """The command answering this cycle's sensors (SyncCounter ``sync``). If none comes
         within ``timeout_s``, the newest late one that answers one of the last
@@ -429,6 +463,8 @@ class PlantNode:
         plant_mode = PLANT_NORMAL
         cmd = Command()
         since_applied = self.command_deadline + 1    # no command applied yet
+        pending = None                               # the last cycle, integrated at this tick
+        arrivals = getattr(driver, "arrivals", None)
         n_steps = int(round(cfg.duration_s / Ts))
         self._flush_heard()                   # the handshake's frames, at the old epoch
         self.buslog.epoch = time.time()       # t = 0: the run starts now
@@ -437,6 +473,10 @@ class PlantNode:
         wall0 = time.perf_counter()
         try:
             for k in range(n_steps + 1):
+                if pending is not None:
+                    # the cycle before, now that the commands that arrived during it are known
+                    self.state = self._advance(*pending, arrivals(self, k) if arrivals else ())
+                    pending = None
                 state = self.state
                 self._t_s = t = k * Ts
                 f, m = observe(state, cfg, t)
@@ -488,7 +528,7 @@ class PlantNode:
                     break
                 self.tx_msg += 1
                 # the row is written once the next cycle's frames have left: off the lockstep path
-                self.state, _ = tick(state, cmd, base, cfg, t, Ts)
+                pending = (state, cmd, base, t)
                 driver.after(self, k)
         finally:
             self.wall_time_s = time.perf_counter() - wall0

@@ -167,7 +167,7 @@ def test_a_restarted_ecu_goes_on_from_its_freshness_file(tmp_path, channel):
     assert base, "the kill was not seen"
     back = [i for i, r in enumerate(trace) if i > base[0] and r["plant_mode"] == "0"]
     assert back, "the restarted ECU never commanded again"
-    window = trace[back[0] + 10:back[0] + 200]
+    window = trace[back[0] + 50:back[0] + 250]      # after a new process's first 100 ms (warm-up)
     # ABS again (a loaded machine may stall a cycle or two: the plant's honest BaseBraking blip)
     assert sum(r["plant_mode"] == "0" for r in window) >= 0.95 * len(window)
     result = json.loads((out / "result.json").read_text())

@@ -243,13 +243,14 @@ def test_the_injector_survives_any_frame_under_every_rule():
     actions = [("drop", {}), ("delay", {"delay_cycles": 1}), ("freeze", {}), ("corrupt", {"bits": 64}),
                ("replay", {"delay_cycles": 2}), ("offset", {"signal": "WheelOmega", "value": 1.0}),
                ("set", {"signal": "WheelOmega", "value": 1.0}), ("spoof", {"signal": "WheelOmega", "value": 3.0})]
-    rules = tuple(Rule(frame="WheelSpeed", action=a, **kw) for a, kw in actions) * 8
-    injector = Injector(rules, codec)
     rng = _random.Random(1)
-    for n in range(2000):
-        dlc = rng.choice([0, 1, 7, 8, 8, 8])
-        msg = can.Message(arbitration_id=0x110, is_extended_id=False, dlc=dlc,
-                          data=bytes(rng.randrange(256) for _ in range(dlc)))
-        out = injector.process(msg, "to_ecu")
-        assert all(isinstance(m, can.Message) for _, m in out)
-    assert injector.stats.unreadable > 0
+    for action, kw in actions:
+        injector = Injector((Rule(frame="WheelSpeed", action=action, **kw),) * 64, codec)
+        for n in range(300):
+            dlc = rng.choice([0, 1, 7, 8, 8, 8])
+            msg = can.Message(arbitration_id=0x110, is_extended_id=False, dlc=dlc,
+                              data=bytes(rng.randrange(256) for _ in range(dlc)))
+            out = injector.process(msg, "to_ecu")
+            assert all(isinstance(m, can.Message) for _, m in out)
+        if action in ("freeze", "offset", "set", "spoof"):
+            assert injector.stats.unreadable > 0, action

@@ -30,7 +30,7 @@ def test_the_clock_schedule_in_simulated_time_is_the_same_bit_for_bit(tmp_path):
     a, _ = run(tmp_path, "a", CLOCK, fault=fault)
     b, _ = run(tmp_path, "b", CLOCK, fault=fault)
     assert (tmp_path / "a" / "trace.csv").read_bytes() == (tmp_path / "b" / "trace.csv").read_bytes()
-    assert a["mode"] == "virtual-clock" and a["ecu_params"]["command_delay_cycles"] == 1
+    assert a["mode"] == "virtual-clock" and a["ecu_params"]["command_delay_cycles"] == 0
     assert a["verdict"] == "stopped" and a["distance_ratio"] < 1.04
     # one algorithm: the wheel-speed step is found on the clock schedule too
     assert a["timing"]["ecu"]["steps"] > 900 and a["timing"]["ecu"]["stale_steps"] > 0

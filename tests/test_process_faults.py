@@ -221,9 +221,11 @@ def test_a_plant_that_never_gets_an_answer_in_time_brakes_with_the_driver_never_
     result = json.loads((tmp_path / "run" / "result.json").read_text())
     with open(tmp_path / "run" / "trace.csv") as f:
         trace = list(csv.DictReader(f))
-    coasting = [r for r in trace if r["plant_mode"] == "0" and float(r["T_hf_cmd_nm"]) == 0.0
-                and float(r["T_mf_cmd_nm"]) == 0.0 and float(r["V_mps"]) > 1.0]
-    assert len(coasting) <= 3                                 # the deadline, not a whole stop
+    # in Normal mode a fresh command was applied within the deadline (3 cycles): else the
+    # driver's brake (a held command, or none, never lets the car coast)
+    coasting = [r["t_s"] for i, r in enumerate(trace[:-1]) if i >= 4 and r["plant_mode"] == "0"
+                and not any(trace[j]["cmd_ok"] == "1" for j in range(i - 3, i + 1))]
+    assert coasting == []
     assert result["stopped"] and proc.returncode in (0, 4)
     assert proc.returncode == {"stopped": 0, "stopped-degraded": 4}[result["verdict"]]
 

@@ -114,8 +114,10 @@ class Master:
         self.request_id = codec.frames[REQUEST].frame_id
         self.sync_period_s = codec.cycle_s(SYNC)
         self.min_interval_s = codec.cycle_s(REQUEST)
+        self.stateless = store.created                     # no history: it may reuse a trip
         self.trip = store.get("trip") + 1                  # a new trip at every start ...
         store.set("trip", self.trip)                       # ... on file before its first use
+        self.starting = True                               # MasterStart in its syncs
         self.stats = FvmStats(new_trips=1)
         self._reply: int | None = None                     # the nonce to answer
         self._floor = 0                                    # a slave knows this trip
@@ -149,7 +151,9 @@ class Master:
             return False
         if reason == REASON_BEHIND:
             self.stats.reports += 1
-            if nonce > self.trip:         # the master is behind a trip a slave knows
+            # the master is behind a trip a slave knows, or (having started without history)
+            # reuses the one a slave is in
+            if nonce > self.trip or (nonce == self.trip and self.stateless):
                 self._floor, self._pending = max(self._floor, nonce), True
             return True
         self.stats.requests += 1
@@ -168,6 +172,7 @@ class Master:
         if self._pending and now_s - self._last_new >= self.min_interval_s - 1e-9:
             self.trip = max(self.trip + 1, self._floor + 1)
             self.store.set("trip", self.trip)
+            self.stateless = self.starting = False
             self.stats.new_trips += 1
             self._pending, self._last_new, changed = False, now_s, True
             if self._reply is not None:
@@ -177,6 +182,7 @@ class Master:
         elif self._reply is not None:                        # answered in this trip
             out.append(self._sync(self._reply))
             self._reply = None
+            self.starting = False         # a node is synchronised with this master's life
         if now_s - self._last_sync >= self.sync_period_s - 1e-9:
             out.append(self._sync(None))
             self._last_sync = now_s
@@ -184,7 +190,8 @@ class Master:
         return changed, out
 
     def _sync(self, nonce: int | None) -> can.Message:
-        return self.codec.encode(SYNC, {"Reply": int(nonce is not None), "TripCounter": self.trip},
+        return self.codec.encode(SYNC, {"Reply": int(nonce is not None), "TripCounter": self.trip,
+                                        "MasterStart": int(self.starting)},
                                  join(self.trip, nonce or 0))
 
 
@@ -261,8 +268,11 @@ class Slave:
                 self._want = REASON_BEHIND
                 return False
         elif trip <= self.trip:
-            if trip < self.trip:            # a replay, or a master that lost its state
-                self.stats.reject("old_trip")
+            if trip < self.trip or values.get("MasterStart"):
+                # a replay, or a master that lost its state (a starting master in our very
+                # trip reuses it): report the newest trip we know; a master that is not
+                # behind ignores it
+                self.stats.reject("old_trip" if trip < self.trip else "master_restarted")
                 if self._want is None:
                     self._want = REASON_BEHIND
             return False

@@ -275,6 +275,10 @@ class ReceiveGate:
             return None
         msg = nearest(self.codec.truncated_fv(spec, data), spec.fv_modulus, self.freshness.reference(name))
         if msg <= self.freshness.last[name]:
+            if not monitor.usable and msg >= 0 and self.codec.authentic(spec, data, join(trip, msg)):
+                # authentic in this trip but behind what we took: its sender restarted within
+                # the trip (a node that lost its state). Never used; a new trip restarts both
+                self.resync_wanted = True
             self._noise(monitor, "replayed", name)
             return None
         if self.codec.authentic(spec, data, join(trip, msg)):

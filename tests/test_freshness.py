@@ -249,3 +249,28 @@ def test_an_ecu_restarted_mid_stop_in_lockstep_brakes_again_with_or_without_its_
     # a new ECU mid-stop learns the road again (a restart of a fault-learning ECU under the
     # paper's faults costs more: it cannot see a sensor bias that was there before it woke)
     assert result["distance_ratio"] < 1.10
+
+
+@pytest.mark.process
+def test_a_plant_that_lost_its_file_brakes_with_a_standalone_ecu_at_once(tmp_path):
+    """The master restarted without its state reuses a trip the ECU is in: its start
+    announcement makes the ECU report, and the master jumps past it before the run."""
+    channel = fresh_channel()
+    env = {**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()}
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
+                            "--secoc-state", str(tmp_path / "ecu.fv")], env=env)
+    plant = [sys.executable, "-m", "plant_emulator", "--channel", channel, "--scenario", "nominal",
+             "--quiet", "--secoc-state", str(tmp_path / "plant.fv")]
+    try:
+        first = subprocess.run([*plant, "--out", str(tmp_path / "a")], env=env, timeout=120,
+                               capture_output=True, text=True)
+        (tmp_path / "plant.fv").unlink()              # the plant lost its state
+        second = subprocess.run([*plant, "--out", str(tmp_path / "b")], env=env, timeout=120,
+                                capture_output=True, text=True)
+    finally:
+        ecu.kill()
+        ecu.wait()
+    assert first.returncode == 0 and second.returncode == 0, second.stderr
+    a, b = (json.loads((tmp_path / d / "result.json").read_text()) for d in ("a", "b"))
+    assert b["verdict"] == "stopped" and b["distance_ratio"] == a["distance_ratio"]
+    assert b["nodes"]["plant"]["rejected"] == 0

@@ -221,10 +221,6 @@ class Slave:
         if self.trip is not None and self._want is None:
             self._want = REASON_LOST
 
-    def restart(self) -> None:
-        """As after a restart (a soft reset): unsynchronised until the master answers."""
-        self.trip, self._want = None, REASON_START
-
     def poll(self, now_s: float) -> list[can.Message]:
         if self.trip is None and self._want is None:
             self._want = REASON_START                   # unanswered: ask again

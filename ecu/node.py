@@ -33,7 +33,6 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 import logging
 import time
@@ -492,7 +491,6 @@ class EcuNode:
 
     def run_clock(self, should_stop, spin_s: float = 0.0003) -> None:
         """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""
-        Ts = self.params.Ts_s
         self.clock_schedule = True
         # one algorithm on both schedules: every estimator and detector runs; what differs
         # is the instant a step computes for (params.command_delay_cycles, set by abs-ecu

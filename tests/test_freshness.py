@@ -15,7 +15,7 @@ import pytest
 
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
-from abs_common.freshness import REASON_BEHIND, REASON_LOST, REASON_START, Master, Slave, join
+from abs_common.freshness import REASON_BEHIND, REASON_LOST, Master, Slave, join
 from abs_common.gate import ReceiveGate, RxFreshness
 from abs_common.loopback import UdpLoopbackBus, fresh_channel
 from abs_common.secoc import FreshnessStore

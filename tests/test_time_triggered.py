@@ -2,7 +2,6 @@
 everything that arrived, uses no wheel speed older than Ts, and locks its release phase to
 the sensors' arrivals. Also the receive FIFO for interfaces that parse at read time."""
 
-import threading
 import time
 
 import can

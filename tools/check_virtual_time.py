@@ -20,6 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import tomli_w
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -67,9 +69,7 @@ def main() -> int:
         for name, extra in CASES.items():
             sc = scenario(name, extra, None, codec)
             path = Path(tmp) / f"{name}.toml"
-            import tomli_w
-            doc = {**BASE, **extra, "name": name}
-            path.write_text(tomli_w.dumps(doc))
+            path.write_text(tomli_w.dumps({**BASE, **extra, "name": name}))
             lock = inprocess.run(sc, "aftsmc", Path(tmp) / "lock" / name)
             wall = run_one(str(path), sc, "aftsmc", Path(tmp) / "wall" / name,
                            BusSpec("udp_loopback", fresh_channel()), None, 0.25, realtime=True,

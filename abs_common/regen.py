@@ -1,4 +1,4 @@
-"""Available regenerative braking torque, eqs (8)-(10), with PAPER-NOTES item 1 applied.
+"""Available regenerative braking torque, eqs (8)-(10), with docs/paper-notes.md item 1 applied.
 
 The motor inverter (plant) enforces this limit and the ECU computes it for the torque
 distribution of Fig. 2, each from its own measurements, so the rule lives here once.
@@ -28,7 +28,7 @@ def k_soc(soc: float) -> float:
 
 
 def k_omega_m(omega_m_radps: float, p: MotorParams) -> float:
-    """Eq (10) with the last branch 1, not the printed 0 (PAPER-NOTES item 1)."""
+    """Eq (10) with the last branch 1, not the printed 0 (docs/paper-notes.md item 1)."""
     if omega_m_radps <= p.omega_m_low_radps:
         return 0.0
     if omega_m_radps <= p.omega_m_full_radps:

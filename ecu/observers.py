@@ -12,7 +12,7 @@ Discretisation, per observer:
   Euler is exact: omega+ = omega + Ts (R F_x - T_b) / J, F_x+ = F_x.
 * vehicle (23)-(25): forward Euler, as printed, drag linearised at the current speed for the
   design (its pole is the only speed-dependent one).
-* hydraulic (26)-(27) with the first-order lag of (12) restored (PAPER-NOTES item 3): exact
+* hydraulic (26)-(27) with the first-order lag of (12) restored (docs/paper-notes.md item 3): exact
   zero-order-hold discretisation, phi = exp(-Ts/tau_h); Euler would err by 2 % per step at
   Ts/tau_h = 0.2 and bias f_ah_hat in every transient.
 
@@ -21,7 +21,7 @@ method serves any Ts). Wheel and hydraulic: a double pole at tau = 4 ms: fast ag
 slip dynamics and the 10 ms hydraulic lag, so a -200 N m actuator fault is estimated within
 about 25 ms. Vehicle: a double pole at tau = 8 ms for the pair (z, f_sv), and the split
 rho = K_pv / (m K_iv + K_pv) = 2 %: a step in the measured speed goes 98 % to f_sv_hat and 2 %
-to V_hat (PAPER-NOTES: V and f_sv separate only through the model). The third vehicle pole is
+to V_hat (docs/paper-notes.md: V and f_sv separate only through the model). The third vehicle pole is
 the V / f_sv ambiguity itself: only drag moves it off 1 (modulus 1 - O(Ts c_a V / m)).
 """
 
@@ -138,7 +138,7 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     drag moves off the unit circle.
 
     Mass (our extension, ``tau_theta_s``; None gives the paper's observer): V_hat integrates
-    the model, so a mass error makes it drift (PAPER-NOTES; a true 300 kg against the mean
+    the model, so a mass error makes it drift (docs/paper-notes.md; a true 300 kg against the mean
     350 kg: 1.5 m/s off after 1.5 s, tests/test_observers.py). The augmented state already differentiates the sensor:
     A_z (V_meas - z) is the deceleration through a first-order filter. Compared with the
     tyre force through the same filter it gives 1/m; theta_hat follows it with time constant

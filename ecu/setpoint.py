@@ -1,6 +1,6 @@
 """Adaptive slip set-point: find and hold the peak of whatever road the tyre is on.
 
-The paper holds slip at a fixed 0.2, the peak of its own road only (PAPER-NOTES: the peak is
+The paper holds slip at a fixed 0.2, the peak of its own road only (docs/paper-notes.md: the peak is
 near 0.17 on dry asphalt, 0.11 wet, 0.05 snow, 0.02 ice, and moves with speed). This ECU
 identifies the road from its own estimates while it brakes: each step gives a sample of the
 friction curve, slip lam (from omega_hat, V_hat) against mu_obs = F_x_hat / (m_hat g). The

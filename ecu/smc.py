@@ -1,6 +1,6 @@
 """Sliding-mode slip control, eqs (13)-(19), with the sign of (17) corrected.
 
-PAPER-NOTES item 2: from (1), (4), (6), d(lam)/dt = -(R/V) d(omega)/dt + (R omega/V^2) dV/dt,
+docs/paper-notes.md item 2: from (1), (4), (6), d(lam)/dt = -(R/V) d(omega)/dt + (R omega/V^2) dV/dt,
 so holding slip needs T_beq = R F_x + (J omega / (m V)) (F_x + F_a); the printed minus drives
 slip to zero (tests/test_ecu_core.py shows both).
 """

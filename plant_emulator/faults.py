@@ -2,7 +2,7 @@
 
 ``bias``: a constant offset ``value`` from ``start_s`` (until ``end_s`` if given).
 ``drift``: an offset growing at ``value`` per second from ``start_s`` (a slowly failing
-sensor; PAPER-NOTES: it looks like a model error to the observers).
+sensor; docs/paper-notes.md: it looks like a model error to the observers).
 With ``on_s`` and ``off_s`` either kind is intermittent: on for ``on_s``, off for ``off_s``,
 repeating from ``start_s`` (a loose connector).
 Units are the target's: N m for actuators, m/s for the vehicle-speed sensor, rad/s for the

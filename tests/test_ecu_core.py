@@ -37,7 +37,7 @@ def hold_slip_with_equivalent_control(inertia_sign, seconds=0.5, lam0=0.2, dt=1e
 
 
 def test_corrected_equivalent_control_holds_slip():
-    # PAPER-NOTES item 2: with the plus sign slip 0.2 stays 0.2000 over 0.5 s
+    # docs/paper-notes.md item 2: with the plus sign slip 0.2 stays 0.2000 over 0.5 s
     assert hold_slip_with_equivalent_control(+1.0) == pytest.approx(0.2, abs=1e-4)
 
 

@@ -38,7 +38,7 @@ def test_shipped_poles_are_the_designed_ones():
 
 
 def test_continuous_gains_sampled_by_euler_can_be_unstable():
-    # PAPER-NOTES item 5: a hydraulic observer that is fast in continuous time (double pole at
+    # docs/paper-notes.md item 5: a hydraulic observer that is fast in continuous time (double pole at
     # -2500 rad/s) becomes unstable when simply run by forward Euler at 1 ms
     Ts, s = 0.001, -2500.0
     K_ph = -2 * s - 1 / MODEL.tau_h_s                 # s^2 + (1/tau + K_ph) s + K_ih / tau
@@ -118,7 +118,7 @@ def test_mass_estimator_learns_the_true_mass_and_ignores_a_sensor_step():
 
 
 def test_paper_observer_without_mass_estimation_drifts():
-    # PAPER-NOTES: V_hat integrates the model; with a 14 % mass error it drifts, which is why
+    # docs/paper-notes.md: V_hat integrates the model; with a 14 % mass error it drifts, which is why
     # we estimate the mass
     Ts = 0.002
     plain = obs.vehicle_design(Ts, MODEL, tau_theta_s=None)

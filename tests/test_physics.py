@@ -30,7 +30,7 @@ def test_braking_slows_the_car_and_the_tyre_force_opposes_motion():
 
 
 def test_friction_law_matches_paper_peak():
-    # PAPER-NOTES: peak near lambda = 0.205, mu = 0.89 before the speed term
+    # docs/paper-notes.md: peak near lambda = 0.205, mu = 0.89 before the speed term
     best = max((mu(l / 1000, 0.0, P.tyre), l / 1000) for l in range(1, 1000))
     assert best[0] == pytest.approx(0.891, abs=0.002)
     assert best[1] == pytest.approx(0.205, abs=0.002)
@@ -59,7 +59,7 @@ def test_motor_torque_within_available_regen():
 
 
 def test_eq10_regenerates_at_the_papers_initial_speed():
-    # PAPER-NOTES item 1: with the printed 0, regen would be off at omega_m = 207 rad/s
+    # docs/paper-notes.md item 1: with the printed 0, regen would be off at omega_m = 207 rad/s
     assert k_omega_m(4.1 * 50.6, MotorParams()) == 1.0
     assert k_omega_m(75.0, MotorParams()) == 0.5
     assert k_omega_m(40.0, MotorParams()) == 0.0

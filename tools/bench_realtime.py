@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark against the transport's floor: bare python-can echo, lockstep, ECU step, real time.
 
-    ../shared/tools/isolated python tools/bench_realtime.py [--write docs/bench-realtime.md]
+    python tools/bench_realtime.py [--write docs/bench-realtime.md]
 
 Measured side by side in one run on the default transport (udp_loopback), nodes pinned to a
 CPU each as the harness does:
@@ -299,7 +299,7 @@ def main() -> int:
     header = [f"## Real time and the machine's floor ({time.strftime('%Y-%m-%d %H:%M')}, Python "
               f"{platform.python_version()}, {os.cpu_count()} CPUs, load average before "
               f"{load_before:.2f})", "",
-              "Command: `../shared/tools/isolated python tools/bench_realtime.py --write docs/bench-realtime.md`", ""]
+              "Command: `python tools/bench_realtime.py --write docs/bench-realtime.md`", ""]
     text = "\n".join(header + lines)
     print(text)
     if ns.write:

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Does virtual real time reproduce real time on the wall clock?
 
-    ../shared/tools/isolated python tools/check_virtual_time.py [--jitter-us 800] [--write docs/virtual-time.md]
+    python tools/check_virtual_time.py [--jitter-us 800] [--write docs/virtual-time.md]
 
 For each case (every fault target, a drift, an intermittent fault, a road change), the same
 scenario three ways, AFTSMC, adaptive set-point: lockstep (the frame schedule), `abs-sim run

@@ -2,7 +2,7 @@
 """Real time against lockstep across roads and speeds: does the time-triggered ECU stop the
 car in real time wherever it does in lockstep, and what does its schedule look like?
 
-    ../shared/tools/isolated python tools/realtime_sweep.py [--write docs/realtime-sweep.md]
+    python tools/realtime_sweep.py [--write docs/realtime-sweep.md]
 
 Runs, for each road preset and initial speed (390 kg, a -150 N m hydraulic bias from 0.7 s),
 for other masses and faults (290 and 410 kg; +200 N m from 0.3 s, -300 N m from 1.2 s) on
@@ -88,7 +88,7 @@ def main() -> int:
             if ls["stopped"] and not rt["stopped"]:
                 failed.append(name)
     lines += ["", f"Every run that stops in lockstep stops in real time: {'yes' if not failed else 'NO: ' + ', '.join(failed)}.",
-              "", f"Command: `../shared/tools/isolated python tools/realtime_sweep.py` ({time.strftime('%Y-%m-%d')})"]
+              "", f"Command: `python tools/realtime_sweep.py` ({time.strftime('%Y-%m-%d')})"]
     text = "\n".join(lines)
     print(text)
     if ns.write:

@@ -106,6 +106,9 @@ class VehicleGains:
     l_f: float           # Ts K_iv
     gamma_theta: float = 0.0   # inverse-mass estimator gain per step (our extension; 0 = paper)
     gate_mps2: float = 2.0     # deceleration residual beyond which a sample is not used
+    gate_rel: float = 0.0      # ... plus this share of the predicted deceleration: the mass
+                               # range is +-28 % of its mean, so before the mass is learnt a
+                               # heavy car's residual is that share (a sensor step is 10x more)
     F_min_n: float = 1000.0    # below this tyre force the mass is not estimated
     holdoff_steps: int = 0     # after a rejected sample, this many more are not used either
     align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
@@ -164,7 +167,7 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     return VehicleGains(alpha, l_V, l_f, gamma, F_min_n=0.005 * model.m_min_kg * model.g_mps2,
                         holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s),
                         jump_mps=jump, F_ref_n=0.3 * model.m_min_kg * model.g_mps2,
-                        info_max=8.0)
+                        info_max=8.0, gate_rel=0.35)
 
 
 def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
@@ -190,7 +193,7 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
         # excitation) it is held, so that a slowly drifting sensor cannot pass for a mass
         # change and must show in f_sv_hat
         decel = g.alpha / Ts_s * (s.z - V_meas)          # -dV_meas/dt, filtered like z
-        if abs(decel - theta * F_filt) > g.gate_mps2:
+        if abs(decel - theta * F_filt) > g.gate_mps2 + g.gate_rel * abs(theta * F_filt):
             holdoff = g.holdoff_steps
         elif holdoff == 0 and F_filt > g.F_min_n:
             # the tyre force is the signal: on snow and ice it is small, so the gain is

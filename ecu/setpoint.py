@@ -36,6 +36,12 @@ class PeakParams:
     lam_init: float = 0.2              # before the fit is trusted: the paper's value
     lam_min: float = 0.015
     lam_max: float = 0.25
+    # below V_low, lam_min_low: slip and force samples get noisy there, and every road's curve
+    # is flat beyond its peak (the speed term e^(-C4 lam V) vanishes; ice peaks near 0.02 and
+    # gives 99.7 % of it at 0.05 at 3 m/s), so a set-point that wandered low cannot let the
+    # car crawl to a stop on a wheel that barely brakes
+    V_low_mps: float = 3.0
+    lam_min_low: float = 0.05
     tau_filter_s: float = 0.02         # the set-point follows the fitted peak through this
     dither: float = 0.03               # relative amplitude of the excitation
     dither_hz: float = 5.0
@@ -47,6 +53,9 @@ class PeakParams:
     tau_esc_s: float = 0.15            # memory of the local slope estimate
     esc_rate: float = 4.0              # 1/s: d ln(lam)/dt per unit relative slope
     esc_z: float = 2.0                 # a slope counts when this many standard errors from 0
+    esc_up: float = 3.0                # the relative slope is clipped to [-esc_down, esc_up]:
+    esc_down: float = 1.0              # climbing a steep side fast (low slip on a grippy road)
+    esc_up_probe: float = 10.0         # ... and while probing a road that just changed
     change_residual: float = 0.15      # the road changed: the fitted curve misses by this share
     change_steps: int = 10             # ... for this many samples in a row
     probe_s: float = 0.15              # then this long of a wide dither, to see the new curve
@@ -216,13 +225,15 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
     # seeking: climb the measured curve until its slope is zero)
     spread = math.sqrt(max(S_lam2 / W - (S_lam / W) ** 2, 0.0)) if W > 0 else 0.0
     base = s.lam_base
-    if spread > p.fit_spread and s.k % p.refit_every == 0:     # a fit ran this step
+    if misses > 0:
+        pass        # the curve stopped fitting: neither the old fit nor the slope is the road's
+    elif spread > p.fit_spread and s.k % p.refit_every == 0:     # a fit ran this step
         base = lam_fit
     else:
         g = local_slope(E, C4V, p.esc_z)
         if g is not None:
-            base *= math.exp(Ts_s * p.esc_rate * min(max(g, -1.0), 1.0))
-    base = min(max(base, p.lam_min), p.lam_max)
+            base *= math.exp(Ts_s * p.esc_rate * min(max(g, -p.esc_down), p.esc_up_probe if probe else p.esc_up))
+    base = min(max(base, p.lam_min if V_mps > p.V_low_mps else p.lam_min_low), p.lam_max)
     gain = 1.0 - math.exp(-Ts_s / p.tau_filter_s)
     lam_ref = s.lam_ref + gain * (base - s.lam_ref)
     return PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, lam_ref, C, s.k + 1, E, base, misses, probe,

@@ -60,6 +60,7 @@ class PeakParams:
     change_steps: int = 10             # ... for this many samples in a row
     probe_s: float = 0.15              # then this long of a wide dither, to see the new curve
     probe_dither: float = 0.5
+    c3_max_ratio: float = 0.6          # the fitted curve's C3 <= this C1 (see _fit)
     C2_grid: tuple[float, ...] = field(default=C2_GRID)
 
 
@@ -161,6 +162,13 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     neg = C3 < 0.0                          # the curve may not rise for ever: C3 >= 0
     C1 = np.where(neg, ay / np.maximum(aa, 1e-12), C1)
     C3 = np.where(neg, 0.0, C3)
+    # ... nor fall steeply: a locked tyre keeps much of its grip (the presets have
+    # C3 <= 0.51 C1, the paper's road the most), so C3 <= r C1. A curve that falls steeply
+    # fits samples of two roads at once (a change during a probe) and would hide the change.
+    r = p.c3_max_ratio
+    steep = C3 > r * C1
+    C1 = np.where(steep, (ay + r * by) / np.maximum(aa + 2.0 * r * ab + r * r * bb, 1e-12), C1)
+    C3 = np.where(steep, r * C1, C3)
     resid = s.Syy - 2.0 * (C1 * ay + C3 * by) + (C1 * C1 * aa + 2.0 * C1 * C3 * ab + C3 * C3 * bb)
     resid = np.where(C1 > 0.0, resid, np.inf)
     j = int(np.argmin(resid))
@@ -192,6 +200,7 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
     S, Syy, W, S_lam, S_lam2, E = s.S, s.Syy, s.W, s.S_lam, s.S_lam2, s.E
     S_bb, S_by, pending = s.S_bb, s.S_by, s.pending
     misses, probe = s.misses, max(s.probe - 1, 0)
+    missed = False             # this step's sample is off the fitted curve
     if sample_ok and V_mps > p.V_min_mps and 0.002 < lam < 0.8 and mu_obs > 0.0:
         beta = math.exp(-Ts_s / p.tau_forget_s)
         y = mu_obs * math.exp(C4 * lam * V_mps)       # the speed term divided out
@@ -199,6 +208,7 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
         if C1 > 0.0:                                  # does the road still fit the curve?
             fit_y = curve(C1, C2, C3, 0.0, lam)
             misses = misses + 1 if abs(y - fit_y) > p.change_residual * max(fit_y, 1e-3) else 0
+            missed = misses > 0
         if misses >= p.change_steps:                  # a new road: forget the old, look around
             S, Syy, W, S_lam, S_lam2, S_bb, S_by = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             E, misses, probe, pending = (0.0,) * 6, 0, round(p.probe_s / Ts_s), ()
@@ -225,7 +235,7 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
     # seeking: climb the measured curve until its slope is zero)
     spread = math.sqrt(max(S_lam2 / W - (S_lam / W) ** 2, 0.0)) if W > 0 else 0.0
     base = s.lam_base
-    if misses > 0:
+    if missed:
         pass        # the curve stopped fitting: neither the old fit nor the slope is the road's
     elif spread > p.fit_spread and s.k % p.refit_every == 0:     # a fit ran this step
         base = lam_fit

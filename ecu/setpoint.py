@@ -60,7 +60,7 @@ class PeakParams:
     change_steps: int = 10             # ... for this many samples in a row
     probe_s: float = 0.15              # then this long of a wide dither, to see the new curve
     probe_dither: float = 0.5
-    c3_max_ratio: float = 0.6          # the fitted curve's C3 <= this C1 (see _fit)
+    c3_max_ratio: float = 1.0          # the fitted curve's C3 <= this C1 (see _fit)
     C2_grid: tuple[float, ...] = field(default=C2_GRID)
 
 
@@ -162,9 +162,10 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     neg = C3 < 0.0                          # the curve may not rise for ever: C3 >= 0
     C1 = np.where(neg, ay / np.maximum(aa, 1e-12), C1)
     C3 = np.where(neg, 0.0, C3)
-    # ... nor fall steeply: a locked tyre keeps much of its grip (the presets have
-    # C3 <= 0.51 C1, the paper's road the most), so C3 <= r C1. A curve that falls steeply
-    # fits samples of two roads at once (a change during a probe) and would hide the change.
+    # ... nor fall below zero: a locked tyre still brakes, mu(1) = C1 (1 - e^-C2) - C3 >= 0,
+    # so C3 <= r C1 with r = 1 (the presets have C3 <= 0.51 C1). A curve that falls that
+    # steeply fits samples of two roads at once (a change during a probe: high grip at low
+    # slip, low grip at high slip) and would hide the change.
     r = p.c3_max_ratio
     steep = C3 > r * C1
     C1 = np.where(steep, (ay + r * by) / np.maximum(aa + 2.0 * r * ab + r * r * bb, 1e-12), C1)

@@ -215,11 +215,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # a free-rolling wheel (no tyre force for a while) has no slip: omega R is the vehicle's
     # speed, and a V_hat that disagrees carries a sensor offset (as at onset). Without this a
     # V_hat a little high near standstill makes the ECU hold a slip on a rolling wheel.
-    # A braked wheel is never faster than the car: omega R above V_hat for as long says the
-    # same (V_hat carries a sensor error the mass estimate absorbed: a drift from onset)
-    ahead = omega_now * m.R_m > V_hat_now * (1.0 + m.onset_tolerance) + p.ahead_mps
-    free = (s.free_steps + 1 if sample_ok and V_hat_now > p.smc.v_floor_mps
-            and (abs(mu_obs) < p.free_mu or ahead) else 0)
+    free = s.free_steps + 1 if sample_ok and abs(mu_obs) < p.free_mu and V_hat_now > p.smc.v_floor_mps else 0
     if free >= p.free_steps and p.kind == "aftsmc":
         vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m)
         observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)

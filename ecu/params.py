@@ -64,7 +64,6 @@ class EcuParams:
     stop_torque_nm: float = 1500.0  # below v_floor: at least this (holds the car on any road)
     free_mu: float = 0.004        # |tyre force| / (m g) below this: the wheel rolls freely
     free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
-    ahead_mps: float = 0.05       # omega R this far (and the rolling slip) above V_hat: also
     lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
     # cycles from a sample to the plant applying the command that answers it: the instant
     # the control step computes for (ecu.core.step, sample_lag). 0 on both schedules: in

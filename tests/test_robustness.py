@@ -39,6 +39,18 @@ def test_a_road_that_changes_is_followed_within_half_a_second():
     assert tr["ratio"] is not None and tr["ratio"] < 1.05
 
 
+@pytest.mark.parametrize("V0, m, at_m", [(8.0, 436.0, 2.58), (13.0, 300.0, 6.0)])
+def test_a_road_that_gains_grip_is_climbed_at_once(V0, m, at_m):
+    """Snow to dry asphalt mid-stop: the set-point (held at the snow's peak, 0.05) climbs the
+    steep side of the new curve to its peak (0.15) within 0.25 s; it took 0.6 s when the old
+    fit went on steering it while the new road's samples came in (1.19 x and 1.25 x the limit)."""
+    tr, _ = drive("snow", V0=V0, m=m, changes=[RoadSegment(physics.ROAD_PRESETS["dry-asphalt"], at_m=at_m)])
+    change_t = tr["t"][np.argmax(tr["x"] >= at_m)]
+    late = window(tr, change_t + 0.25, change_t + 0.5)
+    assert np.all(tr["lam_ref"][late] > 0.7 * tr["lam_star"][late])
+    assert tr["ratio"] is not None and tr["ratio"] < 1.09
+
+
 def test_a_fixed_set_point_is_the_papers_mode():
     tr, _ = drive("wet-asphalt", setpoint=0.2)
     assert np.all(tr["lam_ref"] == 0.2)

@@ -17,6 +17,13 @@ small dither of the set-point (+-8 % of it, 5 Hz) keeps samples on both sides of
 the curvature stays observable while the slip is held there. Until the fit has enough spread
 in slip, the set-point is ``lam_init``.
 
+A road that changes: while samples miss the fitted curve the set-point holds (neither the old
+fit nor a slope over two roads' samples is the new road's); after ``change_steps`` misses the
+fit restarts with a wide dither (the probe), and the local slope climbs a steep side fast
+(``esc_up_probe``: a grippy road reached at low slip is climbed in about 0.15 s). The fitted
+curve may not fall below zero at lock (C3 <= C1): such a curve fits samples of two roads at
+once and would hide the change.
+
 Pure: (state, sample, params) -> state, like every other part of the core.
 """
 

@@ -146,10 +146,6 @@ def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
     is the same as for a fresh one; only its instant is right."""
     m, Ts = p.model, p.Ts_s
     L, L_V, L_b = u.sample_lag * Ts, u.V_lag * Ts, u.brake_lag * Ts
-    if s.k < p.shift_after_steps:
-        L = 0.0      # at onset the tyre force is not known yet: eq (4) under the brake torque
-                     # alone would move the wheel by T_b L / J (1.7 rad/s), which the sensor
-                     # step test then keeps as a wheel-speed sensor offset for the whole stop
     o = s.observers
     T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else o.hydraulic.T_h_hat + o.motor.T_h_hat
     omega = max(u.omega_meas_radps + L * (m.R_m * o.wheel.F_x_hat - T_b) / m.J_kgm2, 0.0) \

@@ -343,8 +343,7 @@ class EcuNode:
     def _cycles(self, restart: bool) -> dict:
         """This step's instant in plant cycles, and what it asks of the control step: the
         cycles to ``advance`` since the last step and the measurements' ``sample_lag``. The
-        instant is the plant's newest cycle heard (the newest counter of its sensor frames,
-        the wheel speed's unless that one came late) plus ``command_delay_cycles``
+        instant is the newest wheel speed's message counter plus ``command_delay_cycles``
         (when the plant will apply this step's command), or, on the clock schedule when no
         newer sample came, one cycle on from the last step (and the releases skipped)."""
         fv = self._last_ws_counter
@@ -352,13 +351,7 @@ class EcuNode:
         if fv is None:
             return {}
         sample = msg_of(fv)
-        # the plant's newest cycle is the newest sample of any of its frames (one counter for
-        # all of a tick's frames): a wheel speed that arrives late (a delayed frame) is moved
-        # to that instant, not taken for it
-        newest = max([sample] + [msg_of(other) for name, other in self._latest_fv.items()
-                                 if name in SENSOR_FRAMES and trip_of(other) == trip_of(fv)
-                                 and 0 < msg_of(other) - sample <= MAX_SAMPLE_LAG])
-        target = newest + self.params.command_delay_cycles
+        target = sample + self.params.command_delay_cycles
         if restart or self._instant is None or trip_of(fv) != self._instant_trip:
             instant, advance = target, 1
         else:

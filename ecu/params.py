@@ -71,8 +71,6 @@ class EcuParams:
     # arrives (a fraction of a cycle later). 1 for a plant that only takes commands at its
     # next tick (a tick-based actuator of another bench)
     command_delay_cycles: int = 0
-    shift_after_steps: int = 50   # a late wheel speed is moved to the step's instant from this
-                                  # step on (the tyre force estimate settles in the first 0.1 s)
 
 
 def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",

@@ -64,17 +64,6 @@ def test_a_wheel_speed_one_cycle_late_is_controlled_not_coasted(tmp_path):
     assert len(applied) > 0.9 * len(trace)
 
 
-def test_a_late_wheel_speed_is_moved_to_the_plants_newest_cycle(tmp_path):
-    """Every WheelSpeed one cycle late, snow from 30 m/s: the vehicle speed and torque frames
-    of the same tick say which cycle the plant is in, so the wheel speed is brought forward
-    to it. Taken for that cycle, the loop rang (slip 0 to 0.3): 1.046 x here, 1.096 x in the
-    wide campaign's point of this case."""
-    result, trace = run(tmp_path, "late-snow", vehicle={"initial_speed_mps": 29.6, "mass_kg": 413.0},
-                        road={"preset": "snow"}, duration_s=25.0,
-                        bus_fault=[{"frame": "WheelSpeed", "action": "delay", "delay_cycles": 1}])
-    assert result["stopped"] and result["distance_ratio"] < 1.03       # 1.015; 1.046 before
-
-
 @pytest.mark.parametrize("name", ["nominal", "paper-fig8"])
 def test_clean_runs_start_without_a_degraded_mode(tmp_path, name):
     from abs_bench.scenario import load

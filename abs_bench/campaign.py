@@ -49,6 +49,7 @@ from abs_common.contract import CONTROLLER_KINDS
 from abs_common.files import out_folder
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
+from abs_common.timing import LOCKSTEP_TIMEOUT_S
 
 from . import inprocess, scenario as scenario_mod
 from .report import campaign_report
@@ -92,7 +93,7 @@ class CampaignFile(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     axes: dict[str, list[Any] | Linspace] = {}
     sample: Sample | None = None
     heatmap: list[str] = []
-    lockstep_timeout_s: Annotated[float, Meta(gt=0.0, le=60.0)] = 0.25
+    lockstep_timeout_s: Annotated[float, Meta(gt=0.0, le=60.0)] = LOCKSTEP_TIMEOUT_S
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
     try:
         camp = msgspec.convert(data, CampaignFile, strict=True)
     except msgspec.ValidationError as error:
-        key, problem = scenario_mod._readable(error)
+        key, problem = scenario_mod.readable_error(error)
         raise ConfigError(f"{source}: {key}: {problem}") from None
     if not scenario_mod.NAME_PATTERN.fullmatch(camp.name) or ".." in camp.name:
         raise ConfigError(f"{source}: name: {camp.name!r} must be 1-64 letters, digits, '.', '_' or '-'")
@@ -551,6 +552,13 @@ def cmd_campaign(ns: argparse.Namespace) -> int:
     print(summary.line())
     print(f"  {out}/runs.csv, {out}/report.md")
     return summary.exit_code
+
+
+def bundled_names() -> list[str]:
+    """The bundled campaigns a user runs by name (not the bases they build on)."""
+    folder = resources.files("abs_bench") / "campaigns"
+    return sorted(p.name[:-5] for p in folder.iterdir()
+                  if p.name.endswith(".toml") and not p.name.endswith("-base.toml"))
 
 
 def _bundled(name: str) -> str | None:

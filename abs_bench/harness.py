@@ -24,6 +24,7 @@ from abs_common.codec import Codec
 from abs_common.files import out_folder
 from abs_common.errors import ConfigError
 from abs_common.loopback import fresh_channel
+from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S, LOCKSTEP_TIMEOUT_S
 
 from . import adapters, campaign, gateway, inprocess, replay, watch, scenario as scenario_mod
 from .report import results
@@ -35,7 +36,7 @@ def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path
     done = {}
     for kind in kinds:
         target = out / kind if len(kinds) > 1 else out
-        timeout = ns.lockstep_timeout or (0.05 if sc.bus_faults else 0.25)
+        timeout = ns.lockstep_timeout or (LOCKSTEP_TIMEOUT_BUS_FAULTS_S if sc.bus_faults else LOCKSTEP_TIMEOUT_S)
         if sc.timing.schedule == "clock" and not ns.realtime:
             # [timing] schedule = "clock": the clock schedule in simulated time, in this process
             result = inprocess.run(sc, kind, target, ns.dbc, key=ns.run_key)
@@ -169,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     run.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), metavar="S",
                      help="wait this long for each TorqueCommand before counting a timeout "
-                     "(default 0.25 s; 0.05 s when the scenario has bus faults)")
+                     f"(default {LOCKSTEP_TIMEOUT_S} s; {LOCKSTEP_TIMEOUT_BUS_FAULTS_S} s when the scenario has bus faults)")
     run.add_argument("--realtime", action="store_true",
                      help="no lockstep: the plant ticks on the wall clock, the ECU on its own "
                      "clock (result.json gains `timing`)")
@@ -188,7 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "with runs.csv and report.md", formatter_class=parser.formatter_class,
                           description=campaign.__doc__.split("\n\n")[0])
     add_common_arguments(camp, "abs-sim campaign")
-    camp.add_argument("file", help="campaign TOML file, or a bundled campaign's name (robustness)")
+    camp.add_argument("file", help="campaign TOML file, or a bundled campaign's name ("
+                      + ", ".join(campaign.bundled_names()) + ")")
     camp.add_argument("--out", help="output directory (default: abs-sim-out/<file stem>)")
     camp.add_argument("--workers", type=number(1, 256, integer=True),
                       help="local worker processes (default: one per CPU in-process, one per two "

@@ -21,6 +21,7 @@ import tomli_w
 
 from abs_common.busopen import BusSpec
 from abs_common.loopback import fresh_channel
+from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S
 
 from . import scenario as scenario_mod
 from .runner import run_one
@@ -32,7 +33,7 @@ class AbsSim:
         self.runs = 0
 
     def run(self, scenario: str = "paper-fig8", controller: str | None = None,
-            bus_faults: list[dict] = (), lockstep_timeout_s: float = 0.05, seed: int = 0) -> dict:
+            bus_faults: list[dict] = (), lockstep_timeout_s: float = LOCKSTEP_TIMEOUT_BUS_FAULTS_S, seed: int = 0) -> dict:
         """Run ``scenario`` (a bundled name or a path) with extra ``[[bus_fault]]`` rules;
         returns result.json as a dict (its ``out`` key: where the run's files are)."""
         self.runs += 1

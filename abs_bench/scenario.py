@@ -296,7 +296,7 @@ _AT = re.compile(r"^(.*) - at `\$(.*)`$", re.S)
 _UNKNOWN = re.compile(r"^Object contains unknown field `(.*)`$")
 
 
-def _readable(error: msgspec.ValidationError) -> tuple[str, str]:
+def readable_error(error: msgspec.ValidationError) -> tuple[str, str]:
     """(key, problem) from a msgspec error: "Expected `float` >= 50.0 - at `$.vehicle.m`"."""
     text = str(error)
     match = _AT.match(text)
@@ -315,7 +315,7 @@ def from_dict(data: dict, source: str, codec: Codec | None = None, default_name:
     try:
         sc = msgspec.convert({**data, "source": source}, Scenario, strict=True)
     except msgspec.ValidationError as error:
-        key, problem = _readable(error)
+        key, problem = readable_error(error)
         raise ConfigError(f"{source}: {key}: {problem}") from None
     except RecursionError:
         raise ConfigError(f"{source}: nested too deeply") from None

@@ -29,7 +29,14 @@ def version() -> str:
 
 
 class Formatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults shown in --help."""
+    """Defaults shown in --help, once: not for an option without one (None) nor where the
+    help text already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        help_text = action.help or ""
+        if action.default is None or action.default is argparse.SUPPRESS or "default" in help_text:
+            return help_text
+        return super()._get_help_string(action)
 
 
 class OneLineParser(argparse.ArgumentParser):

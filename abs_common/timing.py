@@ -10,6 +10,12 @@ from collections.abc import Callable
 
 import numpy as np
 
+# How long a lockstep plant waits for the command answering each tick before it applies the
+# newest late one (or falls back to base braking); shorter when bus faults drop commands on
+# purpose, so that a run with many of them does not crawl
+LOCKSTEP_TIMEOUT_S = 0.25
+LOCKSTEP_TIMEOUT_BUS_FAULTS_S = 0.05
+
 
 def wait_until(deadline: float, spin_s: float, receive: Callable[[float], None]) -> None:
     """Return at ``deadline`` (time.perf_counter seconds), serving ``receive(timeout)``

@@ -25,6 +25,7 @@ from abs_common.contract import CONTROLLER_KINDS, ECU_MODES, mode_number
 from abs_common.regen import available_regen_torque_nm
 
 from . import observers as obs, setpoint
+from .degrade import BRIDGE, FAILSAFE, NORMAL
 from .distribution import distribute
 from .params import EcuParams
 from .smc import mean_friction_force_n, smc_torque_nm
@@ -46,7 +47,7 @@ class EcuInputs:
     omega_ok: bool = True          # each measurement usable (receive gate, deadline, stuck)
     V_ok: bool = True
     brake_ok: bool = True
-    degraded: str = "normal"       # ecu.degrade mode: normal | bridge | failsafe
+    degraded: str = NORMAL         # ecu.degrade mode: NORMAL | BRIDGE | FAILSAFE
     driver_demand_nm: float = 0.0  # the base-brake demand FAILSAFE hands the brake back to
     omega_fresh: bool = True       # the wheel speed is new since the last step (the clock
                                    # schedule can step on a frame it already used)
@@ -191,7 +192,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
     V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
     f_am = motor.f_ah_hat if p.kind == "aftsmc" else 0.0
-    f_ah = hydraulic.f_ah_hat if p.kind == "aftsmc" or u.degraded == "bridge" else 0.0
+    f_ah = hydraulic.f_ah_hat if p.kind == "aftsmc" or u.degraded == BRIDGE else 0.0
 
     # the road: a sample of the friction curve, then the set-point. The sample is the wheel
     # equation (4) solved for the tyre force over the last step, F_x = (T_b + J domega/dt) / R,
@@ -224,7 +225,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
 
     T_mavail = available_regen_torque_nm(wheel.omega_hat if p.kind == "aftsmc" else u.omega_meas_radps,
                                          u.soc, p.motor)
-    if u.degraded == "failsafe":
+    if u.degraded == FAILSAFE:
         T_mavail = 0.0                       # no regeneration on a speed the ECU cannot trust
         mode = MODE_FAILSAFE
         if u.omega_ok or u.V_ok:
@@ -236,8 +237,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
             T_breq = min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm)   # the driver's base brake
         lam, F_x = lam_hat, wheel.F_x_hat
     else:
-        if p.kind == "aftsmc" or u.degraded == "bridge":
-            mode = MODE_AFTSMC if u.degraded == "normal" else MODE_BRIDGE
+        if p.kind == "aftsmc" or u.degraded == BRIDGE:
+            mode = MODE_AFTSMC if u.degraded == NORMAL else MODE_BRIDGE
             omega, V, F_x = wheel.omega_hat, V_hat_now, wheel.F_x_hat
         else:
             omega, V, F_x, mode = u.omega_meas_radps, u.V_meas_mps, mean_friction_force_n(m), MODE_SMC

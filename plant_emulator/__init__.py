@@ -1,1 +1,2 @@
-"""The bench: quarter-car physics, actuators, sensors, faults, and the scenario harness."""
+"""The plant emulator: quarter-car physics, actuators, sensors, physical faults and the plant's
+CAN node. It imports nothing of the ECU."""

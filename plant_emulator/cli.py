@@ -21,6 +21,7 @@ from abs_common.codec import Codec, bus_load
 from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
 from abs_common.files import out_folder, clear_folder
+from abs_common.timing import LOCKSTEP_TIMEOUT_S
 
 from .node import Lockstep, PlantNode, Realtime
 
@@ -37,7 +38,7 @@ def build_parser():
     parser.add_argument("--log", help="record the bus here instead of OUT/bus.asc (.asc, .blf, "
                         ".log, .csv ... as python-can's Logger writes them)")
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
-    parser.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), default=0.25,
+    parser.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), default=LOCKSTEP_TIMEOUT_S,
                         metavar="S", help="wait this long for each TorqueCommand before counting it lost")
     parser.add_argument("--startup-timeout", type=number(0.0, 3600.0, open_low=True), default=30.0,
                         metavar="S", help="wait this long for the ECU to appear")

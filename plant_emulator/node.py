@@ -39,7 +39,7 @@ from abs_common.freshness import FvmStats, Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
-from abs_common.timing import Recorder, no_cyclic_gc, wait_until
+from abs_common.timing import LOCKSTEP_TIMEOUT_S, Recorder, no_cyclic_gc, wait_until
 
 from . import physics
 from .config import PlantConfig
@@ -169,7 +169,7 @@ class Lockstep:
     """Step k uses the command answering step k's sensor frames. ``pump`` (in-process bench):
     called after the sensors are sent, so an ECU in the same thread can answer."""
 
-    def __init__(self, timeout_s: float = 0.25, pump: Callable[[], None] | None = None) -> None:
+    def __init__(self, timeout_s: float = LOCKSTEP_TIMEOUT_S, pump: Callable[[], None] | None = None) -> None:
         self.timeout_s, self.pump = timeout_s, pump
 
     def start(self, node: "PlantNode") -> None:

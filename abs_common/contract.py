@@ -22,6 +22,7 @@ def value_table(db, frame: str, signal: str) -> dict[int, str]:
 
 _DB = cantools.database.load_file(str(DBC_PATH), strict=True)
 ECU_MODES: dict[int, str] = value_table(_DB, "EcuStatus", "EcuMode")         # 0 Standby ...
+COMMAND_MODES: dict[int, str] = value_table(_DB, "TorqueCommand", "CommandMode")  # the same names
 PLANT_MODES: dict[int, str] = value_table(_DB, "VehicleStatus", "PlantMode")  # 0 Normal ...
 CONTROLLER_KINDS: dict[int, str] = {v: n for v, n in value_table(_DB, "EcuStatus", "ControllerKind").items()
                                     if v != 0}                             # 1 smc, 2 aftsmc

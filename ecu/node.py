@@ -223,7 +223,8 @@ class EcuNode:
             self.bus_log.on_message_received(can.Message(
                 timestamp=self.log_time(fv), arbitration_id=msg.arbitration_id,
                 is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data, is_rx=is_rx,
-                channel=msg.channel, is_error_frame=msg.is_error_frame,
+                channel=0, is_error_frame=msg.is_error_frame,   # CAN 1 in the file (the
+                # interface's channel is a multicast group or a device name, not a log channel)
                 is_remote_frame=msg.is_remote_frame, check=False))
         except Exception as error:
             self.log_errors += 1

@@ -33,7 +33,7 @@ from pathlib import Path
 import can
 
 from abs_common.codec import COUNTER_MODULO, Codec
-from abs_common.contract import PLANT_MODES, mode_number
+from abs_common.contract import COMMAND_MODES, PLANT_MODES, mode_number
 from abs_common.errors import NodeError
 from abs_common.freshness import FvmStats, Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
@@ -53,7 +53,7 @@ TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm
                  "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
                  "fault_ah_nm", "fault_sv_mps", "plant_mode")
 PLANT_NORMAL, PLANT_BASE_BRAKING = mode_number("Normal", PLANT_MODES), mode_number("BaseBraking", PLANT_MODES)
-STANDBY = 0      # CommandMode Standby: the ECU hands the brake back
+STANDBY = mode_number("Standby", COMMAND_MODES)    # the ECU hands the brake back
 
 
 
@@ -61,7 +61,7 @@ STANDBY = 0      # CommandMode Standby: the ECU hands the brake back
 class Command:
     T_mf_nm: float = 0.0
     T_hf_nm: float = 0.0
-    mode: int = 1          # the ECU's CommandMode; Standby (0) hands the brake back
+    mode: int = mode_number("SMC", COMMAND_MODES)    # the ECU's CommandMode; Standby hands the brake back
 
 
 # --- the pure tick ---------------------------------------------------------------------------

@@ -73,3 +73,19 @@ def test_clean_runs_start_without_a_degraded_mode(tmp_path, name):
         trace = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
     check_against_trace(result, trace, sc.end_speed_mps)
     assert result["verdict"] == "stopped"
+
+
+def test_a_run_too_short_for_its_road_says_so(tmp_path):
+    """paper-fig8's 5 s on snow: not a failure to brake, a run that ended first; the verdict
+    line names duration_s and how long the stop needs."""
+    result, _ = run(tmp_path, "short", duration_s=3.0, road={"preset": "snow"})
+    assert result["verdict"] == "not-stopped" and result["end_speed_mps"] > 5.0
+    line = results.one_line(result)
+    assert "duration_s = 3 s" in line and "raise duration_s" in line
+    ideal = float(line.split("takes about ")[1].split(" s")[0])
+    assert 7.0 < ideal < 12.0          # 16.7 m/s on snow (mu 0.19): about 9 s
+
+
+def test_a_run_that_stops_has_no_hint(tmp_path):
+    result, _ = run(tmp_path, "long-enough")
+    assert result["stopped"] and result["hint"] is None

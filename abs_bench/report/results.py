@@ -45,13 +45,24 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
     modes = modes_timeline(trace)
     degraded = sorted({m["mode"] for m in degraded_changes(modes, Ts_s)})
     verdict = ("not-stopped" if distance is None else "stopped-degraded" if degraded else "stopped")
+    end_speed = float(v[-1]) if v.size else None
+    hint = None
+    if distance is None and status == "completed" and end_speed is not None \
+            and sim_time >= scenario.duration_s - 2.0 * Ts_s and end_speed > scenario.end_speed_mps:
+        # ran out of time rather than failed to brake: say so, with how long the stop needs
+        ideal_s = 2.0 * limit / max(scenario.vehicle.initial_speed_mps, 1e-9)
+        hint = (f"the run ended at duration_s = {scenario.duration_s:g} s with the car still at "
+                f"{end_speed:.2f} m/s; a stop at the limit takes about {ideal_s:.1f} s on this road: "
+                f"raise duration_s")
     return {
         "scenario": scenario.name,
         "controller": controller,
         "status": status,
         "reason": reason,
         "verdict": verdict,
+        "hint": hint,
         "stopped": distance is not None,
+        "end_speed_mps": end_speed,
         "degraded_modes": degraded,
         "stopping_distance_m": distance,
         "stopping_time_s": stop_time,
@@ -171,7 +182,7 @@ def one_line(result: dict) -> str:
     if result["status"] != "completed":
         head = f"{result['status'].upper()} ({result['reason']}); "
     elif result["verdict"] == "not-stopped":
-        head = "DID NOT STOP; "
+        head = f"DID NOT STOP ({result['hint']}); " if result.get("hint") else "DID NOT STOP; "
     else:
         head = ""
     rt = result.get("realtime_factor")

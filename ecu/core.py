@@ -90,6 +90,8 @@ class EcuState:
     V_prev: float = 0.0
     free_steps: int = 0        # consecutive steps with no tyre force (a free-rolling wheel)
     prev_ticks: int = 0        # plant cycles from omega_prev's sample to this state's instant
+    sw_quiet: int = 0          # steps since the wheel observer last saw a sensor step (suspected
+                               # or confirmed): the road's samples skip the steps around one
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
@@ -136,7 +138,7 @@ def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, 
                                    s.T_mavail_nm, u.commanded)
     return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), s.T_b_meas_nm,
                     s.T_mf_nm, s.T_hf_nm, s.peak, s.T_mavail_nm, s.omega_prev, vehicle.V_hat,
-                    s.free_steps, s.prev_ticks + ticks)
+                    s.free_steps, s.prev_ticks + ticks, s.sw_quiet)
 
 
 def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
@@ -202,8 +204,12 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     omega_now = raw.omega_meas_radps - wheel.f_sw_hat
     # cycles between this sample and the previous one (1, unless frames were lost or late)
     gap = s.prev_ticks + 1 - raw.sample_lag
+    # a wheel-speed sensor step is confirmed one sample late (obs.wheel_step): the samples
+    # whose speed difference spans it would read as a tyre force of several g
+    step_seen = wheel.pending != 0.0 or wheel.f_sw_hat != o.wheel.f_sw_hat
+    sw_quiet = 0 if step_seen else s.sw_quiet + 1
     sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
-                 and s.omega_prev is not None and gap >= 1)
+                 and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2)
     mu_obs, lam_mid = 0.0, lam_hat
     if sample_ok:
         F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
@@ -250,7 +256,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
     fresh = u.omega_ok and u.omega_fresh
     state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
-                     omega_now if fresh else None, V_hat_now, free, raw.sample_lag)
+                     omega_now if fresh else None, V_hat_now, free, raw.sample_lag, sw_quiet)
     return state, out
 
 

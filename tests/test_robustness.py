@@ -51,6 +51,17 @@ def test_a_road_that_gains_grip_is_climbed_at_once(V0, m, at_m):
     assert tr["ratio"] is not None and tr["ratio"] < 1.09
 
 
+def test_an_intermittent_wheel_speed_fault_does_not_steer_the_set_point():
+    """A +3.6 rad/s wheel-speed offset that comes and goes (on 136 ms, off 232 ms): each edge is
+    a sensor step the wheel observer confirms one sample late, and the friction samples that
+    span it read several g. Taken, they made the set-point restart its search at every edge
+    (1.10 x; 1.03 x now)."""
+    tr, _ = drive("dry-asphalt", V0=22.5, m=425.0,
+                  changes=[RoadSegment(physics.ROAD_PRESETS["wet-cobblestone"], at_m=5.17)],
+                  faults=[Fault("wheel_speed_sensor", "bias", 0.96, None, 3.58, on_s=0.136, off_s=0.232)])
+    assert tr["ratio"] is not None and tr["ratio"] < 1.05
+
+
 def test_a_fixed_set_point_is_the_papers_mode():
     tr, _ = drive("wet-asphalt", setpoint=0.2)
     assert np.all(tr["lam_ref"] == 0.2)

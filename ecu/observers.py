@@ -115,6 +115,9 @@ class VehicleGains:
     jump_mps: float = math.inf  # in alignment, a one-step change beyond this is a sensor step
     F_ref_n: float = 1.0       # mass estimation gain scales with (F / F_ref)^2 below F_ref
     info_max: float = math.inf  # the mass is learnt for this many time constants, then held
+    steady: float = math.inf   # after onset, a force this share (of at least F_ref) off its
+                               # filtered value is a transient (a road change, where the force
+                               # estimate lags the deceleration): not a sample of 1/m
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,7 +170,7 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     return VehicleGains(alpha, l_V, l_f, gamma, F_min_n=0.005 * model.m_min_kg * model.g_mps2,
                         holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s),
                         jump_mps=jump, F_ref_n=0.3 * model.m_min_kg * model.g_mps2,
-                        info_max=8.0, gate_rel=0.35)
+                        info_max=8.0, gate_rel=0.35, steady=0.3)
 
 
 def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
@@ -193,7 +196,9 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
         # excitation) it is held, so that a slowly drifting sensor cannot pass for a mass
         # change and must show in f_sv_hat
         decel = g.alpha / Ts_s * (s.z - V_meas)          # -dV_meas/dt, filtered like z
-        if abs(decel - theta * F_filt) > g.gate_mps2 + g.gate_rel * abs(theta * F_filt):
+        if (abs(decel - theta * F_filt) > g.gate_mps2 + g.gate_rel * abs(theta * F_filt)
+                or (s.age >= g.align_steps
+                    and abs(F_a_hat + F_x_hat - F_filt) > g.steady * max(F_filt, g.F_ref_n))):
             holdoff = g.holdoff_steps
         elif holdoff == 0 and F_filt > g.F_min_n:
             # the tyre force is the signal: on snow and ice it is small, so the gain is

@@ -89,3 +89,13 @@ def test_a_run_too_short_for_its_road_says_so(tmp_path):
 def test_a_run_that_stops_has_no_hint(tmp_path):
     result, _ = run(tmp_path, "long-enough")
     assert result["stopped"] and result["hint"] is None
+
+
+def test_a_controller_that_does_not_stop_in_time_enough_gets_no_hint(tmp_path):
+    """The paper's SMC on Fig. 8 rolls on at 2 m/s after 5 s, 2.5 times the stop at the limit:
+    its own failure, not a short run."""
+    from abs_bench.scenario import load
+    sc = load("paper-fig8", CODEC)
+    result = inprocess.run(sc, "smc", tmp_path / "smc")
+    assert result["verdict"] == "not-stopped" and result["hint"] is None
+    assert "raise duration_s" not in results.one_line(result)

@@ -47,10 +47,12 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
     verdict = ("not-stopped" if distance is None else "stopped-degraded" if degraded else "stopped")
     end_speed = float(v[-1]) if v.size else None
     hint = None
+    ideal_s = 2.0 * limit / max(scenario.vehicle.initial_speed_mps, 1e-9)   # at the limit
     if distance is None and status == "completed" and end_speed is not None \
-            and sim_time >= scenario.duration_s - 2.0 * Ts_s and end_speed > scenario.end_speed_mps:
-        # ran out of time rather than failed to brake: say so, with how long the stop needs
-        ideal_s = 2.0 * limit / max(scenario.vehicle.initial_speed_mps, 1e-9)
+            and sim_time >= scenario.duration_s - 2.0 * Ts_s and end_speed > scenario.end_speed_mps \
+            and scenario.duration_s < 1.5 * ideal_s:
+        # ran out of time rather than failed to brake (a run as long as the stop needs and
+        # half as long again that did not stop is the controller's): say so
         hint = (f"the run ended at duration_s = {scenario.duration_s:g} s with the car still at "
                 f"{end_speed:.2f} m/s; a stop at the limit takes about {ideal_s:.1f} s on this road: "
                 f"raise duration_s")

@@ -1,0 +1,62 @@
+"""The README's examples run as written: its main command prints what the README shows, and
+its pytest examples pass as they stand."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from conftest import run_cli
+
+README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+pytestmark = pytest.mark.process
+
+
+def _blocks(language: str) -> list[str]:
+    """The README's fenced blocks of ``language`` ("" for a plain fence), dedented (a block
+    inside a list item is indented)."""
+    out, current, lang = [], None, None
+    for line in README.splitlines():
+        fence = line.strip()
+        if fence.startswith("```"):
+            if current is None:
+                current, lang = [], fence[3:].strip()
+            else:
+                if lang == language:
+                    out.append(textwrap.dedent("\n".join(current)) + "\n")
+                current = None
+        elif current is not None:
+            current.append(line)
+    return out
+
+
+def _numbers(line: str) -> list[str]:
+    """The figures a reader compares: distance, time, ratio, limit (not slip MAE or speed)."""
+    return re.findall(r"stop ([\d.]+) m in ([\d.]+) s \(([\d.]+) x limit ([\d.]+) m\)", line)
+
+
+def test_the_main_command_prints_what_the_readme_shows(tmp_path):
+    shown = next(b for b in _blocks("") if "paper-fig8 [aftsmc]:" in b)
+    result = run_cli("abs-sim", "run", cwd=tmp_path, timeout=300)
+    assert result.returncode == 3, result.stderr        # the SMC baseline does not stop
+    for controller in ("smc", "aftsmc"):
+        want = next(line for line in shown.splitlines() if f"paper-fig8 [{controller}]:" in line)
+        got = next(line for line in result.stdout.splitlines() if f"paper-fig8 [{controller}]:" in line)
+        assert _numbers(got) == _numbers(want), got
+        assert ("DID NOT STOP" in got) == ("DID NOT STOP" in want)
+    assert "exit code 3 (a car did not stop)" in result.stdout
+
+
+def test_the_readme_pytest_examples_pass_as_written(tmp_path):
+    examples = [b for b in _blocks("python") if "(abs_sim)" in b]
+    assert examples
+    (tmp_path / "test_readme.py").write_text("\n\n".join(examples))
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                             str(tmp_path / "test_readme.py")], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-2000:]

@@ -3,7 +3,9 @@ its pytest examples pass as they stand."""
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import subprocess
 import sys
 import textwrap
@@ -60,3 +62,26 @@ def test_the_readme_pytest_examples_pass_as_written(tmp_path):
                              str(tmp_path / "test_readme.py")], cwd=tmp_path, capture_output=True,
                             text=True, timeout=300)
     assert result.returncode == 0, result.stdout[-2000:]
+
+
+def test_the_two_terminal_recipe_runs_as_written(tmp_path):
+    """Key, ECU in one terminal, plant in the other: the README's lines, in a shell each."""
+    block = next(b for b in _blocks("sh") if "abs-ecu --channel" in b and "abs-plant --scenario" in b)
+    lines = [line for line in block.splitlines() if line.strip() and not line.startswith("#")]
+    key, ecu_line, plant_line = lines
+    bin_dir = str(Path(sys.executable).parent)
+    env = {**os.environ, "PATH": bin_dir + ":" + os.environ["PATH"]}
+    env.pop("ABS_SECOC_KEY", None)                 # the recipe brings its own key
+    assert subprocess.run(key, shell=True, cwd=tmp_path, env=env, timeout=30).returncode == 0
+    ecu = subprocess.Popen(ecu_line, shell=True, cwd=tmp_path, env=env, start_new_session=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        plant = subprocess.run(plant_line, shell=True, cwd=tmp_path, env=env, timeout=120,
+                               capture_output=True, text=True)
+        assert ecu.poll() is None, ecu.stderr.read()   # the ECU serves until Ctrl-C
+    finally:
+        os.killpg(ecu.pid, signal.SIGINT)
+        ecu.wait(30)
+    assert plant.returncode == 0, plant.stdout + plant.stderr
+    assert "paper-fig8 [aftsmc]: stop" in plant.stdout
+    assert (tmp_path / "run1" / "result.json").is_file()

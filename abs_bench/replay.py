@@ -34,7 +34,7 @@ from abs_common.errors import ConfigError, NodeError
 from abs_common.loopback import fresh_channel
 from abs_common import freshness, secoc
 
-from .runner import _child_setup as child_setup
+from .runner import _child_setup as child_setup, child_env, module_command
 
 DESCRIPTION = __doc__.split("\n\n")[0]
 
@@ -122,11 +122,11 @@ def replay_main(ns: argparse.Namespace) -> int:
         if not ns.no_ecu:
             env = {**os.environ, secoc.KEY_ENV: key.hex()}
             env.pop(secoc.KEY_FILE_ENV, None)
-            ecu = subprocess.Popen([sys.executable, "-m", "ecu", *spec.args(), "--controller", ns.controller,
-                                    "--slip-setpoint", ns.slip_setpoint, "--quiet",
-                                    "--secoc-state", str(Path(state.name) / "ecu.fv"),
-                                    *(["--dbc", ns.dbc] if ns.dbc else [])],
-                                   env=env, stdin=subprocess.DEVNULL,
+            ecu = subprocess.Popen(module_command("ecu", *spec.args(), "--controller", ns.controller,
+                                                  "--slip-setpoint", ns.slip_setpoint, "--quiet",
+                                                  "--secoc-state", str(Path(state.name) / "ecu.fv"),
+                                                  *(["--dbc", ns.dbc] if ns.dbc else [])),
+                                   env=child_env(env), stdin=subprocess.DEVNULL,
                                    preexec_fn=child_setup(None))   # never outlives us
         answers = play(bus, codec, cycles, ns.timeout, ecu, trip)
     finally:

@@ -113,6 +113,25 @@ def node_cpus(pin: bool, cpus: list[int] | None = None) -> tuple[int | None, int
     return cpus[0], cpus[1]
 
 
+# where this process imports our packages from: the installed copy, or the source tree a
+# developer runs from. Children import from the same place (not from their working directory)
+PACKAGE_ROOT = str(Path(__file__).resolve().parents[1])
+
+
+def module_command(module: str, *args: str) -> list[str]:
+    """``python -P -m module args``: -P keeps the working directory off sys.path, so a child
+    started from a source tree does not import it while this process runs an installed copy
+    (or the other way round); :func:`child_env` points it at ours."""
+    return [sys.executable, "-P", "-m", module, *args]
+
+
+def child_env(env: dict | None = None) -> dict:
+    """``env`` (default: ours) with PACKAGE_ROOT first on PYTHONPATH."""
+    env = dict(os.environ if env is None else env)
+    env["PYTHONPATH"] = os.pathsep.join([PACKAGE_ROOT] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    return env
+
+
 class Child:
     def __init__(self, name: str, argv: list[str], log_path: Path, cpu: int | None = None,
                  env: dict | None = None) -> None:
@@ -120,7 +139,7 @@ class Child:
         self.log_path = log_path
         self._log = open(log_path, "w")
         self.proc = subprocess.Popen(argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=env,
+                                     stdin=subprocess.DEVNULL, env=child_env(env),
                                      preexec_fn=_child_setup({cpu} if cpu is not None else None))
 
     def poll(self) -> int | None:
@@ -199,9 +218,9 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
     if sc.bus_faults:
         gw_args = [*(f"--ecu-{a[2:]}" if a.startswith("--") else a for a in spec.args()),
                    *(f"--plant-{a[2:]}" if a.startswith("--") else a for a in plant_spec.args())]
-        injector = Child("abs-sim inject", [sys.executable, "-m", "abs_bench.gateway",
+        injector = Child("abs-sim inject", module_command("abs_bench.gateway",
                                             sc_path, *dbc_args, *gw_args,
-                                            "--stats", str(out / "injector.json")], out / "injector.log",
+                                            "--stats", str(out / "injector.json")), out / "injector.log",
                          env=env)
     plant_spec = plant_spec or spec
     bus_args = spec.args()
@@ -224,19 +243,19 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
         # instead of 30-700 us. Not the plant as well: with both vCPUs busy all the time the
         # hypervisor preempted the ECU (p99 0.1-0.7 ms, 0.3-0.5 % deadline misses)
         clock_args = ["--clock-spin-us", repr(Codec(dbc).cycle_s("TorqueCommand") * 1e6)]
-    ecu = Child("abs-ecu", [sys.executable, "-m", "ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
+    ecu = Child("abs-ecu", module_command("ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
                             "--schedule", "clock" if realtime else "frame", *clock_args,
-                            "--stats", str(ecu_stats), "--secoc-state", str(state["ecu"])],
+                            "--stats", str(ecu_stats), "--secoc-state", str(state["ecu"])),
                 out / "ecu.log", ecu_cpu, env)
     plant = None
     failure: str | None = None
     interrupted: Interrupted | None = None
     try:
-        plant = Child("abs-plant", [sys.executable, "-m", "plant_emulator", *plant_bus_args, *dbc_args,
+        plant = Child("abs-plant", module_command("plant_emulator", *plant_bus_args, *dbc_args,
                                     "--scenario", sc_path, "--out", str(out), "--quiet",
                                     "--lockstep-timeout", repr(lockstep_timeout_s),
                                     "--secoc-state", str(state["plant"]),
-                                    *(["--realtime"] if realtime else []), *plant_extra],
+                                    *(["--realtime"] if realtime else []), *plant_extra),
                       out / "plant.log", plant_cpu, env)
         while True:
             code = plant.poll()

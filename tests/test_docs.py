@@ -85,3 +85,17 @@ def test_the_two_terminal_recipe_runs_as_written(tmp_path):
     assert plant.returncode == 0, plant.stdout + plant.stderr
     assert "paper-fig8 [aftsmc]: stop" in plant.stdout
     assert (tmp_path / "run1" / "result.json").is_file()
+
+
+def test_the_nodes_import_what_the_bench_imports_not_the_working_directory(tmp_path):
+    """Started from a folder that holds packages of the same names (a source tree of another
+    version, a user's own ``ecu``), the child nodes still import the copy the bench runs."""
+    for name in ("ecu", "plant_emulator"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text("")
+        (tmp_path / name / "__main__.py").write_text(
+            f"open({str(tmp_path / (name + '.imported'))!r}, 'w').close()\nraise SystemExit(1)\n")
+    result = run_cli("abs-sim", "run", "nominal", "--controller", "aftsmc", "--out", str(tmp_path / "out"),
+                     cwd=tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert not list(tmp_path.glob("*.imported"))

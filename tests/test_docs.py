@@ -95,7 +95,10 @@ def test_the_nodes_import_what_the_bench_imports_not_the_working_directory(tmp_p
         (tmp_path / name / "__init__.py").write_text("")
         (tmp_path / name / "__main__.py").write_text(
             f"open({str(tmp_path / (name + '.imported'))!r}, 'w').close()\nraise SystemExit(1)\n")
-    result = run_cli("abs-sim", "run", "nominal", "--controller", "aftsmc", "--out", str(tmp_path / "out"),
-                     cwd=tmp_path)
+    # the console script, as a user starts it (``python -c`` would put the folder on sys.path
+    # of the bench itself)
+    abs_sim = str(Path(sys.executable).parent / "abs-sim")
+    result = subprocess.run([abs_sim, "run", "nominal", "--controller", "aftsmc", "--out", str(tmp_path / "out")],
+                            cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     assert not list(tmp_path.glob("*.imported"))

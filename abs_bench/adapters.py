@@ -29,7 +29,7 @@ import tty
 import can
 
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, number, tool_main
+from abs_common.cli import EXIT_OK, StopFlag, number, tool_main
 
 SLCAN_BITRATES = {"S0": 10_000, "S1": 20_000, "S2": 50_000, "S3": 100_000, "S4": 125_000,
                   "S5": 250_000, "S6": 500_000, "S7": 800_000, "S8": 1_000_000}
@@ -291,7 +291,7 @@ def adapter_main(ns: argparse.Namespace) -> int:
         bus.shutdown()
     print(f"abs-sim adapter: {adapter.counts['up']} frames up, {adapter.counts['down']} down, "
           f"{adapter.counts['bad']} bad commands", file=sys.stderr, flush=True)
-    return 0
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

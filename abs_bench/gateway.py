@@ -15,7 +15,7 @@ import can
 
 from abs_common import secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import StopFlag, number, tool_main
+from abs_common.cli import EXIT_OK, StopFlag, number, tool_main
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
@@ -114,7 +114,7 @@ def inject_main(ns: argparse.Namespace) -> int:
             except OSError as error:
                 print(f"abs-sim inject: warning: --stats {ns.stats}: {error.strerror or error}",
                       file=sys.stderr)
-    return 0
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

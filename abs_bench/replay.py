@@ -29,6 +29,7 @@ from pathlib import Path
 import can
 
 from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, spec_from_args
+from abs_common.cli import EXIT_FAILED, EXIT_OK
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError, NodeError
 from abs_common.loopback import fresh_channel
@@ -184,4 +185,4 @@ def compare(codec: Codec, recorded: list, answers: list, log: str) -> int:
             break
     if len(recorded) < n:
         print(f"  the log holds {len(recorded)} commands for {n} cycles", file=sys.stderr)
-    return 0 if same == n and len(recorded) >= n else 1
+    return EXIT_OK if same == n and len(recorded) >= n else EXIT_FAILED

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from abs_common import secoc
 from abs_common.busopen import BusSpec, resolved_interface
-from abs_common.cli import EXIT_DEGRADED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED
+from abs_common.cli import EXIT_DEGRADED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, EXIT_OK
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 from abs_common.files import clear_folder
@@ -335,6 +335,6 @@ def combined_exit(found: list[dict]) -> int:
     for code in (EXIT_INTERRUPTED, EXIT_FAILED, EXIT_NOT_STOPPED, EXIT_DEGRADED):
         if code in codes:
             return code
-    return 0
+    return EXIT_OK
 
 

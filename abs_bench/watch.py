@@ -24,7 +24,7 @@ from rich.table import Table
 
 from abs_common import freshness, secoc
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import number, StopFlag, tool_main
+from abs_common.cli import EXIT_OK, number, StopFlag, tool_main
 from abs_common.codec import Codec, frame_bits_worst_case
 from abs_common.contract import ECU_MODES
 from abs_common.errors import ConfigError, FrameError
@@ -158,7 +158,7 @@ def watch_main(ns: argparse.Namespace) -> int:
             live.update(view.render())
     finally:
         bus.shutdown()
-    return 0
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -79,8 +79,14 @@ def main() -> int:
             text += f"- {d:+.4f}: frame {fk}, clock {ck}\n"
     print(text)
     if ns.write:
-        Path(ns.write).write_text(f"# Both schedules: {ns.folder}\n\n`python tools/schedules_table.py "
-                                  f"{ns.folder}`\n\n{text}\n")
+        # how to make these numbers again: the campaign's own name (report.md's title), not
+        # the folder this machine wrote it to
+        report = Path(ns.folder) / "report.md"
+        title = report.read_text().split("\n", 1)[0] if report.is_file() else ""
+        name = title.split("`")[1] if title.count("`") >= 2 else Path(ns.folder).name
+        Path(ns.write).write_text(f"# Both schedules: campaign `{name}`\n\n`abs-sim campaign {name} "
+                                  f"--in-process --out OUT && python tools/schedules_table.py OUT`\n\n"
+                                  f"{text}\n")
     return 0
 
 

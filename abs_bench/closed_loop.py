@@ -38,7 +38,7 @@ def drive(road: str = "paper-dry", V0: float = 16.7, m: float = 342.5, faults=()
     cfg = PlantConfig(p, initial_speed_mps=V0, faults=tuple(faults),
                       road=(RoadSegment(p.tyre),) + tuple(changes) if changes else ())
     params = params or from_settings(CODEC, "aftsmc", setpoint)
-    gains = observers.design(params.Ts_s, params.model)
+    gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
     Ts = params.Ts_s
     s, es, ds = physics.PlantState.rolling(V0, p), None, degrade.DegradeState()
     rows = []

@@ -92,6 +92,7 @@ class EcuState:
     prev_ticks: int = 0        # plant cycles from omega_prev's sample to this state's instant
     sw_quiet: int = 0          # steps since the wheel observer last saw a sensor step (suspected
                                # or confirmed): the road's samples skip the steps around one
+    unlocked: int = 1 << 30    # steps since the wheel last read locked (EcuParams.lock_*)
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
@@ -119,7 +120,8 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
         motor = obs.HydraulicState(u.T_m_meas_nm, motor.f_ah_hat)
     T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else s.T_b_meas_nm
     return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), T_b, s.T_mf_nm,
-                    s.T_hf_nm, s.peak, s.T_mavail_nm, None, vehicle.V_hat, 0)
+                    s.T_hf_nm, s.peak, s.T_mavail_nm, None, vehicle.V_hat, 0,
+                    unlocked=0 if u.omega_ok and u.omega_meas_radps - wheel.f_sw_hat <= 0.0 else s.unlocked)
 
 
 def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, ticks: int) -> EcuState:
@@ -138,7 +140,7 @@ def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, 
                                    s.T_mavail_nm, u.commanded)
     return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), s.T_b_meas_nm,
                     s.T_mf_nm, s.T_hf_nm, s.peak, s.T_mavail_nm, s.omega_prev, vehicle.V_hat,
-                    s.free_steps, s.prev_ticks + ticks, s.sw_quiet)
+                    s.free_steps, s.prev_ticks + ticks, s.sw_quiet, s.unlocked + ticks)
 
 
 def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
@@ -163,7 +165,7 @@ def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
 
 
 def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> tuple[EcuState, EcuOutputs]:
-    """One control period. ``gains`` come from ``observers.design(p.Ts_s, p.model)``.
+    """One control period. ``gains`` come from ``observers.design(p.Ts_s, p.model, p.T_b_max_nm)``.
     ``u.advance`` > 1: the cycles between are predicted first; ``u.sample_lag`` > 0: the
     measurements are moved to this step's instant (:func:`_bring_forward`). Both 0 and 1 on
     the frame schedule, where the plant waits for each answer; the clock schedule and lost
@@ -182,9 +184,18 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     else:                                                        # (7), as predicted
         T_b_meas = o.hydraulic.T_h_hat + o.motor.T_h_hat
     wheel = obs.wheel_step(o.wheel, u.omega_meas_radps if u.omega_ok and u.omega_fresh else None,
-                           0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, Ts)
+                           0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, Ts, u.sample_lag,
+                           u.commanded)
+    # a locked wheel: its speed is no evidence of the tyre force (and the road's sample,
+    # eq (4) solved for F_x, reads the brake's torque instead of the tyre's)
+    fresh = u.omega_ok and u.omega_fresh
+    V_ref = u.V_meas_mps - o.vehicle.f_sv_hat if u.V_ok else o.vehicle.V_hat
+    locked = (fresh and (raw.omega_meas_radps - wheel.f_sw_hat) * m.R_m <= p.lock_slip_margin * V_ref
+              and T_b_meas >= m.R_m * wheel.F_x_hat)       # a brake that can hold it
+    unlocked = 0 if locked else s.unlocked + 1
+    track = unlocked * Ts < p.lock_settle_s - 1e-12
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
-                               wheel.F_x_hat, gains.vehicle, m, Ts)
+                               wheel.F_x_hat, gains.vehicle, m, Ts, track=track)
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
                                    s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=u.commanded)
     T_mavail_now = available_regen_torque_nm(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok
@@ -209,7 +220,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     step_seen = wheel.pending != 0.0 or wheel.f_sw_hat != o.wheel.f_sw_hat
     sw_quiet = 0 if step_seen else s.sw_quiet + 1
     sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
-                 and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2)
+                 and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2 and not track)
     mu_obs, lam_mid = 0.0, lam_hat
     if sample_ok:
         F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
@@ -254,9 +265,9 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
-    fresh = u.omega_ok and u.omega_fresh
     state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
-                     omega_now if fresh else None, V_hat_now, free, raw.sample_lag, sw_quiet)
+                     omega_now if fresh else None, V_hat_now, free, raw.sample_lag, sw_quiet,
+                     unlocked)
     return state, out
 
 

@@ -102,7 +102,7 @@ class EcuNode:
         self.resyncs = 0
         self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
-        self.gains = observers.design(params.Ts_s, params.model)
+        self.gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
         self._kind = kind_number(params.kind)
         self._sensor_ids = {codec.frames[n].frame_id for n in SENSOR_FRAMES}
         self._last_sensor_wall = -1e9

@@ -41,6 +41,9 @@ class WheelGains:
     l_omega: float       # correction of omega_hat per rad/s of innovation
     l_F: float           # correction of F_x_hat (N) per rad/s of innovation
     jump_radps: float = math.inf   # an innovation beyond this is a sensor step, not motion
+    blind_radps: float = 0.0       # ... plus this per cycle predicted without a measurement
+                                   # while the brake was not this ECU's (the plant's base
+                                   # brake takes over when commands stop coming)
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +52,9 @@ class WheelState:
     F_x_hat: float
     f_sw_hat: float = 0.0    # wheel-speed sensor offset (steps), our extension
     pending: float = 0.0     # an unexplained innovation waiting for its confirmation
+    blind: int = 0           # cycles predicted since the last sample that corrected the state
+    span: int = 1            # cycles of model error the innovation may carry (decays by one a
+                             # sample: an estimate corrupted by old data takes a while to heal)
 
 
 def wheel_predictor_gains(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> tuple[float, float]:
@@ -60,35 +66,58 @@ def wheel_predictor_gains(Ts_s: float, model: VehicleModel, tau_s: float = 0.004
     return l1, l2
 
 
-def wheel_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004) -> WheelGains:
+def wheel_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004,
+                 T_b_max_nm: float = 0.0) -> WheelGains:
     """Gains for a double pole at exp(-Ts/tau), and the sensor-step threshold: a one-step
     innovation that would need a tyre-force error above ``mu_max_peak m_max g`` (more than any
-    road gives) is a step in the sensor, not in the wheel (our extension)."""
+    road gives) is a step in the sensor, not in the wheel (our extension). For each cycle
+    predicted without a measurement the brake torque was not seen either: up to
+    ``T_b_max_nm`` more may explain the innovation."""
     l1, l2 = wheel_predictor_gains(Ts_s, model, tau_s)
     b = Ts_s * model.R_m / model.J_kgm2
     jump = b * model.mu_peak_max * model.m_max_kg * model.g_mps2
     # L_c = A_d^-1 L with A_d = [[1, b], [0, 1]]
-    return WheelGains(l1 - b * l2, l2, jump)
+    return WheelGains(l1 - b * l2, l2, jump, Ts_s * T_b_max_nm / model.J_kgm2)
 
 
 def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: WheelGains,
-               model: VehicleModel, Ts_s: float) -> WheelState:
+               model: VehicleModel, Ts_s: float, lag_cycles: int = 0,
+               torque_known: bool = True) -> WheelState:
     """``omega_meas`` None (no usable frame): prediction only. A step in the sensor (an
-    innovation no tyre force explains) goes to ``f_sw_hat``; omega_hat keeps the wheel's."""
+    innovation no tyre force explains) goes to ``f_sw_hat``; omega_hat keeps the wheel's.
+    What a tyre-force error can explain grows with the cycles the innovation spans: those
+    predicted since the last correction (``blind``: lost or late frames, a stall; the brake
+    was not seen either) and those the sample was brought forward (``lag_cycles``, the data's
+    age on the clock schedule): the threshold is one cycle's worth per cycle (and, when the
+    brake was not this ECU's, ``torque_known`` False, what the brake may have added in each
+    cycle predicted blind), and stays raised
+    for as many samples after old data as the data were old (``span``: the estimates they
+    corrupted take that long to heal)."""
     # prediction, eq (21) without correction, and F_x constant (22); a wheel does not reverse
     omega_bar = max(s.omega_hat + Ts_s * (model.R_m * s.F_x_hat - T_b_prev) / model.J_kgm2, 0.0)
     if omega_meas is None:
-        return WheelState(omega_bar, s.F_x_hat, s.f_sw_hat)
-    # correction: the PI observer's K_pw and K_iw terms
-    e = omega_meas - s.f_sw_hat - omega_bar
+        return WheelState(omega_bar, s.F_x_hat, s.f_sw_hat, 0.0, s.blind + 1, s.span)
     f_sw = s.f_sw_hat
-    if abs(e) > g.jump_radps and omega_meas > 0.0:     # 0 is a locked wheel, read honestly
+    if omega_meas - f_sw <= 0.0 and omega_bar == 0.0:
+        # a locked wheel (read at 0, and the model's prediction clamped at 0: the brake holds
+        # it): a static brake holds it with whatever torque the tyre gives, so its speed says
+        # nothing of the tyre force (a correction would drive F_x_hat to whatever stops the
+        # prediction, thousands of N off): hold it. A wheel the model sees turning but the
+        # sensor reads at 0 (a negative sensor offset at walking pace) is corrected as usual
+        return WheelState(0.0, s.F_x_hat, f_sw, 0.0, 0, s.span)
+    # correction: the PI observer's K_pw and K_iw terms
+    e = omega_meas - f_sw - omega_bar
+    span = max(1 + s.blind + lag_cycles, s.span - 1)
+    unseen = 0.0 if torque_known else s.blind * g.blind_radps
+    if abs(e) > span * g.jump_radps + unseen:
         # a step is confirmed by the next sample (a stale or late frame is not): until then
-        # this sample is not used
+        # this sample is not used, and the next is held to the same threshold. A reading of
+        # 0 is a step too when no brake could have stopped the wheel that fast (a negative
+        # offset clipped at walking pace): a wheel locks over cycles the model follows
         if s.pending and abs(e - s.pending) < 0.3 * abs(e):
-            return WheelState(omega_bar, s.F_x_hat, f_sw + e, 0.0)
-        return WheelState(omega_bar, s.F_x_hat, f_sw, e)
-    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw, 0.0)
+            return WheelState(omega_bar, s.F_x_hat, f_sw + e, 0.0, 0, span)
+        return WheelState(omega_bar, s.F_x_hat, f_sw, e, s.blind, span)
+    return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw, 0.0, 0, span)
 
 
 def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.ndarray:
@@ -174,9 +203,12 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
 
 
 def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
-                 model: VehicleModel, Ts_s: float) -> VehicleState:
+                 model: VehicleModel, Ts_s: float, track: bool = False) -> VehicleState:
     """``V_meas`` None (no usable frame): dead reckoning, z held on z_hat so that the
-    innovation starts from zero when the sensor returns."""
+    innovation starts from zero when the sensor returns. ``track``: ``F_x_hat`` is no
+    evidence this step (a locked wheel, or one just released from a lock): V_hat follows the
+    sensor as in the onset alignment (a sensor step still goes to ``f_sv_hat``), and the mass
+    is not learnt."""
     if V_meas is None:
         V_hat = s.V_hat - Ts_s * s.theta_hat * (model.c_a * s.V_hat * s.V_hat + F_x_hat)
         z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z_hat)
@@ -191,7 +223,9 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     z = s.z + g.alpha * (V_meas - s.z)                                   # augmented state
     F_filt = s.F_filt + g.alpha * (F_a_hat + F_x_hat - s.F_filt)
     theta, holdoff, info = s.theta_hat, max(s.holdoff - 1, 0), s.info
-    if g.gamma_theta and info < g.info_max:
+    if track:
+        holdoff = g.holdoff_steps
+    elif g.gamma_theta and info < g.info_max:
         # the mass does not change during a stop: once learnt (info_max time constants of
         # excitation) it is held, so that a slowly drifting sensor cannot pass for a mass
         # change and must show in f_sv_hat
@@ -212,7 +246,7 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     # (and, through the innovation, in f_sv_hat) for the rest of the stop
     I_F = s.I_F + Ts_s * (F_a_hat + F_x_hat)
     V_hat -= (theta - s.theta_hat) * I_F
-    if s.age < g.align_steps:                            # onset alignment: V_hat[k+1] from
+    if s.age < g.align_steps or track:                   # onset alignment: V_hat[k+1] from
         f_sv_hat = s.f_sv_hat                            # V_meas[k], less any sensor step
         step = V_meas - s.V_meas_prev
         if abs(step) > g.jump_mps:                       # no car changes speed this fast
@@ -331,8 +365,9 @@ class ObserverState:
     motor: HydraulicState        # T_m_hat, f_am_hat
 
 
-def design(Ts_s: float, model: VehicleModel) -> ObserverGains:
-    return ObserverGains(wheel_design(Ts_s, model), vehicle_design(Ts_s, model),
+def design(Ts_s: float, model: VehicleModel, T_b_max_nm: float = 0.0) -> ObserverGains:
+    """``T_b_max_nm``: the most brake torque the actuators give (EcuParams.T_b_max_nm)."""
+    return ObserverGains(wheel_design(Ts_s, model, T_b_max_nm=T_b_max_nm), vehicle_design(Ts_s, model),
                          hydraulic_design(Ts_s, model), lag_design(Ts_s, model.tau_m_s))
 
 

@@ -65,12 +65,23 @@ class EcuParams:
     free_mu: float = 0.004        # |tyre force| / (m g) below this: the wheel rolls freely
     free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
     lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
+    # a locked wheel (omega R below lock_slip_margin of V) carries no information on the tyre
+    # force (a static brake holds it with whatever the tyre gives): V_hat then follows the
+    # sensor, and for lock_settle_s after the wheel turns again (the wheel observer's force
+    # estimate re-converging), so no phantom vehicle-speed offset is learnt from a lock
+    lock_slip_margin: float = 0.02
+    lock_settle_s: float = 0.03
     # cycles from a sample to the plant applying the command that answers it: the instant
     # the control step computes for (ecu.core.step, sample_lag). 0 on both schedules: in
     # lockstep the plant waits for the answer, in real time it applies a command when it
     # arrives (a fraction of a cycle later). 1 for a plant that only takes commands at its
     # next tick (a tick-based actuator of another bench)
     command_delay_cycles: int = 0
+
+    @property
+    def T_b_max_nm(self) -> float:
+        """The most brake torque the actuators give together."""
+        return self.T_hmax_nm + self.T_mcmd_max_nm
 
 
 def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",

@@ -72,7 +72,7 @@ def test_core_step_is_pure_and_respects_limits():
     params = EcuParams()
     u = core.EcuInputs(omega_meas_radps=40.0, V_meas_mps=16.0, T_h_meas_nm=0.0,
                        T_m_meas_nm=0.0, soc=0.5)
-    gains = observers.design(params.Ts_s, params.model)
+    gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
     s0 = core.initial_state(u, params)
     s1, out1 = core.step(s0, u, params, gains)
     s1b, out1b = core.step(s0, u, params, gains)
@@ -113,7 +113,7 @@ def test_the_drivers_base_brake_is_not_learnt_as_an_actuator_fault():
     no evidence of a biased actuator. Seen in real time on ice: after an 8 ms stall of the
     ECU the plant took the brake, and the ECU learnt +1400 N m before it got it back."""
     params = EcuParams(kind="aftsmc")
-    gains = observers.design(params.Ts_s, params.model)
+    gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
 
     def learnt(commanded: bool) -> float:
         u = core.EcuInputs(40.0, 16.0, 0.0, 0.0, 0.5)

@@ -169,11 +169,12 @@ def test_a_dead_node_is_named_and_nothing_is_left_behind(tmp_path):
 
 def test_sigterm_to_the_harness_stops_the_children_and_keeps_the_record(tmp_path):
     harness, out = _start_long_run(tmp_path)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and not (out / "trace.csv").exists():
+    deadline = time.monotonic() + 60
+    trace = out / "trace.csv"
+    # mid-run: some rows recorded (the nodes may take seconds to start on a loaded machine)
+    while time.monotonic() < deadline and not (trace.exists() and len(trace.read_text().splitlines()) > 20):
         time.sleep(0.05)
     kids = _children(harness.pid)
-    time.sleep(1.0)
     harness.send_signal(signal.SIGTERM)
     _, err = harness.communicate(timeout=30)
     assert harness.returncode == 128 + signal.SIGTERM, err

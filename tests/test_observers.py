@@ -133,3 +133,48 @@ def test_paper_observer_without_mass_estimation_drifts():
             s = obs.vehicle_step(s, V, F_x, g, MODEL, Ts)
         drift[name] = abs(s.V_hat - V)
     assert drift["plain"] > 0.3 and drift["ours"] < 0.02
+
+
+def test_a_locked_wheel_holds_the_tyre_force_estimate():
+    # a static brake holds a locked wheel with whatever the tyre gives: its speed (0) is no
+    # evidence of the force, so F_x_hat neither dives to stop the model's prediction nor
+    # makes the release look like a sensor step
+    Ts = 0.002
+    g = obs.wheel_design(Ts, MODEL, T_b_max_nm=3650.0)
+    s, omega = obs.WheelState(2.0, 2500.0), 2.0
+    for _ in range(50):                                 # the driver's 1500 N m locks it
+        omega = max(omega + Ts * (MODEL.R_m * 2500.0 - 1500.0) / MODEL.J_kgm2, 0.0)
+        s = obs.wheel_step(s, omega, 1500.0, g, MODEL, Ts)
+    assert s.omega_hat == 0.0 and s.F_x_hat == pytest.approx(2500.0, rel=0.01)
+    assert s.f_sw_hat == 0.0
+    omega, F_x = 0.0, 2300.0                            # released: the tyre spins it up
+    for _ in range(40):
+        omega += Ts * MODEL.R_m * F_x / MODEL.J_kgm2
+        s = obs.wheel_step(s, omega, 0.0, g, MODEL, Ts)
+        assert s.f_sw_hat == 0.0 and s.pending == 0.0
+    assert s.F_x_hat == pytest.approx(F_x, rel=0.02)
+
+
+@pytest.mark.parametrize("blind", [1, 2, 5])
+def test_cycles_the_ecu_did_not_see_are_not_taken_for_a_wheel_speed_sensor_step(blind):
+    # ``blind`` cycles predicted without a sample (a stall; meanwhile the plant's base brake
+    # added 1500 N m the ECU did not see, and says so), with a force estimate 2 kN high: the innovations
+    # that follow carry those cycles' error, which is motion, not a sensor step. A 3 rad/s
+    # step on fresh data still is one.
+    Ts = 0.002
+    g = obs.wheel_design(Ts, MODEL, T_b_max_nm=3650.0)
+    J, R = MODEL.J_kgm2, MODEL.R_m
+    F_x, T_b, omega = 3000.0, 600.0, 40.0
+    s = obs.WheelState(omega, F_x + 2000.0)
+    for _ in range(blind):
+        omega += Ts * (R * F_x - T_b - 1500.0) / J
+        s = obs.wheel_step(s, None, T_b, g, MODEL, Ts)
+    for _ in range(3):          # the plant reports its base brake: the torque was not ours
+        omega += Ts * (R * F_x - T_b) / J
+        s = obs.wheel_step(s, omega, T_b, g, MODEL, Ts, torque_known=False)
+    assert s.f_sw_hat == 0.0
+    fresh, omega = obs.WheelState(40.0, F_x), 40.0
+    for _ in range(2):
+        omega += Ts * (R * F_x - T_b) / J
+        fresh = obs.wheel_step(fresh, omega + 3.0, T_b, g, MODEL, Ts)
+    assert fresh.f_sw_hat == pytest.approx(3.0, abs=0.05)

@@ -49,6 +49,21 @@ def test_an_ecu_stall_longer_than_the_deadline_is_the_drivers_brake_then_abs_aga
     assert short["verdict"] == "stopped"                             # inside the deadline: bridged
 
 
+@pytest.mark.parametrize("jitter_us", [800.0, 3000.0])
+def test_a_wheel_the_drivers_brake_locked_during_a_stall_leaves_no_phantom_fault(tmp_path, jitter_us):
+    # the ECU stops for 420 ms: the plant's deadline hands the brake to the driver, whose
+    # 1500 N m locks the wheel. A locked wheel says nothing of the tyre force, so the ECU back
+    # learns no speed-sensor offset from it, reads the slip right once the wheel turns, and
+    # the car stops (it once coasted to the end of the run on a phantom -10 m/s offset)
+    stall = {"node": "ecu", "at_s": 0.32, "duration_ms": 420.0}
+    result, trace = run(tmp_path, "lock", {**CLOCK, "sensor_jitter_us": jitter_us, "seed": 7, "stall": [stall]})
+    assert any(r["plant_mode"] == "1" and float(r["slip"]) == 1.0 for r in trace)   # it locked
+    assert result["verdict"] == "stopped-degraded" and result["distance_ratio"] < 1.25
+    assert max(abs(float(r["f_sv_hat_mps"])) for r in trace) < 0.1
+    rolling = [r for r in trace if float(r["t_s"]) > 1.0 and float(r["V_mps"]) > 1.0]
+    assert max(abs(float(r["ecu_slip"]) - float(r["slip"])) for r in rolling) < 0.05
+
+
 def test_a_plant_stall_is_caught_up_and_the_ecu_resumes(tmp_path):
     timing = {**CLOCK, "stall": [{"node": "plant", "at_s": 0.6, "duration_ms": 20.0}]}
     result, _ = run(tmp_path, "plant-stall", timing)

@@ -96,9 +96,9 @@ class EcuState:
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
-    return EcuState(0, obs.initial(u.omega_meas_radps, u.V_meas_mps, u.T_h_meas_nm, p.model,
-                                   u.T_m_meas_nm),
-                    u.T_h_meas_nm + u.T_m_meas_nm, peak=setpoint.initial(p.peak))
+    return EcuState(k=0, observers=obs.initial(u.omega_meas_radps, u.V_meas_mps, u.T_h_meas_nm,
+                                               p.model, u.T_m_meas_nm),
+                    T_b_meas_nm=u.T_h_meas_nm + u.T_m_meas_nm, peak=setpoint.initial(p.peak))
 
 
 def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> EcuState:
@@ -108,20 +108,21 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
     o = s.observers
     wheel, vehicle, hydraulic, motor = o.wheel, o.vehicle, o.hydraulic, o.motor
     if u.omega_ok:
-        wheel = obs.WheelState(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0), wheel.F_x_hat, wheel.f_sw_hat, 0.0)
+        wheel = obs.WheelState(omega_hat=max(u.omega_meas_radps - wheel.f_sw_hat, 0.0),
+                               F_x_hat=wheel.F_x_hat, f_sw_hat=wheel.f_sw_hat)
     if u.V_ok:
-        V = max(u.V_meas_mps - vehicle.f_sv_hat, 0.0)
-        vehicle = obs.VehicleState(u.V_meas_mps, V, vehicle.f_sv_hat, u.V_meas_mps, vehicle.theta_hat,
-                                   vehicle.F_filt, gains.vehicle.holdoff_steps,
-                                   max(vehicle.age, gains.vehicle.align_steps), u.V_meas_mps,
-                                   0.0, vehicle.info)
+        vehicle = replace(vehicle, z=u.V_meas_mps, V_hat=max(u.V_meas_mps - vehicle.f_sv_hat, 0.0),
+                          z_hat=u.V_meas_mps, holdoff=gains.vehicle.holdoff_steps,
+                          age=max(vehicle.age, gains.vehicle.align_steps),
+                          V_meas_prev=u.V_meas_mps, I_F=0.0)
     if u.brake_ok:
         hydraulic = obs.HydraulicState(u.T_h_meas_nm, hydraulic.f_ah_hat)
         motor = obs.HydraulicState(u.T_m_meas_nm, motor.f_ah_hat)
     T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else s.T_b_meas_nm
-    return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), T_b, s.T_mf_nm,
-                    s.T_hf_nm, s.peak, s.T_mavail_nm, None, vehicle.V_hat, 0,
-                    unlocked=0 if u.omega_ok and u.omega_meas_radps - wheel.f_sw_hat <= 0.0 else s.unlocked)
+    locked = u.omega_ok and u.omega_meas_radps - wheel.f_sw_hat <= 0.0
+    return replace(s, observers=obs.ObserverState(wheel, vehicle, hydraulic, motor), T_b_meas_nm=T_b,
+                   omega_prev=None, V_prev=vehicle.V_hat, free_steps=0, prev_ticks=0, sw_quiet=0,
+                   unlocked=0 if locked else s.unlocked)
 
 
 def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, ticks: int) -> EcuState:
@@ -138,9 +139,8 @@ def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, 
                                        commanded=u.commanded)
         motor = obs.hydraulic_step(motor, None, s.T_mf_nm, gains.motor, s.T_mavail_nm,
                                    s.T_mavail_nm, u.commanded)
-    return EcuState(s.k, obs.ObserverState(wheel, vehicle, hydraulic, motor), s.T_b_meas_nm,
-                    s.T_mf_nm, s.T_hf_nm, s.peak, s.T_mavail_nm, s.omega_prev, vehicle.V_hat,
-                    s.free_steps, s.prev_ticks + ticks, s.sw_quiet, s.unlocked + ticks)
+    return replace(s, observers=obs.ObserverState(wheel, vehicle, hydraulic, motor),
+                   V_prev=vehicle.V_hat, prev_ticks=s.prev_ticks + ticks, unlocked=s.unlocked + ticks)
 
 
 def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
@@ -265,9 +265,10 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
-    state = EcuState(s.k + 1, observers, T_b_meas, T_mf, T_hf, peak, T_mavail,
-                     omega_now if fresh else None, V_hat_now, free, raw.sample_lag, sw_quiet,
-                     unlocked)
+    state = EcuState(k=s.k + 1, observers=observers, T_b_meas_nm=T_b_meas, T_mf_nm=T_mf,
+                     T_hf_nm=T_hf, peak=peak, T_mavail_nm=T_mavail,
+                     omega_prev=omega_now if fresh else None, V_prev=V_hat_now, free_steps=free,
+                     prev_ticks=raw.sample_lag, sw_quiet=sw_quiet, unlocked=unlocked)
     return state, out
 
 

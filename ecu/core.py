@@ -233,7 +233,13 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # a free-rolling wheel (no tyre force for a while) has no slip: omega R is the vehicle's
     # speed, and a V_hat that disagrees carries a sensor offset (as at onset). Without this a
     # V_hat a little high near standstill makes the ECU hold a slip on a rolling wheel.
-    free = s.free_steps + 1 if sample_ok and abs(mu_obs) < p.free_mu and V_hat_now > p.smc.v_floor_mps else 0
+    # A step with no new wheel-speed sample (the clock schedule, data late) is no evidence
+    # either way: the count holds (reset, a loaded machine's late samples kept it from ever
+    # reaching free_steps, and a car crawled at 0.6 m/s on a V_hat 0.2 m/s high)
+    if sample_ok:
+        free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and V_hat_now > p.smc.v_floor_mps else 0
+    else:
+        free = s.free_steps if not fresh else 0
     if free >= p.free_steps and p.kind == "aftsmc":
         vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m)
         observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)

@@ -114,9 +114,16 @@ def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: Whee
         # this sample is not used, and the next is held to the same threshold. A reading of
         # 0 is a step too when no brake could have stopped the wheel that fast (a negative
         # offset clipped at walking pace): a wheel locks over cycles the model follows
-        if s.pending and abs(e - s.pending) < 0.3 * abs(e):
+        # a step stays: from one sample to the next its innovation grows only by what the
+        # (so far right) force estimate misses, a small share of one cycle's worth
+        growth = abs(e - s.pending)
+        if s.pending and growth < 0.3 * abs(e) and growth < 0.25 * span * g.jump_radps:
             return WheelState(omega_bar, s.F_x_hat, f_sw + e, 0.0, 0, span)
-        return WheelState(omega_bar, s.F_x_hat, f_sw, e, s.blind, span)
+        if not s.pending:
+            return WheelState(omega_bar, s.F_x_hat, f_sw, e, s.blind, span)
+        # not confirmed: an innovation that grew from one sample to the next is a force the
+        # model missed (a road that gained grip), not a step; taken as motion, or a chain of
+        # suspicions would confirm it once the growth is small against the total
     return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw, 0.0, 0, span)
 
 

@@ -178,3 +178,19 @@ def test_cycles_the_ecu_did_not_see_are_not_taken_for_a_wheel_speed_sensor_step(
         omega += Ts * (R * F_x - T_b) / J
         fresh = obs.wheel_step(fresh, omega + 3.0, T_b, g, MODEL, Ts)
     assert fresh.f_sw_hat == pytest.approx(3.0, abs=0.05)
+
+
+def test_a_road_that_gains_grip_at_once_is_not_a_wheel_speed_sensor_step():
+    # snow turning to dry asphalt under a heavy car: the tyre force jumps by 4.3 kN in one
+    # cycle. The innovations grow sample by sample (a force the model missed), unlike a
+    # sensor step's, which stay; a chain of suspicions once confirmed it as a 2.1 rad/s offset
+    Ts = 0.002
+    g = obs.wheel_design(Ts, MODEL, T_b_max_nm=3650.0)
+    J, R = MODEL.J_kgm2, MODEL.R_m
+    s, omega = obs.WheelState(50.0, 700.0), 50.0
+    for k in range(60):
+        F_x = 700.0 if k < 5 else 5000.0
+        omega += Ts * R * F_x / J
+        s = obs.wheel_step(s, omega, 0.0, g, MODEL, Ts)
+        assert s.f_sw_hat == 0.0
+    assert s.F_x_hat == pytest.approx(5000.0, rel=0.01)

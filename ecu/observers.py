@@ -219,8 +219,10 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     if V_meas is None:
         V_hat = s.V_hat - Ts_s * s.theta_hat * (model.c_a * s.V_hat * s.V_hat + F_x_hat)
         z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z_hat)
+        # the mass estimator takes no sample this cycle; its holdoff stands (reset, a lost
+        # WheelSpeed frame in ten kept it from ever learning: 350 kg held for a 444 kg car)
         return VehicleState(z_hat, max(V_hat, 0.0), s.f_sv_hat, z_hat, s.theta_hat, s.F_filt,
-                            g.holdoff_steps, s.age + 1, s.V_meas_prev,
+                            s.holdoff, s.age + 1, s.V_meas_prev,
                             s.I_F + Ts_s * (model.c_a * s.V_hat * s.V_hat + F_x_hat), s.info)
     e = s.z - s.z_hat                                                    # innovation
     F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)

@@ -117,6 +117,22 @@ def test_mass_estimator_learns_the_true_mass_and_ignores_a_sensor_step():
     assert s.f_sv_hat == pytest.approx(3.0, abs=0.05) and s.V_hat == pytest.approx(V, abs=0.05)
 
 
+def test_the_mass_is_learnt_through_lost_frames():
+    # one step in ten predicted blind (a lost WheelSpeed frame: the step waits for the next
+    # one): the mass estimator skips those cycles, it does not start its holdoff again (it
+    # used to, and never learnt at all: 350 kg held for a 444 kg car, V_hat 1.6 m/s low)
+    Ts = 0.002
+    g = obs.vehicle_design(Ts, MODEL)
+    m_true = 440.0                                  # the ECU assumes 350
+    F_x, V = 4000.0, 16.0
+    s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
+    for k in range(600):
+        V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
+        s = obs.vehicle_step(s, None if k % 10 == 9 else V, F_x, g, MODEL, Ts)
+    assert 1 / s.theta_hat == pytest.approx(m_true, rel=0.02)
+    assert s.V_hat == pytest.approx(V, abs=0.05) and abs(s.f_sv_hat) < 0.05
+
+
 def test_paper_observer_without_mass_estimation_drifts():
     # docs/paper-notes.md: V_hat integrates the model; with a 14 % mass error it drifts, which is why
     # we estimate the mass

@@ -273,8 +273,13 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
                      wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
     state = EcuState(k=s.k + 1, observers=observers, T_b_meas_nm=T_b_meas, T_mf_nm=T_mf,
                      T_hf_nm=T_hf, peak=peak, T_mavail_nm=T_mavail,
-                     omega_prev=omega_now if fresh else None, V_prev=V_hat_now, free_steps=free,
-                     prev_ticks=raw.sample_lag, sw_quiet=sw_quiet, unlocked=unlocked)
+                     # a step with no new sample keeps the last one (and counts the cycles
+                     # since): dropping it cost the next sample too, and on a loaded clock
+                     # schedule, alternating, every road sample and the free-roll re-anchor
+                     omega_prev=omega_now if fresh else s.omega_prev,
+                     V_prev=V_hat_now if fresh else s.V_prev,
+                     free_steps=free, prev_ticks=raw.sample_lag if fresh else s.prev_ticks + 1,
+                     sw_quiet=sw_quiet, unlocked=unlocked)
     return state, out
 
 

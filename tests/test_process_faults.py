@@ -107,7 +107,10 @@ def test_a_campaign_stopped_by_its_group_or_killed_leaves_no_process_and_says_so
 
 @pytest.mark.process
 @pytest.mark.parametrize("realtime", [False, True])
-@pytest.mark.parametrize("pause_s", [0.02, 0.3, 2.0])
+# 1.5 s: longer than the ECU's reset_gap_s (1 s: it must resume, not start a new drive) and
+# shorter than the rest of the stop on the driver's locked wheel (about 1.9 s from where the
+# pause starts): 2 s let a loaded machine's car stop inside the pause, with nothing to take back
+@pytest.mark.parametrize("pause_s", [0.02, 0.3, 1.5])
 def test_an_ecu_stopped_for_a_while_mid_stop_hands_over_and_takes_back_the_brake(tmp_path, realtime, pause_s):
     channel = fresh_channel()
     out = tmp_path / "run"
@@ -140,7 +143,11 @@ def test_an_ecu_stopped_for_a_while_mid_stop_hands_over_and_takes_back_the_brake
     # the verdict says what the trace shows: a pause long enough for the deadline is the
     # driver's brake, reported; then ABS again
     assert (result["verdict"] == "stopped-degraded") == (base or bool(result["degraded_modes"]))
-    assert trace[-2]["plant_mode"] == "0"
+    # after the longest hand-over (the pause's), the ECU took the brake back (a loaded machine
+    # may add a short one of its own later, reported like any other)
+    modes = "".join(r["plant_mode"] for r in trace[:-1])     # the last row is the stop's
+    longest = max(modes.split("0"), key=len)
+    assert "0" in modes[modes.index(longest) + len(longest):] if longest else modes[-1] == "0"
     # within 1.10 x the limit, or the driver's brake (which locks the wheel) for the time the
     # ECU was gone: in real time the pause itself, in lockstep a few cycles
     base_cycles = sum(r["plant_mode"] == "1" for r in trace)

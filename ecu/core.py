@@ -119,10 +119,17 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
         hydraulic = obs.HydraulicState(u.T_h_meas_nm, hydraulic.f_ah_hat)
         motor = obs.HydraulicState(u.T_m_meas_nm, motor.f_ah_hat)
     T_b = u.T_h_meas_nm + u.T_m_meas_nm if u.brake_ok else s.T_b_meas_nm
-    locked = u.omega_ok and u.omega_meas_radps - wheel.f_sw_hat <= 0.0
+    V_ref = u.V_meas_mps - vehicle.f_sv_hat if u.V_ok else vehicle.V_hat
+    locked = u.omega_ok and _locked(u.omega_meas_radps - wheel.f_sw_hat, V_ref, T_b, wheel.F_x_hat, p)
     return replace(s, observers=obs.ObserverState(wheel, vehicle, hydraulic, motor), T_b_meas_nm=T_b,
                    omega_prev=None, V_prev=vehicle.V_hat, free_steps=0, prev_ticks=0, sw_quiet=0,
                    unlocked=0 if locked else s.unlocked)
+
+
+def _locked(omega_radps: float, V_mps: float, T_b_nm: float, F_x_n: float, p: EcuParams) -> bool:
+    """The wheel reads locked (omega R within ``lock_slip_margin`` of V) under a brake that
+    can hold it (at least the tyre's torque): its speed is no evidence of the tyre force."""
+    return omega_radps * p.model.R_m <= p.lock_slip_margin * V_mps and T_b_nm >= p.model.R_m * F_x_n
 
 
 def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, ticks: int) -> EcuState:
@@ -190,8 +197,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # eq (4) solved for F_x, reads the brake's torque instead of the tyre's)
     fresh = u.omega_ok and u.omega_fresh
     V_ref = u.V_meas_mps - o.vehicle.f_sv_hat if u.V_ok else o.vehicle.V_hat
-    locked = (fresh and (raw.omega_meas_radps - wheel.f_sw_hat) * m.R_m <= p.lock_slip_margin * V_ref
-              and T_b_meas >= m.R_m * wheel.F_x_hat)       # a brake that can hold it
+    locked = fresh and _locked(raw.omega_meas_radps - wheel.f_sw_hat, V_ref, T_b_meas, wheel.F_x_hat, p)
     unlocked = 0 if locked else s.unlocked + 1
     track = unlocked * Ts < p.lock_settle_s - 1e-12
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,

@@ -101,17 +101,24 @@ def test_vehicle_observer_puts_a_sensor_step_on_f_sv_within_60_ms():
     assert abs(f_err[-1]) < 0.02 and max(abs(e) for e in V_err) < 0.02
 
 
-def test_mass_estimator_learns_the_true_mass_and_ignores_a_sensor_step():
-    Ts = 0.002
+def brake_vehicle(m_true, F_x, V, steps, measure, Ts=0.002, at=None):
+    """The vehicle observer on a car of ``m_true`` braked by ``F_x`` from ``V`` (the ECU
+    assumes 350 kg); ``measure(k, V)`` is the sample of step k (None: lost). Returns the
+    final state, the true speed and the mass estimate after step ``at``."""
     g = obs.vehicle_design(Ts, MODEL)
-    m_true = 300.0                                  # the ECU assumes 350
-    F_x, V = 2400.0, 20.0
-    s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
-    for k in range(750):
+    s, mass_at = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle, None
+    for k in range(steps):
         V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
-        s = obs.vehicle_step(s, V + (3.0 if k * Ts >= 0.6 else 0.0), F_x, g, MODEL, Ts)
-        if k * Ts == pytest.approx(0.598):
-            before = 1 / s.theta_hat
+        s = obs.vehicle_step(s, measure(k, V), F_x, g, MODEL, Ts)
+        if k == at:
+            mass_at = 1 / s.theta_hat
+    return s, V, mass_at
+
+
+def test_mass_estimator_learns_the_true_mass_and_ignores_a_sensor_step():
+    m_true = 300.0
+    s, V, before = brake_vehicle(m_true, 2400.0, 20.0, 750, lambda k, V: V + (3.0 if k >= 300 else 0.0),
+                                 at=299)
     assert before == pytest.approx(m_true, rel=0.01)
     assert 1 / s.theta_hat == pytest.approx(m_true, rel=0.01)
     assert s.f_sv_hat == pytest.approx(3.0, abs=0.05) and s.V_hat == pytest.approx(V, abs=0.05)
@@ -121,14 +128,8 @@ def test_the_mass_is_learnt_through_lost_frames():
     # one step in ten predicted blind (a lost WheelSpeed frame: the step waits for the next
     # one): the mass estimator skips those cycles, it does not start its holdoff again (it
     # used to, and never learnt at all: 350 kg held for a 444 kg car, V_hat 1.6 m/s low)
-    Ts = 0.002
-    g = obs.vehicle_design(Ts, MODEL)
-    m_true = 440.0                                  # the ECU assumes 350
-    F_x, V = 4000.0, 16.0
-    s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
-    for k in range(600):
-        V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
-        s = obs.vehicle_step(s, None if k % 10 == 9 else V, F_x, g, MODEL, Ts)
+    m_true = 440.0
+    s, V, _ = brake_vehicle(m_true, 4000.0, 16.0, 600, lambda k, V: None if k % 10 == 9 else V)
     assert 1 / s.theta_hat == pytest.approx(m_true, rel=0.02)
     assert s.V_hat == pytest.approx(V, abs=0.05) and abs(s.f_sv_hat) < 0.05
 

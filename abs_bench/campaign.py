@@ -42,18 +42,16 @@ import tomli_w
 from msgspec import Meta
 from tqdm import tqdm
 
-from abs_common.busopen import BusSpec
 from abs_common.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, version
 from abs_common.codec import Codec, load_dbc
-from abs_common.contract import CONTROLLER_KINDS
 from abs_common.files import out_folder
 from abs_common.errors import ConfigError
-from abs_common.loopback import fresh_channel
 from abs_common.timing import LOCKSTEP_TIMEOUT_S
+from ecu import controllers
 
-from . import inprocess, scenario as scenario_mod
+from . import scenario as scenario_mod
 from .report import campaign_report
-from .runner import check_interrupted, run_one
+from .runner import RunRequest, check_interrupted, execute as execute_run
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
 
@@ -124,10 +122,11 @@ def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
         raise ConfigError(f"{source}: {key}: {problem}") from None
     if not scenario_mod.NAME_PATTERN.fullmatch(camp.name) or ".." in camp.name:
         raise ConfigError(f"{source}: name: {camp.name!r} must be 1-64 letters, digits, '.', '_' or '-'")
-    kinds = tuple(CONTROLLER_KINDS.values())
     for kind in camp.controllers:
-        if kind not in kinds:
-            raise ConfigError(f"{source}: controllers: {kind!r} is not one of {', '.join(kinds)}")
+        try:
+            controllers.load(kind)
+        except ConfigError as error:
+            raise ConfigError(f"{source}: controllers: {error}") from None
     if not camp.controllers:
         raise ConfigError(f"{source}: controllers: empty")
     for axis in camp.heatmap:
@@ -267,13 +266,11 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
         out = folder / "run"
         error = None
         try:
-            if in_process or sc.timing.schedule == "clock":     # virtual time: one process
-                if cpus and hasattr(os, "sched_setaffinity"):
-                    os.sched_setaffinity(0, set(cpus))
-                inprocess.run(sc, task.controller, out, dbc)
-            else:
-                run_one(str(sc_path), sc, task.controller, out, BusSpec("udp_loopback", fresh_channel()),
-                        dbc, timeout_s, pin=True, cpus=cpus)
+            one = in_process or sc.timing.schedule == "clock"     # virtual time: one process
+            if one and cpus and hasattr(os, "sched_setaffinity"):
+                os.sched_setaffinity(0, set(cpus))
+            execute_run(RunRequest(sc, task.controller, out, in_process=one, scenario_path=str(sc_path),
+                                   dbc=dbc, lockstep_timeout_s=timeout_s, cpus=cpus))
         except Exception as exc:          # recorded with its error; the campaign goes on
             error = f"{type(exc).__name__}: {exc}"
         files = {}

@@ -1,6 +1,6 @@
 """The ECU's pure core against the plant's own pure tick, with no bus: the same step functions
 the nodes wrap, the DBC's quantisation of the speed signals, the ECU's degradation step. For
-mechanism tests and for the figures of tools/onset_and_bounds.py (fast and deterministic; the
+mechanism tests and for the figures of benchmarks/onset_and_bounds.py (fast and deterministic; the
 bus-level behaviour is the campaigns' and the process tests')."""
 
 from __future__ import annotations

@@ -13,42 +13,54 @@ behind (they get SIGKILL if the harness itself dies).
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 from abs_common import secoc
-from abs_common.busopen import BusSpec, add_bus_arguments, open_bus, resolved_interface, spec_from_args
-from abs_common.cli import (EXIT_DEGRADED, EXIT_NOT_STOPPED, add_common_arguments, number,
-                            parser as make_parser, run_main)
+from abs_common.busopen import (
+    BusSpec,
+    add_bus_arguments,
+    open_bus,
+    resolved_interface,
+    spec_from_args,
+)
+from abs_common.cli import (
+    EXIT_DEGRADED,
+    EXIT_NOT_STOPPED,
+    add_common_arguments,
+    number,
+    run_main,
+)
+from abs_common.cli import parser as make_parser
 from abs_common.codec import Codec
-from abs_common.files import out_folder
 from abs_common.errors import ConfigError
+from abs_common.files import out_folder
 from abs_common.loopback import fresh_channel
 from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S, LOCKSTEP_TIMEOUT_S
+from ecu import controllers
 
-from . import adapters, campaign, gateway, inprocess, replay, watch, scenario as scenario_mod
+from . import adapters, attack, campaign, gateway, replay, watch
+from . import scenario as scenario_mod
 from .report import results
-from .runner import Interrupted, combined_exit, install_interrupt_handlers, run_one
+from .runner import Interrupted, RunRequest, combined_exit, execute, install_interrupt_handlers
+
 
 def run_set(sc_path: str, sc: scenario_mod.Scenario, kinds: list[str], out: Path, spec: BusSpec,
             ns: argparse.Namespace) -> dict[str, dict]:
     """Run one scenario for each controller kind; one subdirectory each when there are two."""
     done = {}
     for kind in kinds:
-        target = out / kind if len(kinds) > 1 else out
-        timeout = ns.lockstep_timeout or (LOCKSTEP_TIMEOUT_BUS_FAULTS_S if sc.bus_faults else LOCKSTEP_TIMEOUT_S)
-        if sc.timing.schedule == "clock" and not ns.realtime:
-            # [timing] schedule = "clock": the clock schedule in simulated time, in this process
-            result = inprocess.run(sc, kind, target, ns.dbc, key=ns.run_key)
-            print(results.one_line(result), flush=True)
-            done[kind] = result
-            continue
+        target = out / re.sub(r"[^\w.-]", "_", kind) if len(kinds) > 1 else out
+        # [timing] schedule = "clock" without --realtime: the clock schedule in simulated
+        # time, in this process
+        in_process = sc.timing.schedule == "clock" and not ns.realtime
+        req = RunRequest(sc, kind, target, in_process=in_process, scenario_path=sc_path, spec=spec,
+                         plant_spec=ns.plant_spec, dbc=ns.dbc, lockstep_timeout_s=ns.lockstep_timeout,
+                         realtime=ns.realtime, pin=not ns.no_pin, key=ns.run_key,
+                         plant_extra=("--send-jitter-us", repr(ns.send_jitter_us)) if ns.send_jitter_us else ())
         try:
-            result = run_one(sc_path, sc, kind, target, spec, ns.dbc, timeout,
-                             pin=not ns.no_pin, realtime=ns.realtime, plant_spec=ns.plant_spec,
-                             key=ns.run_key,
-                             plant_extra=tuple(["--send-jitter-us", repr(ns.send_jitter_us)]
-                                               if ns.send_jitter_us else []))
+            result = execute(req)
         except OSError as error:
             raise ConfigError(f"--out {target}: {error.strerror or error}") from None
         print(results.one_line(result), flush=True)
@@ -63,7 +75,7 @@ def write_figures(out: Path, sc: scenario_mod.Scenario, done: dict[str, dict], s
     """The paper's Figs. 6-10 for the Fig. 8 case (running Figs. 6 and 7's scenarios too);
     slip, speed and torque comparisons for any other scenario."""
     try:
-        from .report import figures    # the optional [plots] extra (matplotlib)
+        from .report import figures  # the optional [plots] extra (matplotlib)
     except ImportError:
         print("  figures skipped: matplotlib is not installed (pip install 'abs-sim[plots]')")
         return []
@@ -110,6 +122,8 @@ def cmd_run(ns: argparse.Namespace) -> int:
     sc_path, sc, _ = check_inputs(ns)
     controller = ns.controller or ("both" if ns.scenario is None else sc.controller.kind)
     kinds = ["smc", "aftsmc"] if controller == "both" else [controller]
+    for kind in kinds:                       # a plug-in that cannot load: one line, exit 2
+        controllers.load(kind)
     spec, ns.plant_spec = node_specs(ns)
     ns.run_key = secoc.load_key(ns.key_file) if ns.key_file else None
     for where in {spec, ns.plant_spec or spec}:   # fail here, with one line and exit 2, not in a child
@@ -120,7 +134,16 @@ def cmd_run(ns: argparse.Namespace) -> int:
         made = write_figures(out, sc, done, spec, ns)
         if made:
             print(f"  figures: {', '.join(str(p) for p in made)}")
-    code = combined_exit(list(done.values()))
+    # the paper's comparison (no SCENARIO): its SMC baseline not stopping on Figs. 7 and 8 is
+    # the paper's point, an expected outcome; the exit code is the AFTSMC's runs'
+    baseline = [k for k, r in done.items() if ns.scenario is None and len(kinds) == 2
+                and k.split("/")[-1] == "smc" and r["status"] == "completed" and r.get("verdict") == "not-stopped"]
+    if baseline:
+        figs = " and ".join(f"Fig. {k.split('/')[0].removeprefix('paper-fig') if '/' in k else '8'}"
+                            for k in sorted(baseline, key=lambda k: "/" not in k))
+        print(f"  smc did not stop on {figs}, as the paper shows (its baseline without fault "
+              "tolerance): expected, not a failure")
+    code = combined_exit([r for k, r in done.items() if k not in baseline])
     print(f"  results in {out}/ (result.json, trace.csv, bus.asc per run); exit code {code}"
           + (" (a car did not stop)" if code == EXIT_NOT_STOPPED else
              " (stopped through a degraded mode)" if code == EXIT_DEGRADED else ""))
@@ -164,8 +187,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?",
                      help=f"bundled name ({', '.join(scenario_mod.bundled_names())}) or a TOML "
                      "path (default: paper-fig8, both controllers, with the paper's figures)")
-    run.add_argument("--controller", choices=("smc", "aftsmc", "both"),
-                     help="default: the scenario's [controller] kind; both with no SCENARIO")
+    run.add_argument("--controller", metavar="NAME",
+                     help="smc, aftsmc, both (the two), a plug-in's registered name or "
+                     "package.module:Name (default: the scenario's [controller] kind; both with "
+                     "no SCENARIO)")
     run.add_argument("--out", help="output directory (default: abs-sim-out/<scenario>)")
     run.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     run.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), metavar="S",
@@ -210,7 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
             ("replay", "play a recorded run's plant frames into a standalone ECU and compare its "
              "commands", replay, replay.add_replay_arguments, replay.replay_main),
             ("watch", "a live view of a bus, decoded through the DBC", watch,
-             watch.add_watch_arguments, watch.watch_main)):
+             watch.add_watch_arguments, watch.watch_main),
+            ("attack", "a hostile node that knows only the DBC: replays, forges, floods, "
+             "takes over", attack, attack.add_attack_arguments, attack.attack_main)):
         tool = sub.add_parser(name, help=help_text, description=module.DESCRIPTION,
                               formatter_class=parser.formatter_class)
         add_common_arguments(tool, f"abs-sim {name}")

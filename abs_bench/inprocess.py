@@ -23,11 +23,11 @@ from abs_common.codec import Codec
 from abs_common.secoc import new_key
 from ecu.node import EcuNode
 from ecu.params import EcuParams, from_settings
-from plant_emulator.cli import plant_result, prepare_out
 from plant_emulator.node import Lockstep, PlantNode
 
 from . import virtual
 from .injector import Injector
+from .plant import plant_result, prepare_out
 from .report import results
 from .scenario import Scenario
 
@@ -81,7 +81,7 @@ def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None
     if injector is not None:
         result["nodes"]["injector"] = injector.summary()
     result["ecu_params"] = {"command_delay_cycles": ecu.params.command_delay_cycles}
-    result["controller"] = result["controller"] or controller
+    results.name_controller(result, controller)
     results.write(out / "result.json", result)
     return result
 
@@ -142,6 +142,6 @@ def run_lockstep(sc: Scenario, controller: str, out: Path, dbc: str | None = Non
     result["nodes"]["ecu"] = {k: v for k, v in ecu.stats.as_dict().items()}
     if injector is not None:
         result["nodes"]["injector"] = injector.summary()
-    result["controller"] = result["controller"] or controller
+    results.name_controller(result, controller)
     results.write(out / "result.json", result)
     return result

@@ -16,7 +16,11 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
+
+import tomli_w
 
 from abs_common import secoc
 from abs_common.busopen import BusSpec, resolved_interface
@@ -25,6 +29,7 @@ from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 from abs_common.files import clear_folder
 from abs_common.loopback import fresh_channel
+from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S, LOCKSTEP_TIMEOUT_S
 
 from . import scenario as scenario_mod
 from .report import results
@@ -101,7 +106,7 @@ def _child_setup(cpus: set[int] | None):
 
 def node_cpus(pin: bool, cpus: list[int] | None = None) -> tuple[int | None, int | None]:
     """One CPU each for the ECU and the plant when there are two: the lockstep ping-pong is
-    faster and steadier when the scheduler does not migrate the nodes (see README).
+    faster and steadier when the scheduler does not migrate the nodes (docs/running.md).
     ``cpus``: the CPUs this run may use (a campaign gives each parallel run its own)."""
     if cpus is None:
         cpus = sorted(os.sched_getaffinity(0)) if pin and hasattr(os, "sched_getaffinity") else []
@@ -181,17 +186,64 @@ def ecu_args(sc: scenario_mod.Scenario, controller: str) -> list[str]:
     return args
 
 
-def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
-            spec: BusSpec, dbc: str | None, lockstep_timeout_s: float, pin: bool = True,
-            realtime: bool = False, plant_extra: tuple[str, ...] = (),
-            cpus: list[int] | None = None, plant_spec: BusSpec | None = None,
-            key: bytes | None = None) -> dict:
+@dataclass(frozen=True)
+class RunRequest:
+    """One run, whatever runs it: the scenario, the controller, where the files go, and how.
+
+    ``in_process``: the ECU and the plant in this process (abs_bench.inprocess: lockstep, or
+    the clock schedule in simulated time); else as processes on ``spec`` (the ECU's bus) and
+    ``plant_spec`` (the plant's, when it is another), the nodes reading ``scenario_path``.
+    ``lockstep_timeout_s`` None: the harness's default for the scenario (longer with bus
+    faults). ``key``: a SecOC key whose freshness history runs share (default a fresh one)."""
+    scenario: scenario_mod.Scenario
+    controller: Any
+    out: Path
+    in_process: bool = False
+    scenario_path: str | None = None
+    spec: BusSpec | None = None
+    plant_spec: BusSpec | None = None
+    dbc: str | None = None
+    lockstep_timeout_s: float | None = None
+    realtime: bool = False
+    pin: bool = True
+    plant_extra: tuple[str, ...] = ()
+    cpus: list[int] | None = None
+    key: bytes | None = None
+
+    @property
+    def timeout_s(self) -> float:
+        if self.lockstep_timeout_s is not None:
+            return self.lockstep_timeout_s
+        return LOCKSTEP_TIMEOUT_BUS_FAULTS_S if self.scenario.bus_faults else LOCKSTEP_TIMEOUT_S
+
+
+def execute(req: RunRequest) -> dict:
+    """Run ``req``; result.json as a dict, whatever happened (in-process or as processes)."""
+    if req.in_process:
+        from . import inprocess           # the ECU node, in this process: imported when asked for
+        return inprocess.run(req.scenario, req.controller, req.out, req.dbc, key=req.key)
+    if not isinstance(req.controller, str):
+        raise ConfigError("a Controller object runs in-process only; as processes, name it "
+                          "(a registered name or package.module:Name)")
+    if req.scenario_path is not None:
+        return run_one(req)
+    req.out.mkdir(parents=True, exist_ok=True)
+    path = req.out.parent / f".{req.out.name}.scenario.toml"     # what the nodes read
+    path.write_text(tomli_w.dumps(scenario_mod.to_document(req.scenario)))
+    try:
+        return run_one(replace(req, scenario_path=str(path)))
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def run_one(req: RunRequest) -> dict:
     """One scenario with one controller as processes; result.json, whatever happened. The
     nodes share a SecOC key, in their environment, never in a file: a fresh one per run, whose
     freshness state lives in a folder of the run's own, removed afterwards; or ``key``, whose
     freshness history every run under it shares (the nodes' default state files for that key:
-    abs_common.freshness), so a frame recorded in an earlier run is always a replay. ``spec``
-    is the ECU's bus, ``plant_spec`` the plant's when it is another (an adapter, a second vcan)."""
+    abs_common.freshness), so a frame recorded in an earlier run is always a replay."""
+    out, key = req.out, req.key
+    spec = req.spec or BusSpec("udp_loopback", fresh_channel())
     prepare_run_folder(out)
     with tempfile.TemporaryDirectory(prefix="abs-secoc-") as temporary:
         env = {**os.environ, secoc.KEY_ENV: (key or secoc.new_key()).hex()}
@@ -201,8 +253,9 @@ def run_one(sc_path: str, sc: scenario_mod.Scenario, controller: str, out: Path,
         else:
             fingerprint = secoc.Authenticator(key).fingerprint
             state = {n: secoc.default_state_path(fingerprint, n) for n in ("ecu", "plant")}
-        return _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
-                          realtime, plant_extra, cpus, env, state, plant_spec)
+        return _run_nodes(req.scenario_path, req.scenario, req.controller, out, spec, req.dbc,
+                          req.timeout_s, req.pin, req.realtime, req.plant_extra, req.cpus, env,
+                          state, req.plant_spec)
 
 
 def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin, realtime,
@@ -230,7 +283,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
     # lockstep ping-pong: each node has a CPU to spin on while it waits for the other. Not in
     # real time, where each node spins only before its own release: a plant busy-polling its
     # socket as well made the ECU's period jitter p99 ~0.5 ms instead of ~40 us on a 2-CPU
-    # VM (tools/bench_realtime.py)
+    # VM (benchmarks/bench_realtime.py)
     if ecu_cpu is not None and ecu_cpu != plant_cpu and interface == "udp_loopback" \
             and resolved_interface(plant_spec) == "udp_loopback" and injector is None and not realtime:
         bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
@@ -251,7 +304,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
     failure: str | None = None
     interrupted: Interrupted | None = None
     try:
-        plant = Child("abs-plant", module_command("plant_emulator", *plant_bus_args, *dbc_args,
+        plant = Child("abs-plant", module_command("abs_bench.plant", *plant_bus_args, *dbc_args,
                                     "--scenario", sc_path, "--out", str(out), "--quiet",
                                     "--lockstep-timeout", repr(lockstep_timeout_s),
                                     "--secoc-state", str(state["plant"]),
@@ -325,7 +378,7 @@ def _merge(out: Path, sc, controller: str, ecu_stats: Path, failure: str | None,
                 result.setdefault("timing", {})["ecu"] = stats["timing"]
         except ValueError:
             pass
-    result["controller"] = result["controller"] or controller
+    results.name_controller(result, controller)
     return result
 
 

@@ -1,6 +1,6 @@
 """Scenario files (TOML) and bus-fault rules: one strict schema, checked before anything starts.
 
-The schema is msgspec ``Struct`` types (README, "Dependencies"): unknown keys, wrong types,
+The schema is msgspec ``Struct`` types (docs/maintainers.md, "Dependencies"): unknown keys, wrong types,
 non-finite numbers and values outside their range are rejected by the types themselves; the
 physically meaningless combinations (a friction law negative somewhere in slip 0..1, a speed
 the DBC's wheel-speed signal cannot carry, fault or rule times outside the run, a rule naming a
@@ -26,8 +26,8 @@ import msgspec
 from msgspec import Meta
 
 from abs_common.codec import Codec
-from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError
+from abs_common.plugins import controller_problem
 from abs_common.files import read_limited
 from plant_emulator.config import PlantConfig, RoadSegment
 from plant_emulator.faults import FAULT_KINDS, FAULT_TARGETS, Fault
@@ -117,8 +117,13 @@ class Road(Struct, forbid_unknown_fields=True, frozen=True):
         return _tyre(self.preset, self.c1, self.c2, self.c3, self.c4)
 
 
+# a controller (ecu.controllers): a registered name ("smc", "aftsmc", a plug-in's entry point)
+# or "package.module:Name"; resolved when the run starts (the schema imports no ECU code)
+CONTROLLER_SPEC = r"[A-Za-z_][\w.-]*(:[A-Za-z_][\w.]*)?"
+
+
 class Controller(Struct, forbid_unknown_fields=True, frozen=True):
-    kind: Literal[tuple(CONTROLLER_KINDS.values())] = "aftsmc"
+    kind: Annotated[str, Meta(pattern=f"^{CONTROLLER_SPEC}$", max_length=200)] = "aftsmc"
     # a number: that fixed set-point (the paper's mode, 0.2); "adaptive": the ECU finds the peak
     slip_setpoint: Annotated[float, Meta(gt=0.0, lt=0.9)] | Literal["adaptive"] = "adaptive"
     k: _num(0.0, 1000.0, open_low=True) | None = None       # SMC gains of eq (14)
@@ -333,6 +338,9 @@ def from_dict(data: dict, source: str, codec: Codec | None = None, default_name:
 def check(sc: Scenario, codec: Codec) -> None:
     """The checks that need the bus contract or span several tables."""
     src = sc.source
+    problem = controller_problem(sc.controller.kind)
+    if problem:
+        raise ConfigError(f"{src}: controller.kind: {problem}")
     limit = codec.signal_range("WheelSpeed", "WheelOmega")[1] * PlantParams().R_m
     limit = min(limit, codec.signal_range("VehicleSpeed", "VehicleSpeed")[1])
     if sc.vehicle.initial_speed_mps > limit:
@@ -360,6 +368,28 @@ def check(sc: Scenario, codec: Codec) -> None:
             if value is not None and value > sc.duration_s:
                 raise ConfigError(f"{where}.{key}: {value} s is after the run ends "
                                   f"(duration_s {sc.duration_s})")
+
+
+def _strip_none(value):
+    if isinstance(value, dict):
+        return {k: _strip_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_strip_none(v) for v in value]
+    return value
+
+
+def to_document(sc: Scenario) -> dict:
+    """The scenario as a TOML document (what :func:`from_dict` reads back to the same)."""
+    doc = _strip_none(msgspec.to_builtins(sc))
+    doc.pop("source", None)
+    return doc
+
+
+def with_timing(sc: Scenario, **timing) -> Scenario:
+    """``sc`` with keys of its ``[timing]`` table changed, validated."""
+    doc = to_document(sc)
+    doc["timing"] = {**doc.get("timing", {}), **timing}
+    return from_dict(doc, sc.source, default_name=sc.name)
 
 
 def load(name_or_path: str, codec: Codec | None = None) -> Scenario:

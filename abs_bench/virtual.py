@@ -148,9 +148,9 @@ class VirtualClock:
         # tick 0 comes after the handshake, on the same simulated clock (it never goes back)
         self.t0 = self.wire.now + 1e-3
         self.tick_t = self.t0
-        self.ecu.clock_schedule = True
         first = self.t0 + self.timing.ecu_phase_us * US
-        self.releases = self.ecu.clock_releases(lambda: False, first_release=self.clock.at(first))
+        self.releases = self.ecu.start_clock_schedule().releases(lambda: False,
+                                                                 first_release=self.clock.at(first))
         self.next_release = self.clock.sim(next(self.releases))
 
     def _run_ecu_until(self, t: float) -> None:

@@ -25,7 +25,8 @@ ECU_MODES: dict[int, str] = value_table(_DB, "EcuStatus", "EcuMode")         # 0
 COMMAND_MODES: dict[int, str] = value_table(_DB, "TorqueCommand", "CommandMode")  # the same names
 PLANT_MODES: dict[int, str] = value_table(_DB, "VehicleStatus", "PlantMode")  # 0 Normal ...
 CONTROLLER_KINDS: dict[int, str] = {v: n for v, n in value_table(_DB, "EcuStatus", "ControllerKind").items()
-                                    if v != 0}                             # 1 smc, 2 aftsmc
+                                    if v != 0}                             # 1 smc, 2 aftsmc, 3 custom
+CUSTOM_KIND = "custom"        # the ControllerKind of a plug-in controller (ecu.controllers)
 
 
 def mode_number(name: str, table: dict[int, str] = ECU_MODES) -> int:
@@ -36,7 +37,8 @@ def mode_number(name: str, table: dict[int, str] = ECU_MODES) -> int:
 
 
 def kind_number(kind: str) -> int:
-    return mode_number(kind, CONTROLLER_KINDS)
+    """ControllerKind on the bus: the DBC's number of a built-in's name, else custom's."""
+    return mode_number(kind if kind in CONTROLLER_KINDS.values() else CUSTOM_KIND, CONTROLLER_KINDS)
 
 
 def check_value_tables(db, path) -> None:

@@ -16,7 +16,7 @@ interface, so two runs on one network hear each other. This bus
   true data age;
 * with ``spin_s > 0``, ``recv`` busy-polls that long before it sleeps in ``select``: a node
   on a core of its own takes a frame that is due within microseconds without paying the
-  scheduler's wake-up latency (the lockstep nodes use it; see README).
+  scheduler's wake-up latency (the lockstep nodes use it; docs/running.md).
 
 The datagrams are python-can's msgpack encoding (``can.interfaces.udp_multicast.utils``), so
 the payload format is the stock one. The channel is ``"GROUP"`` or ``"GROUP:PORT"`` with GROUP

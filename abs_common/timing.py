@@ -29,15 +29,22 @@ def wait_until(deadline: float, spin_s: float, receive: Callable[[float], None])
         receive(remaining - spin_s if remaining > spin_s else 0.0)
 
 
-def sleep_until(deadline: float, spin_s: float) -> None:
+def sleep_until(deadline: float, spin_s: float, share: bool = False) -> None:
     """Return at ``deadline`` (time.perf_counter seconds) doing nothing else: sleep in the
     kernel until ``spin_s`` before it, then spin. The time-triggered ECU waits for its release
-    with this, and the benchmark's bare loop is exactly this (tools/bench_realtime.py)."""
+    with this, and the benchmark's bare loop is exactly this (benchmarks/bench_realtime.py).
+    ``share``: another thread of this process must run meanwhile (a receive FIFO's reader):
+    the spin gives up the interpreter lock each turn (a pure spin holds it for the whole
+    switch interval, 5 ms, and the reader's frames came a cycle or more late)."""
     remaining = deadline - time.perf_counter()
     if remaining > spin_s:
         time.sleep(remaining - spin_s)
-    while time.perf_counter() < deadline:
-        pass
+    if share:
+        while time.perf_counter() < deadline:
+            time.sleep(0)
+    else:
+        while time.perf_counter() < deadline:
+            pass
 
 
 @contextlib.contextmanager

@@ -17,7 +17,8 @@ from abs_common.gate import freshness_slots
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
 
-from .core import KINDS, MODE_NAMES
+from .controllers import available
+from .core import MODE_NAMES
 from .node import EcuNode
 from .params import EcuParams, SmcParams, from_settings
 
@@ -34,9 +35,10 @@ def build_parser():
     parser = make_parser("abs-ecu", "Regenerative ABS ECU node. Runs until SIGINT/SIGTERM.")
     add_bus_arguments(parser)
     add_auth_arguments(parser)
-    parser.add_argument("--controller", default="aftsmc", choices=KINDS,
+    parser.add_argument("--controller", default="aftsmc", metavar="NAME",
                         help="aftsmc: the product, the paper's fault-tolerant SMC; smc: the "
-                        "paper's baseline")
+                        "paper's baseline; a plug-in's registered name or package.module:Name "
+                        f"(registered: {', '.join(sorted(available()))})")
     parser.add_argument("--slip-setpoint", type=setpoint_arg, default="adaptive",
                         help="adaptive: find and hold the road's friction peak; a number in "
                         "(0, 0.9): that fixed set-point (the paper's mode: 0.2)")

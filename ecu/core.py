@@ -1,14 +1,16 @@
 """The ECU's control step: pure (state, inputs, params) -> (state, outputs).
 
-One call per sample time Ts. Both kinds run the three observers (so the status frame always
-reports what they estimate); they differ in what the SMC is fed:
+One call per sample time Ts. Every controller (ecu.controllers) runs inside the same step:
+the four observers run whatever the law (so the status frame always reports what they
+estimate); the law decides the total braking torque from what it is fed:
 
 * ``smc``: the paper's plain sliding-mode controller on the measured speeds and the
   mean-parameter friction estimate (18); the hydraulic request is sent as computed.
-* ``aftsmc``: the active fault-tolerant SMC (Fig. 5): omega_hat and V_hat replace the
-  measured speeds, F_x_hat from the wheel observer replaces (18), and the hydraulic request
-  sent is T_hf - f_ah_hat, clamped to what a brake can do. Beyond the paper: the motor
-  request is compensated the same way (f_am_hat from the motor's own lag observer).
+* ``aftsmc`` (and any law with ``uses_estimates``): the active fault-tolerant SMC (Fig. 5):
+  omega_hat and V_hat replace the measured speeds, F_x_hat from the wheel observer replaces
+  (18), and the hydraulic request sent is T_hf - f_ah_hat, clamped to what a brake can do.
+  Beyond the paper: the motor request is compensated the same way (f_am_hat from the
+  motor's own lag observer).
 
 The slip set-point is the paper's fixed one (``EcuParams.adaptive_setpoint`` False) or the
 peak of the road found on line (ecu.setpoint, the default). FailSafe (ABS off) keeps
@@ -21,20 +23,26 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from abs_common.contract import CONTROLLER_KINDS, ECU_MODES, mode_number
+from abs_common.contract import ECU_MODES, mode_number
 from abs_common.regen import available_regen_torque_nm
 
 from . import observers as obs, setpoint
 from .degrade import BRIDGE, FAILSAFE, NORMAL
+from .controllers import ControlInputs
 from .distribution import distribute
 from .params import EcuParams
-from .smc import mean_friction_force_n, smc_torque_nm
+from .smc import mean_friction_force_n
 
 # the DBC's value tables number the modes and name the kinds (abs_common.contract)
-MODE_STANDBY, MODE_SMC, MODE_AFTSMC, MODE_BRIDGE, MODE_FAILSAFE = (
-    mode_number(n) for n in ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe"))
+MODE_STANDBY, MODE_SMC, MODE_AFTSMC, MODE_BRIDGE, MODE_FAILSAFE, MODE_CUSTOM = (
+    mode_number(n) for n in ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe", "Custom"))
 MODE_NAMES = ECU_MODES
-KINDS = tuple(CONTROLLER_KINDS.values())
+_NORMAL_MODE = {"smc": MODE_SMC, "aftsmc": MODE_AFTSMC}     # a plug-in's: Custom
+
+
+def normal_mode(p: EcuParams) -> int:
+    """EcuMode while the controller runs undegraded."""
+    return _NORMAL_MODE.get(p.kind, MODE_CUSTOM)
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +93,7 @@ class EcuState:
     T_mf_nm: float = 0.0       # last requests sent
     T_hf_nm: float = 0.0
     peak: setpoint.PeakState | None = None
+    control: object = None     # the controller's own state (Controller.initial, .step)
     T_mavail_nm: float = 0.0   # last available regenerative torque (motor observer's limit)
     omega_prev: float | None = None   # last measured wheel speed, less its offset
     V_prev: float = 0.0
@@ -98,7 +107,8 @@ class EcuState:
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
     return EcuState(k=0, observers=obs.initial(u.omega_meas_radps, u.V_meas_mps, u.T_h_meas_nm,
                                                p.model, u.T_m_meas_nm),
-                    T_b_meas_nm=u.T_h_meas_nm + u.T_m_meas_nm, peak=setpoint.initial(p.peak))
+                    T_b_meas_nm=u.T_h_meas_nm + u.T_m_meas_nm, peak=setpoint.initial(p.peak),
+                    control=p.controller.initial(p))
 
 
 def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> EcuState:
@@ -177,9 +187,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     measurements are moved to this step's instant (:func:`_bring_forward`). Both 0 and 1 on
     the frame schedule, where the plant waits for each answer; the clock schedule and lost
     frames set them from the sensors' freshness counters (ecu.node)."""
-    if p.kind not in KINDS:
-        raise ValueError(f"controller kind {p.kind!r} is not one of {KINDS}")
     m, Ts = p.model, p.Ts_s
+    est = p.controller.uses_estimates
     if u.advance > 1:
         s = _predict(s, u, p, gains, u.advance - 1)
     raw = u                                   # the samples as taken, for the road's samples
@@ -210,8 +219,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
                                s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now, u.commanded)
     observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
     V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
-    f_am = motor.f_ah_hat if p.kind == "aftsmc" else 0.0
-    f_ah = hydraulic.f_ah_hat if p.kind == "aftsmc" or u.degraded == BRIDGE else 0.0
+    f_am = motor.f_ah_hat if est else 0.0
+    f_ah = hydraulic.f_ah_hat if est or u.degraded == BRIDGE else 0.0
 
     # the road: a sample of the friction curve, then the set-point. The sample is the wheel
     # equation (4) solved for the tyre force over the last step, F_x = (T_b + J domega/dt) / R,
@@ -246,13 +255,13 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and V_hat_now > p.smc.v_floor_mps else 0
     else:
         free = s.free_steps if not fresh else 0
-    if free >= p.free_steps and p.kind == "aftsmc":
+    if free >= p.free_steps and est:
         vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m)
         observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
         free = 0
     lam_ref = setpoint.command(peak, p.peak, Ts) if p.adaptive_setpoint else p.smc.slip_setpoint
 
-    T_mavail = available_regen_torque_nm(wheel.omega_hat if p.kind == "aftsmc" else u.omega_meas_radps,
+    T_mavail = available_regen_torque_nm(wheel.omega_hat if est else u.omega_meas_radps,
                                          u.soc, p.motor)
     if u.degraded == FAILSAFE:
         T_mavail = 0.0                       # no regeneration on a speed the ECU cannot trust
@@ -265,20 +274,35 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         else:
             T_breq = min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm)   # the driver's base brake
         lam, F_x = lam_hat, wheel.F_x_hat
+        control = s.control
     else:
-        if p.kind == "aftsmc" or u.degraded == BRIDGE:
-            mode = MODE_AFTSMC if u.degraded == NORMAL else MODE_BRIDGE
+        mode = normal_mode(p) if u.degraded == NORMAL else MODE_BRIDGE
+        if est or u.degraded == BRIDGE:
             omega, V, F_x = wheel.omega_hat, V_hat_now, wheel.F_x_hat
         else:
-            omega, V, F_x, mode = u.omega_meas_radps, u.V_meas_mps, mean_friction_force_n(m), MODE_SMC
-        T_breq, _, lam = smc_torque_nm(omega, V, F_x, m, p.smc, setpoint=lam_ref)
+            omega, V, F_x = u.omega_meas_radps, u.V_meas_mps, mean_friction_force_n(m)
+        control, c_out = p.controller.step(s.control, ControlInputs(
+            t_s=s.k * Ts, omega_radps=omega, V_mps=V, F_x_n=F_x, lam_ref=lam_ref,
+            omega_meas_radps=u.omega_meas_radps, V_meas_mps=u.V_meas_mps,
+            omega_hat_radps=wheel.omega_hat, V_hat_mps=V_hat_now, F_x_hat_n=wheel.F_x_hat,
+            f_ah_hat_nm=hydraulic.f_ah_hat, f_am_hat_nm=motor.f_ah_hat, f_sv_hat_mps=vehicle.f_sv_hat,
+            f_sw_hat_radps=wheel.f_sw_hat, T_h_meas_nm=u.T_h_meas_nm, T_m_meas_nm=u.T_m_meas_nm,
+            T_mavail_nm=T_mavail, omega_ok=u.omega_ok, V_ok=u.V_ok, brake_ok=u.brake_ok,
+            degraded=u.degraded), p)
+        # ControlOutputs; a plug-in that returns the torque alone reports the ECU's own slip
+        T_breq = float(getattr(c_out, "T_breq_nm", c_out))
+        lam = getattr(c_out, "lam", lam_hat)
+        if not math.isfinite(T_breq):          # a plug-in's NaN never reaches the actuators
+            T_breq = 0.0
         if V < p.smc.v_floor_mps:              # walking pace: slip is undefined, finish the stop
             T_breq = max(T_breq, p.stop_torque_nm, min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm))
     T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
-    out = EcuOutputs(T_mf, T_hf, T_breq, mode, lam, F_x, hydraulic.f_ah_hat, vehicle.f_sv_hat,
-                     wheel.omega_hat, V_hat_now, lam_ref, motor.f_ah_hat, wheel.f_sw_hat)
+    out = EcuOutputs(T_mf_nm=T_mf, T_hf_nm=T_hf, T_breq_nm=T_breq, mode=mode, lam=lam, F_x_hat_n=F_x,
+                     f_ah_hat_nm=hydraulic.f_ah_hat, f_sv_hat_mps=vehicle.f_sv_hat,
+                     omega_hat_radps=wheel.omega_hat, V_hat_mps=V_hat_now, lam_ref=lam_ref,
+                     f_am_hat_nm=motor.f_ah_hat, f_sw_hat_radps=wheel.f_sw_hat)
     state = EcuState(k=s.k + 1, observers=observers, T_b_meas_nm=T_b_meas, T_mf_nm=T_mf,
-                     T_hf_nm=T_hf, peak=peak, T_mavail_nm=T_mavail,
+                     T_hf_nm=T_hf, peak=peak, control=control, T_mavail_nm=T_mavail,
                      # a step with no new sample keeps the last one (and counts the cycles
                      # since): dropping it cost the next sample too, and on a loaded clock
                      # schedule, alternating, every road sample and the free-roll re-anchor

@@ -6,21 +6,11 @@ Two schedules, one control step:
   VehicleSpeed and BrakeFeedback first in each cycle), with the latest value of every other
   frame. Against a real plant this runs at the sensor's rate.
 * ``clock`` (``--schedule clock``, used by ``abs-sim run --realtime``): a time-triggered task
-  at Ts on the ECU's own clock, like an AUTOSAR OS task. Between releases it waits (sleep,
-  then spin) and handles no frame. At each release it drains what has arrived (non-blocking,
-  within half a period: a flood cannot take the step's time), runs every frame through the
-  receive gate in arrival order, steps on the latest data and sends. Frames wait where the
-  interface keeps them: in the kernel, stamped with their arrival (udp_loopback, SocketCAN),
-  or, for interfaces that parse at read time (slcan, serial) or stamp on another host's clock
-  (socketcand), in a receive FIFO thread that only queues and stamps them (abs_common.rxfifo). Data age is the release time
-  less the arrival of the newest WheelSpeed frame; a wheel speed older than one Ts is not
-  used (that step the observers predict; counted as ``stale_steps``). The release phase
-  follows the sensor frames: it locks once at ``phase`` x Ts after their arrival, then
-  tracks with corrections of at most ``phase_trim_s`` a period (a clock-drift allowance, far
-  below the jitter budget), so data age stays near ``phase`` x Ts and away from the one-Ts
-  limit. It measures compute time, period jitter, deadline misses (the command left after
-  the end of its period) and data age. It steps only while data is younger than 10 Ts (at
-  least 20 ms); older, it sends nothing (the plant's own command timeout takes over).
+  at Ts on the ECU's own clock (ecu.schedule.ClockSchedule), taking only what has arrived.
+
+The node is the life cycle and the I/O: drives, outages and resumes, the receive gate and
+freshness management, logs and counters. What goes between frames and the control step is
+pure and lives in ecu.frames; the control step itself in ecu.core.
 
 Each step sends one TorqueCommand whose SyncCounter echoes the latest WheelSpeed counter, and
 every EcuStatus cycle (from the DBC) one EcuStatus.
@@ -33,38 +23,32 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 
 from __future__ import annotations
 
-from dataclasses import replace
 import logging
 import time
+from dataclasses import replace
 
 import can
 
-from abs_common.busopen import socket_queued
-from abs_common.codec import COUNTER_MODULO, Codec
-from abs_common.contract import PLANT_MODES, kind_number, mode_number
+from abs_common.codec import Codec
+from abs_common.contract import kind_number
 from abs_common.freshness import Slave, join, msg_of, trip_of
 from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
-from abs_common.rxfifo import RxFifo
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
-from abs_common.timing import Recorder, no_cyclic_gc, sleep_until
 
-from . import core, degrade, observers, plausibility
+from . import core, degrade, frames, observers, plausibility
+from .frames import SENSOR_FRAMES, SPEED_SIGNALS
 from .params import EcuParams
+from .schedule import ClockSchedule
 
 log = logging.getLogger(__name__)
 
-SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
-SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
-PLANT_NORMAL = mode_number("Normal", PLANT_MODES)      # the DBC's value table
 MAX_BATCH = 4096        # frames taken in one turn of the frame schedule's receive loop
-MAX_SAMPLE_LAG = 4      # plant cycles a measurement may be older than the step's instant
 
 
 
 class EcuNode:
     def __init__(self, bus: can.BusABC, codec: Codec, params: EcuParams,
-                 reset_gap_s: float = 1.0, announce_period_s: float = 0.1,
                  gate_config: GateConfig | None = None,
                  degrade_params: degrade.DegradeParams | None = None,
                  store: FreshnessStore | None = None) -> None:
@@ -84,27 +68,25 @@ class EcuNode:
         self.degrade_params = degrade_params or degrade.DegradeParams()
         self.degrade_state = degrade.DegradeState()
         self._stuck = {"WheelSpeed": degrade.StuckState(), "VehicleSpeed": degrade.StuckState()}
-        self.reset_gap_s = reset_gap_s
-        self.standstill_mps = 0.5          # below this a silence ends the drive
-        self.resync_gap_s = 0.1            # a step after this long without one re-synchronises
+        tune = params.node                 # the life cycle's tuning (ecu.params.NodeParams)
+        self.reset_gap_s, self.standstill_mps = tune.reset_gap_s, tune.standstill_mps
+        self.resync_gap_s, self.announce_period_s = tune.resync_gap_s, tune.announce_period_s
         self._last_step_wall: float | None = None
         self._resync = False
         self._ws_pending = False           # a wheel speed in the batch being handled
-        self._instant: int | None = None   # the last step's instant, in plant cycles (ws msg counter)
-        self._instant_trip = -1
+        self._instant = frames.Instant()   # the last step's instant, in plant cycles (ws msg counter)
+        self.schedule: ClockSchedule | None = None   # the clock schedule, once started
         self._latest_fv: dict[str, int] = {}   # the FV of each frame's newest accepted sample
-        self._skipped_since_step = 0       # clock schedule: releases skipped since the last step
+        self.skipped_since_step = 0       # clock schedule: releases skipped since the last step
         self.resumes = 0                   # outages mid-stop the ECU came back from
-        self.clock_schedule = False
         self._step_counter: int | None = None
         self._ws_accepted = 0              # WheelSpeed frames accepted, and used by a step
         self._ws_used = -1
         self.resyncs = 0
-        self.announce_period_s = announce_period_s
         self.status_every = max(1, round(codec.cycle_s("EcuStatus") / codec.cycle_s("TorqueCommand")))
         self.gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
         self._kind = kind_number(params.kind)
-        self._sensor_ids = {codec.frames[n].frame_id for n in SENSOR_FRAMES}
+        self.sensor_ids = {codec.frames[n].frame_id for n in SENSOR_FRAMES}
         self._last_sensor_wall = -1e9
         self.latest: dict[str, dict] = {}
         self.state: core.EcuState | None = None
@@ -112,30 +94,14 @@ class EcuNode:
         self.drives = 0
         self.heartbeats = 0     # status frames sent between drives (not in stats.sent)
         self._last_ws_counter: int | None = None
-        self._last_ws_wall = -1e9
+        self.last_ws_wall = -1e9
         self._last_announce = -1e9
         self.bus_log = None              # a can.Listener that sees every frame, if logging
         self._ws_steps = 0               # plant cycles since the drive began (its log clock)
         self._drive_epoch: float | None = None   # the wall time the drive began
         self.log_errors = 0
-        self.compute_s = Recorder()      # clock schedule: release to command sent
-        self.period_s = Recorder()       # clock schedule: release to release
-        self.data_age_s = Recorder()     # clock schedule: WheelSpeed arrival to release
-        self.drained = Recorder()        # clock schedule: frames taken per release
-        self.drain_s = Recorder()        # clock schedule: release to every frame checked
-        self.deadline_misses = 0
-        self.skipped_releases = 0
-        self.data_age_from = ""          # clock schedule: who stamped the arrivals
-        self.stale_steps = 0             # clock schedule: steps on prediction, no wheel speed younger than Ts
-        self.drain_overruns = 0          # releases whose drain hit its time budget
-        self.rephases = 0                # clock schedule: release phase (re)locked to the sensors
-        self.phase = 0.25                # release this fraction of Ts after the sensor frames
-        self.phase_trim_s = 1e-6         # most the phase moves per period once locked: a clock
-                                         # drift of 500 ppm at Ts = 2 ms (crystals: ~100 ppm)
-        self.drain_budget = 0.5          # of Ts: a flood cannot take the step's time
-        self._last_ws_stamp = -1e18      # arrival stamp (msg.timestamp) of the newest WheelSpeed
-        self._ws_current = True          # the newest wheel speed is young enough to use
-        self.stale_s = max(10 * params.Ts_s, 0.02)   # clock schedule: no step on older data
+        self.last_ws_stamp = -1e18      # arrival stamp (msg.timestamp) of the newest WheelSpeed
+        self.ws_current = True          # the newest wheel speed is young enough to use
         self.clock = time                # perf_counter, time, monotonic: the wall clock, or a
                                          # simulated one (abs_bench.virtual)
         self.status_printer = None       # called with a readable line about once a second
@@ -150,9 +116,9 @@ class EcuNode:
             if self.fvm.on_sync(msg):            # counted in fvm.stats (--stats "freshness")
                 self.rx_freshness.new_trip(self.fvm.trip)
                 self._tx_msg = 0
-            self._service(now)
+            self.service(now)
             return
-        if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self._sensor_ids:
+        if now - self._last_sensor_wall > self.reset_gap_s and msg.arbitration_id in self.sensor_ids:
             if self._standstill():
                 self._new_drive()            # sensor frames after a silence: a new drive
             else:
@@ -168,10 +134,10 @@ class EcuNode:
             # an intact WheelSpeed frame the state machine will not let us use (repeated,
             # out of sequence, not yet recovered) still marks the plant's cycle: step without it
             if checked is not None and checked[0] == "WheelSpeed" and self.state is not None:
-                self._last_ws_wall, self._last_ws_stamp = now, msg.timestamp
+                self.last_ws_wall, self.last_ws_stamp = now, msg.timestamp
                 self._set_ws_counter(checked[1])
                 if trigger:
-                    self._safe_step()
+                    self.safe_step()
                 else:
                     self._ws_pending = True
             return
@@ -187,10 +153,10 @@ class EcuNode:
                 self.stats.reject("stuck")
         if decoded.name == "WheelSpeed":
             self._ws_accepted += 1
-            self._last_ws_wall, self._last_ws_stamp = now, msg.timestamp
+            self.last_ws_wall, self.last_ws_stamp = now, msg.timestamp
             self._set_ws_counter(decoded.counter)
             if trigger:
-                self._safe_step()
+                self.safe_step()
             else:
                 self._ws_pending = True
 
@@ -233,7 +199,7 @@ class EcuNode:
 
     def _standstill(self) -> bool:
         """Only a car the ECU last saw (nearly) stopped may start a new drive: an outage of
-        any length mid-stop must not wipe the fault estimates (README, "State that survives")."""
+        any length mid-stop must not wipe the fault estimates (docs/design.md, "State that survives")."""
         return self.state is None or self.last_out is None or self.last_out.V_hat_mps <= self.standstill_mps
 
     def _resume(self) -> None:
@@ -284,7 +250,7 @@ class EcuNode:
         self.degrade_state = degrade.DegradeState()
         self._stuck = {n: degrade.StuckState() for n in self._stuck}
 
-    def _safe_step(self) -> bool:
+    def safe_step(self) -> bool:
         try:
             return self._control_step()
         except Exception as error:         # counted, one line; the traceback at debug level
@@ -301,20 +267,13 @@ class EcuNode:
             return False  # a drive starts (or resumes) when every sensor has been heard
         if self.state is not None:
             self.gate.tick()                 # deadline monitoring, in this node's cycles
-        ok = {n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
-              for n in SENSOR_FRAMES}
-        health = degrade.Health(ok["WheelSpeed"], ok["VehicleSpeed"],
-                                ok["BrakeFeedback"] and ok["VehicleStatus"])
+        health = frames.health_of({n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
+                                   for n in SENSOR_FRAMES})
         self.degrade_state = degrade.step(self.degrade_state, health, self.params.Ts_s,
                                           self.degrade_params)
-        ws, vs, bf, vst = (self.latest[n] for n in SENSOR_FRAMES)
-        fresh = self._ws_accepted != self._ws_used and self._ws_current
+        fresh = self._ws_accepted != self._ws_used and self.ws_current
         self._ws_used = self._ws_accepted
-        inputs = core.EcuInputs(ws["WheelOmega"], vs["VehicleSpeed"], bf["HydraulicTorque"],
-                                bf["MotorTorque"], vst["StateOfCharge"], health.wheel_speed,
-                                health.vehicle_speed, health.brake_feedback,
-                                self.degrade_state.mode, vst["DriverBrakeDemand"], fresh,
-                                vst["PlantMode"] == PLANT_NORMAL)
+        inputs = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh)
         resynced = self.state is None          # a new drive: this step is its first instant
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
@@ -333,46 +292,21 @@ class EcuNode:
         fv = self._next_fv()                 # one freshness value per step, for both frames
         if fv is None:
             return True                      # not synchronised: nothing authentic to send
-        self._send("TorqueCommand", {"SyncCounter": msg_of(self._last_ws_counter) % COUNTER_MODULO,
-                                     "MotorTorqueRequest": out.T_mf_nm,
-                                     "HydraulicTorqueRequest": out.T_hf_nm,
-                                     "CommandMode": out.mode}, fv)
+        self._send("TorqueCommand", frames.command_values(out, self._last_ws_counter), fv)
         if self.state.k % self.status_every == 1 or self.status_every == 1:
             self._send_status(out, fv)
         return True
 
     def _cycles(self, restart: bool) -> dict:
-        """This step's instant in plant cycles, and what it asks of the control step: the
-        cycles to ``advance`` since the last step and the measurements' ``sample_lag``. The
-        instant is the newest wheel speed's message counter plus ``command_delay_cycles``
-        (when the plant will apply this step's command), or, on the clock schedule when no
-        newer sample came, one cycle on from the last step (and the releases skipped)."""
+        """This step's instant and the measurements' age (ecu.frames.step_instant)."""
         fv = self._last_ws_counter
-        skipped, self._skipped_since_step = self._skipped_since_step, 0
+        skipped, self.skipped_since_step = self.skipped_since_step, 0
         if fv is None:
             return {}
-        sample = msg_of(fv)
-        target = sample + self.params.command_delay_cycles
-        if restart or self._instant is None or trip_of(fv) != self._instant_trip:
-            instant, advance = target, 1
-        else:
-            instant = max(self._instant + 1 + skipped if self.clock_schedule else target, target)
-            advance = instant - self._instant
-            if advance > self.gate_config.max_delta_counter + 1:
-                advance = 1            # beyond what the observers bridge: _gap() resynchronises
-        lag = instant - sample
-        if lag > MAX_SAMPLE_LAG:       # the clock ran ahead of the samples: anchor on them again
-            instant, lag = target, self.params.command_delay_cycles
-        self._instant, self._instant_trip = instant, trip_of(fv)
-
-        def lag_of(name: str) -> int:  # each frame's own sample (a lost one: the one before)
-            other = self._latest_fv.get(name)
-            if other is None or trip_of(other) != trip_of(fv):
-                return lag
-            return min(max(instant - msg_of(other), 0), MAX_SAMPLE_LAG)
-
-        return {"advance": max(advance, 1), "sample_lag": lag,
-                "V_lag": lag_of("VehicleSpeed"), "brake_lag": lag_of("BrakeFeedback")}
+        self._instant, cycles = frames.step_instant(
+            self._instant, fv, self._latest_fv, skipped, restart, self.clock_schedule,
+            self.params.command_delay_cycles, self.gate_config.max_delta_counter)
+        return cycles
 
     # --- transmit ------------------------------------------------------------------
     def _next_fv(self) -> int | None:
@@ -398,25 +332,19 @@ class EcuNode:
                 log.warning("ECU: send %s failed (%d so far): %s", name, self.stats.send_errors, error)
 
     def _send_status(self, out: core.EcuOutputs | None, fv: int, heartbeat: bool = False) -> None:
-        values = {"EcuMode": core.MODE_STANDBY, "ControllerKind": self._kind}
-        if out is not None:
-            values = {"EcuMode": out.mode, "SlipEstimate": out.lam, "ControllerKind": self._kind,
-                      "WarningLamp": int(out.mode in (core.MODE_FAILSAFE, core.MODE_BRIDGE)),
-                      "HydraulicFaultEstimate": out.f_ah_hat_nm,
-                      "SpeedSensorFaultEstimate": out.f_sv_hat_mps}
-        self._send("EcuStatus", values, fv, heartbeat)
+        self._send("EcuStatus", frames.status_values(out, self._kind), fv, heartbeat)
 
     def idle(self, now: float) -> None:
         """Between drives, announce presence; and the freshness requests due. Called on every
         turn of a receive loop, whatever traffic there is."""
-        self._service(now)
-        if now - self._last_ws_wall > self.reset_gap_s and now - self._last_announce >= self.announce_period_s:
+        self.service(now)
+        if now - self.last_ws_wall > self.reset_gap_s and now - self._last_announce >= self.announce_period_s:
             fv = self._next_fv()
             if fv is not None:
                 self._last_announce = now
                 self._send_status(None, fv, heartbeat=True)
 
-    def _service(self, now: float) -> None:
+    def service(self, now: float) -> None:
         """Freshness requests due (abs_common.freshness.Slave)."""
         for msg in self.fvm.poll(now):
             self._send_raw(msg)
@@ -442,7 +370,7 @@ class EcuNode:
             self.handle(msg, now, trigger=False)
         if self._ws_pending:
             self._ws_pending = False
-            self._safe_step()
+            self.safe_step()
 
     def _receive_batch(self, timeout: float) -> None:
         """Wait for a frame, then take what else has arrived, without waiting (at most
@@ -454,21 +382,21 @@ class EcuNode:
                 batch.append(msg)
                 msg = self.bus.recv(timeout=0.0) if len(batch) < MAX_BATCH else None
         except can.CanError as error:      # counted, never fatal to the loop
-            self._receive_failed(error)
+            self.receive_failed(error)
             if not batch:
                 time.sleep(min(timeout, 0.01))
         now = time.monotonic()
         if batch:
             self.handle_batch(batch, now)
         self.idle(now)                     # whatever the traffic: heartbeats, requests
-        self._print_status(now)
+        self.print_status(now)
 
-    def _receive_failed(self, error: can.CanError) -> None:
+    def receive_failed(self, error: can.CanError) -> None:
         self.stats.reject("recv_error")
         if self.stats.rejected_by_reason["recv_error"] in (1, 10, 100, 1000):
             log.warning("ECU: receive failed (%d so far): %s", self.stats.rejected_by_reason["recv_error"], error)
 
-    def _print_status(self, now: float) -> None:
+    def print_status(self, now: float) -> None:
         """A readable status line about once a second, if asked for."""
         if self.status_printer is not None and now - self._last_status_line >= 1.0:
             self._last_status_line = now
@@ -490,119 +418,26 @@ class EcuNode:
         while not should_stop():
             self._receive_batch(0.05)
 
+    @property
+    def clock_schedule(self) -> bool:
+        return self.schedule is not None
+
+    def start_clock_schedule(self) -> ClockSchedule:
+        """From now on this node runs on the clock schedule (ecu.schedule)."""
+        if self.schedule is None:
+            self.schedule = ClockSchedule(self)
+        return self.schedule
+
     def run_clock(self, should_stop, spin_s: float = 0.0003) -> None:
-        """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``."""
-        self.clock_schedule = True
-        # one algorithm on both schedules: every estimator and detector runs; what differs
-        # is the instant a step computes for (params.command_delay_cycles, set by abs-ecu
-        # --schedule clock) and the measurements' age in plant cycles, from their freshness
-        # counters (_cycles)
-        self.idle(time.monotonic())
-        # the cyclic collector's pauses are pure jitter here (abs_common.timing.no_cyclic_gc)
-        with no_cyclic_gc():
-            self._clock_loop(should_stop, spin_s)
+        """Clock schedule: a step every Ts on this process's own clock, until ``should_stop()``.
+        One algorithm on both schedules: every estimator and detector runs; what differs is
+        the instant a step computes for and the measurements' age in plant cycles, from
+        their freshness counters (ecu.frames.step_instant)."""
+        self.start_clock_schedule().run(should_stop, spin_s)
 
-    def _drain(self, now: float, budget_end: float, fifo: RxFifo | None, wall: float) -> int:
-        """Take every frame the interface (or its receive FIFO) has queued, without waiting,
-        until the queue is empty or the budget is spent (the rest waits for the next release).
-        A sensor frame that arrived longer ago than ``stale_s`` (the backlog of a stall: the
-        process was stopped or descheduled) is dropped unread, counted ``stale``: no step is
-        computed on it, and the freshest data are reached at once."""
-        taken = 0
-        while True:
-            try:
-                msg = fifo.get() if fifo is not None else self.bus.recv(timeout=0.0)
-            except can.CanError as error:      # counted, never fatal to the loop
-                self._receive_failed(error)
-                return taken
-            if msg is None:
-                return taken
-            if wall - msg.timestamp > self.stale_s and msg.arbitration_id in self._sensor_ids:
-                self.stats.reject("stale")
-            else:
-                self.handle(msg, now, trigger=False)
-            taken += 1
-            if self.clock.perf_counter() > budget_end:
-                self.drain_overruns += 1
-                return taken
-
-    def _clock_loop(self, should_stop, spin_s: float) -> None:
-        # frames stamped with their arrival: by the kernel, or by the receive FIFO's thread
-        fifo = None if socket_queued(self.bus) else RxFifo(self.bus)
-        self.data_age_from = "arrival" if fifo is None else "receive FIFO"
-        try:
-            for release in self.clock_releases(should_stop, fifo=fifo):
-                sleep_until(release, spin_s)     # no frame is handled while waiting
-        finally:
-            if fifo is not None:
-                fifo.close()
-
-    def clock_releases(self, should_stop, fifo: RxFifo | None = None,
-                       first_release: float | None = None):
-        """The clock schedule as a generator on ``self.clock``: it yields each release time
-        and is resumed once that time has come (``run_clock`` waits on the wall clock,
-        abs_bench.virtual on a simulated one: the same schedule either way)."""
-        clock, Ts = self.clock, self.params.Ts_s
-        self.clock_schedule = True
-        release = clock.perf_counter() + Ts if first_release is None else first_release
-        previous = None
-        locked, off_phase = False, 0
-        while not should_stop():
-            yield release
-            start = clock.perf_counter()
-            wall, now = clock.time(), clock.monotonic()
-            ws_before = self._last_ws_stamp
-            self.drained.add(self._drain(now, start + self.drain_budget * Ts, fifo, wall))
-            self.drain_s.add(clock.perf_counter() - start)
-            age = wall - self._last_ws_stamp    # release to the newest wheel speed's arrival
-            self._ws_current = age <= Ts
-            active = now - self._last_ws_wall <= self.stale_s
-            if active:
-                self._service(now)
-                if self._safe_step():
-                    sent = clock.perf_counter()
-                    self.compute_s.add(sent - start)
-                    self.data_age_s.add(age)
-                    self.stale_steps += not self._ws_current
-                    if previous is not None:
-                        self.period_s.add(start - previous)
-                    if sent > release + Ts:
-                        self.deadline_misses += 1
-                previous = start
-            else:
-                previous = None
-                self.idle(now)
-            self._print_status(now)
-            release += Ts
-            if self._last_ws_stamp != ws_before:
-                # the release phase: lock at phase x Ts after the sensors' arrival, then trim
-                error = age - self.phase * Ts
-                off_phase = off_phase + 1 if abs(error) > 0.25 * Ts else 0
-                if not locked or off_phase >= 5:
-                    release = start - age + self.phase * Ts + Ts
-                    locked, off_phase, previous = True, 0, None   # no period across a jump
-                    self.rephases += 1
-                else:
-                    release -= min(max(0.02 * error, -self.phase_trim_s), self.phase_trim_s)
-            behind = clock.perf_counter() - release
-            if behind > Ts:                     # overran whole periods: skip, and say so
-                missed = int(behind // Ts)
-                self.skipped_releases += missed
-                self._skipped_since_step += missed
-                self.deadline_misses += missed if active else 0
-                release += missed * Ts
-
-    def timing(self) -> dict:
-        """Clock-schedule timing figures, in seconds."""
-        Ts = self.params.Ts_s
-        return {"Ts_s": Ts, "steps": self.compute_s.count, "compute_s": self.compute_s.summary(),
-                "drain_s": self.drain_s.summary(),
-                "period_s": self.period_s.summary(), "period_jitter_s": self.period_s.summary(center=Ts),
-                "data_age_s": self.data_age_s.summary(),
-                "data_age_from": self.data_age_from,
-                "stale_steps": self.stale_steps, "deadline_misses": self.deadline_misses,
-                "skipped_releases": self.skipped_releases, "rephases": self.rephases,
-                "frames_per_release": self.drained.summary(), "drain_overruns": self.drain_overruns}
+    def timing(self) -> dict | None:
+        """Clock-schedule timing figures, in seconds (None on the frame schedule)."""
+        return self.schedule.timing() if self.schedule is not None else None
 
     def shutdown_command(self) -> None:
         """On SIGINT/SIGTERM: leave the brakes to the base system: zero torque, Standby."""
@@ -611,7 +446,5 @@ class EcuNode:
         fv = self._next_fv()
         if fv is None:
             return
-        self._send("TorqueCommand", {"SyncCounter": msg_of(self._last_ws_counter) % COUNTER_MODULO,
-                                     "MotorTorqueRequest": 0.0, "HydraulicTorqueRequest": 0.0,
-                                     "CommandMode": core.MODE_STANDBY}, fv)
+        self._send("TorqueCommand", frames.command_values(None, self._last_ws_counter), fv)
         self._send_status(None, fv)

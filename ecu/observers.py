@@ -28,7 +28,7 @@ the V / f_sv ambiguity itself: only drag moves it off 1 (modulus 1 - O(Ts c_a V 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -187,7 +187,7 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     tau_theta. A sensor step makes that deceleration spike far beyond anything a tyre can do,
     and samples whose residual exceeds ``gate_mps2`` are ignored, with the 5 filter time
     constants after them (the spike's tail), so steps stay with f_sv_hat.
-    A slowly growing sensor error passes the gate and looks like a mass error: see README.
+    A slowly growing sensor error passes the gate and looks like a mass error: see docs/design.md, "Observers".
 
     Alignment: for ``align_s`` after brake onset V_hat follows the sensor. The wheel
     observer's F_x_hat lags the tyre force while it builds up (about 8 ms behind a force that
@@ -272,8 +272,7 @@ def anchor(s: VehicleState, V_meas: float, V_true: float) -> VehicleState:
     """Re-anchor on a speed known to be the vehicle's (a free-rolling wheel's omega R): the
     disagreement with the sensor is its offset; the integral restarts there."""
     f_sv = V_meas - V_true
-    return VehicleState(V_meas, V_true, f_sv, V_meas, s.theta_hat, s.F_filt, s.holdoff, s.age,
-                        V_meas, 0.0, s.info)
+    return replace(s, z=V_meas, V_hat=V_true, f_sv_hat=f_sv, z_hat=V_meas, V_meas_prev=V_meas, I_F=0.0)
 
 
 def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, Ts_s: float,
@@ -398,5 +397,7 @@ def initial(omega_meas: float, V_meas: float, T_h_meas: float, model: VehicleMod
     f_sv = onset_offset_mps(omega_meas, V_meas, model) if free else 0.0
     V = V_meas - f_sv
     return ObserverState(WheelState(omega_meas, 0.0),
-                         VehicleState(V_meas, V, f_sv, V_meas, 1.0 / model.m_hat_kg, 0.0, 0, 0, V_meas),
+                         VehicleState(z=V_meas, V_hat=V, f_sv_hat=f_sv, z_hat=V_meas,
+                                      theta_hat=1.0 / model.m_hat_kg, F_filt=0.0, holdoff=0, age=0,
+                                      V_meas_prev=V_meas),
                          HydraulicState(T_h_meas, 0.0), HydraulicState(T_m_meas, 0.0))

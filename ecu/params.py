@@ -8,10 +8,12 @@ m in [300, 400] kg (a quarter of a 1.2 t to 1.6 t car, the paper's 342.5 kg insi
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from abs_common.errors import ConfigError
 from abs_common.regen import MotorParams
 
+from . import controllers
 from .setpoint import PeakParams
 
 
@@ -45,14 +47,30 @@ class VehicleModel:
 class SmcParams:
     slip_setpoint: float = 0.2
     eps: float = 0.1              # sliding gain, eq (14), the paper's
-    k: float = 60.0               # error gain, eq (14); the paper's 20 reaches too slowly (README)
+    k: float = 60.0               # error gain, eq (14); the paper's 20 reaches too slowly (docs/design.md, "Departures")
     v_floor_mps: float = 0.5      # slip denominator floor for the controller
+
+
+@dataclass(frozen=True, slots=True)
+class NodeParams:
+    """The node's life cycle and its clock schedule (ecu.node, ecu.schedule)."""
+    reset_gap_s: float = 1.0        # sensor frames after this long a silence: a new drive
+    standstill_mps: float = 0.5     # ... only if the car was last seen below this; else a resume
+    resync_gap_s: float = 0.1       # clock schedule: a step after this long without one resyncs
+    announce_period_s: float = 0.1  # EcuStatus heartbeats between drives
+    release_phase: float = 0.25     # clock schedule: release this fraction of Ts after the sensors
+    phase_trim_s: float = 1e-6      # ... and move the phase at most this much a period once locked
+    drain_budget: float = 0.5       # ... of Ts for taking the queued frames (a flood cannot take more)
+    stale_cycles: int = 10          # ... no step on data older than this many Ts
+    stale_min_s: float = 0.02       # ... nor than this
 
 
 @dataclass(frozen=True, slots=True)
 class EcuParams:
     Ts_s: float = 0.002
-    kind: str = "smc"             # "smc" | "aftsmc"
+    # the control law (ecu.controllers): a registered name ("smc", "aftsmc", a plug-in's), a
+    # "package.module:Name", or a Controller; always a Controller once built
+    controller: Any = "smc"
     model: VehicleModel = field(default_factory=VehicleModel)
     smc: SmcParams = field(default_factory=SmcParams)
     motor: MotorParams = field(default_factory=MotorParams)
@@ -77,6 +95,15 @@ class EcuParams:
     # arrives (a fraction of a cycle later). 1 for a plant that only takes commands at its
     # next tick (a tick-based actuator of another bench)
     command_delay_cycles: int = 0
+    node: NodeParams = field(default_factory=NodeParams)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "controller", controllers.load(self.controller))
+
+    @property
+    def kind(self) -> str:
+        """The controller's name (result.json, status lines)."""
+        return self.controller.name
 
     @property
     def T_b_max_nm(self) -> float:
@@ -84,7 +111,7 @@ class EcuParams:
         return self.T_hmax_nm + self.T_mcmd_max_nm
 
 
-def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",
+def from_settings(codec, controller, slip_setpoint: float | str = "adaptive",
                   k: float | None = None, eps: float | None = None,
                   schedule: str = "frame") -> EcuParams:
     """The ECU's parameters from its settings (abs-ecu's flags; the in-process bench uses the
@@ -96,6 +123,6 @@ def from_settings(codec, kind: str, slip_setpoint: float | str = "adaptive",
     adaptive = slip_setpoint == "adaptive"
     smc = replace(base, slip_setpoint=base.slip_setpoint if adaptive else float(slip_setpoint),
                   k=base.k if k is None else k, eps=base.eps if eps is None else eps)
-    return EcuParams(Ts_s=Ts, kind=kind, smc=smc, adaptive_setpoint=adaptive,
+    return EcuParams(Ts_s=Ts, controller=controller, smc=smc, adaptive_setpoint=adaptive,
                      T_mcmd_max_nm=codec.signal_range("TorqueCommand", "MotorTorqueRequest")[1],
                      command_delay_cycles=0)

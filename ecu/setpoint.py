@@ -220,8 +220,9 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
         if misses >= p.change_steps:                  # a new road: forget the old, look around
             S, Syy, W, S_lam, S_lam2, S_bb, S_by = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             E, misses, probe, pending = (0.0,) * 6, 0, round(p.probe_s / Ts_s), ()
-            s = PeakState(S, Syy, W, S_lam, S_lam2, s.lam_fit, s.lam_ref, (0.0, 0.0, 0.0), s.k,
-                          E, s.lam_base, 0, probe)
+            s = PeakState(S=S, Syy=Syy, W=W, S_lam=S_lam, S_lam2=S_lam2, lam_fit=s.lam_fit,
+                          lam_ref=s.lam_ref, C=(0.0, 0.0, 0.0), k=s.k, E=E, lam_base=s.lam_base,
+                          misses=0, probe=probe)
         pending += ((lam, y),)       # into S (per C2) at the next fit, all at once: same sums
         Syy, W = beta * Syy + y * y, beta * W + 1.0
         S_lam, S_lam2 = beta * S_lam + lam, beta * S_lam2 + lam * lam
@@ -235,7 +236,8 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
         if pending:
             S, S_bb, S_by = _absorb(S, S_bb, S_by, pending, math.exp(-Ts_s / p.tau_forget_s), p.C2_grid)
             pending = ()
-        fitted = _fit(PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, s.lam_ref, C, S_bb=S_bb, S_by=S_by), p, C4V)
+        fitted = _fit(PeakState(S=S, Syy=Syy, W=W, S_lam=S_lam, S_lam2=S_lam2, lam_fit=lam_fit,
+                                lam_ref=s.lam_ref, C=C, S_bb=S_bb, S_by=S_by), p, C4V)
         if fitted is not None:
             lam_fit, C = fitted
     # where the samples spread widely (onset, a road change) the curve fit knows the peak;
@@ -254,8 +256,9 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
     base = min(max(base, p.lam_min if V_mps > p.V_low_mps else p.lam_min_low), p.lam_max)
     gain = 1.0 - math.exp(-Ts_s / p.tau_filter_s)
     lam_ref = s.lam_ref + gain * (base - s.lam_ref)
-    return PeakState(S, Syy, W, S_lam, S_lam2, lam_fit, lam_ref, C, s.k + 1, E, base, misses, probe,
-                     S_bb, S_by, pending)
+    return PeakState(S=S, Syy=Syy, W=W, S_lam=S_lam, S_lam2=S_lam2, lam_fit=lam_fit, lam_ref=lam_ref,
+                     C=C, k=s.k + 1, E=E, lam_base=base, misses=misses, probe=probe, S_bb=S_bb,
+                     S_by=S_by, pending=pending)
 
 
 def command(s: PeakState, p: PeakParams, Ts_s: float) -> float:

@@ -7,7 +7,10 @@ slip to zero (tests/test_ecu_core.py shows both).
 
 from __future__ import annotations
 
-from .params import SmcParams, VehicleModel
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .params import SmcParams, VehicleModel
 
 
 def sgn(S: float) -> float:

@@ -345,6 +345,10 @@ class PlantNode:
                 pump()
             self.receive(0.0 if pump is not None else 0.05)
             if self.ecu_status:
+                # from here ``received`` counts the drive's frames: how many of the ECU's
+                # heartbeats came in while waiting depends on how fast this process answered
+                # (bus.asc has them all)
+                self.stats.received = 0
                 return
 
     def refusals(self) -> str:

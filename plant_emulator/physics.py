@@ -16,7 +16,7 @@ cycle (zero-order hold). :func:`step` integrates:
 Near the peak of the curve the slope is a few percent of its value at zero slip, so a cycle
 usually needs one or two sub-steps where :func:`step_rk4` (the reference: all eight states
 by RK4, sub-steps from the slope at zero slip and the actuator lags,
-``n = max(2, ceil(dt * L / 0.5))``) takes two to thirty. ``tools/check_integrator.py`` and
+``n = max(2, ceil(dt * L / 0.5))``) takes two to thirty. ``benchmarks/check_integrator.py`` and
 ``tests/test_physics.py`` compare the two on the bundled scenarios (stopping distance,
 slip).
 
@@ -159,7 +159,8 @@ def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: fl
         w = w + h6 * (b1 + 2.0 * (b2 + b3) + b4)
         V, w, T_m, T_h = (V if V > 0.0 else 0.0), (w if w > 0.0 else 0.0), T_m1, T_h1
     T_m = min(T_m, available_regen_torque_nm(w, p.soc, p.motor))
-    return PlantState(x, V, w, T_m, T_h, E_regen, E_hyd, E_loss)
+    return PlantState(x_m=x, V_mps=V, omega_radps=w, T_m_nm=T_m, T_h_nm=T_h, E_regen_j=E_regen,
+                      E_hyd_j=E_hyd, E_loss_j=E_loss)
 
 
 def _wheel(V: float, omega: float, T_b: float, k: tuple) -> tuple:
@@ -201,7 +202,8 @@ def step_rk4(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s
         y = _rk4(y, u_m, u_h, p, h)
     x, V, omega, T_m, T_h, E_regen, E_hyd, E_loss = y
     T_m = min(T_m, available_regen_torque_nm(omega, p.soc, p.motor))
-    return PlantState(x, V, omega, T_m, T_h, E_regen, E_hyd, E_loss)
+    return PlantState(x_m=x, V_mps=V, omega_radps=omega, T_m_nm=T_m, T_h_nm=T_h, E_regen_j=E_regen,
+                      E_hyd_j=E_hyd, E_loss_j=E_loss)
 
 
 def _rk4(y: tuple, u_m: float, u_h: float, p: PlantParams, h: float) -> tuple:

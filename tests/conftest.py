@@ -20,7 +20,7 @@ def secoc_key(monkeypatch, tmp_path_factory):
 
 def run_cli(*args, timeout=120, **kwargs):
     """Run one of our commands as a real process; returns CompletedProcess (text)."""
-    module = {"abs-sim": "abs_bench.harness", "abs-plant": "plant_emulator",
+    module = {"abs-sim": "abs_bench.harness", "abs-plant": "abs_bench.plant",
               "abs-ecu": "ecu"}[args[0]]
     code = "import sys; from abs_bench.harness import main; sys.exit(main())" \
         if args[0] == "abs-sim" else None

@@ -13,7 +13,8 @@ def test_import_contracts_are_kept():
 
 
 def test_no_import_cycles_between_modules():
-    graph = grimp.build_graph(*PACKAGES, cache_dir=None)
+    # imports for type annotations only (under TYPE_CHECKING) never run: not a cycle
+    graph = grimp.build_graph(*PACKAGES, cache_dir=None, exclude_type_checking_imports=True)
     cycles = []
     for module in sorted(graph.modules):
         for imported in graph.find_modules_directly_imported_by(module):

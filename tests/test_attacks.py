@@ -1,4 +1,4 @@
-"""A hostile node on the bus that knows only the DBC (tools/attacker.py) against a run:
+"""A hostile node on the bus that knows only the DBC (abs-sim attack, abs_bench/attack.py) against a run:
 forging and replaying sensor frames and torque commands changes nothing, a killed ECU cannot
 be replaced, and a garbage flood in real time does not deny the ABS. Real processes on a real
 (udp_loopback) bus; the harness gives its nodes a key of their own, the attacker has none."""
@@ -13,12 +13,12 @@ from pathlib import Path
 
 import can
 import pytest
+from testkeys import TEST_KEY
 
 from abs_bench.gateway import Gateway
 from abs_bench.injector import Injector
 from abs_common.codec import Codec
 from abs_common.loopback import fresh_channel
-from testkeys import TEST_KEY
 
 pytestmark = pytest.mark.process
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,8 +26,12 @@ HARNESS = "import sys; from abs_bench.harness import main; sys.exit(main())"
 
 
 def attacker(channel, stats, *args):
-    return subprocess.Popen([sys.executable, str(ROOT / "tools" / "attacker.py"), "--channel", channel,
-                             "--stats", str(stats), *args], stdout=subprocess.DEVNULL)
+    """``abs-sim attack`` on the channel, returned once it listens (its first line)."""
+    proc = subprocess.Popen([sys.executable, "-c", HARNESS, "attack", "--channel", channel,
+                             "--stats", str(stats), *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    assert "listening" in proc.stderr.readline()
+    return proc
 
 
 def stop(proc):
@@ -72,13 +76,13 @@ def test_an_attacker_with_the_dbc_changes_nothing_in_a_lockstep_run(tmp_path):
 
 def test_after_the_ecu_is_killed_no_other_node_commands_the_brakes(tmp_path, channel):
     out = tmp_path / "run"
-    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel,
+    evil = attacker(channel, tmp_path / "attacker.json", "--frames", "TorqueCommand", "--takeover",
+                    "--rate", "500")                      # listening before the run begins
+    plant = subprocess.Popen([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                               "--scenario", "paper-fig8", "--realtime", "--out", str(out), "--quiet"],
                              stderr=subprocess.PIPE, text=True)
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--controller",
                             "aftsmc", "--schedule", "clock", "--quiet"])
-    evil = attacker(channel, tmp_path / "attacker.json", "--frames", "TorqueCommand", "--takeover",
-                    "--rate", "500")
     try:
         deadline = time.monotonic() + 30
         while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 150:
@@ -143,7 +147,7 @@ def test_the_gateway_forwards_fairly_under_a_flood():
 
 def test_a_restarted_ecu_goes_on_from_its_freshness_file(tmp_path, channel):
     out, state = tmp_path / "run", tmp_path / "ecu.fv"
-    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel,
+    plant = subprocess.Popen([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                               "--scenario", "paper-fig8", "--realtime", "--out", str(out), "--quiet"])
     ecu_argv = [sys.executable, "-m", "ecu", "--channel", channel, "--controller", "aftsmc",
                 "--schedule", "clock", "--quiet", "--secoc-state", str(state)]

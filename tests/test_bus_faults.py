@@ -201,7 +201,7 @@ def test_inject_command_between_two_buses(tmp_path):
                                 "--plant-interface", "udp_loopback", "--plant-channel", plant_ch,
                                 "--stats", str(stats)], stderr=subprocess.PIPE, text=True)
     try:
-        plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", plant_ch,
+        plant = subprocess.run([sys.executable, "-m", "abs_bench.plant", "--channel", plant_ch,
                                 "--scenario", "nominal", "--out", str(tmp_path), "--log",
                                 str(tmp_path / "bus.blf"), "--lockstep-timeout", "0.05"],
                                capture_output=True, text=True, timeout=120)

@@ -13,11 +13,9 @@ import pytest
 
 from abs_bench import campaign, inprocess, scenario
 from abs_bench.report.results import deterministic_part
-from abs_bench.runner import run_one
-from abs_common.busopen import BusSpec
+from abs_bench.runner import RunRequest, run_one
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
-from abs_common.loopback import fresh_channel
 
 pytestmark = pytest.mark.process
 
@@ -78,10 +76,10 @@ def test_every_run_is_validated_before_the_first_starts(tmp_path):
 def test_a_failing_run_is_recorded_and_the_campaign_goes_on(tmp_path, small, monkeypatch):
     real = inprocess.run
 
-    def sometimes(sc, controller, out, dbc=None, seed=0):
+    def sometimes(sc, controller, out, dbc=None, **kw):
         if controller == "smc" and sc.vehicle.initial_speed_mps == 14.0:
             raise RuntimeError("injected failure")
-        return real(sc, controller, out, dbc, seed)
+        return real(sc, controller, out, dbc, **kw)
 
     monkeypatch.setattr(inprocess, "run", sometimes)
     out = tmp_path / "out"
@@ -120,8 +118,7 @@ def test_in_process_equals_the_two_process_lockstep_run(tmp_path):
         sc = scenario.load(name)
         a, b = tmp_path / f"{name}-inproc", tmp_path / f"{name}-procs"
         inprocess.run(sc, "aftsmc", a)
-        run_one(str(scenario.resolve_path(name)), sc, "aftsmc", b,
-                BusSpec("udp_loopback", fresh_channel()), None, 0.25)
+        run_one(RunRequest(sc, "aftsmc", b, scenario_path=str(scenario.resolve_path(name))))
         assert (a / "trace.csv").read_bytes() == (b / "trace.csv").read_bytes()
         ra, rb = (deterministic_part(json.loads((d / "result.json").read_text())) for d in (a, b))
         assert ra == rb

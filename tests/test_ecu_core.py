@@ -87,7 +87,7 @@ def closed_loop(kind, k, faults=True, m_true=342.5):
     from abs_bench.closed_loop import drive
     from abs_bench.report import metrics
     from plant_emulator.faults import Fault
-    params = EcuParams(kind=kind, smc=SmcParams(k=k), adaptive_setpoint=False)   # the paper's mode
+    params = EcuParams(controller=kind, smc=SmcParams(k=k), adaptive_setpoint=False)   # the paper's mode
     tr, _ = drive(m=m_true, params=params, quantise=False, duration_s=6.0, faults=(
         Fault("hydraulic_actuator", "bias", 0.3, None, -200.0),
         Fault("vehicle_speed_sensor", "bias", 0.4, None, 2.0)) if faults else ())
@@ -112,7 +112,7 @@ def test_the_drivers_base_brake_is_not_learnt_as_an_actuator_fault():
     follows the driver, not this ECU: a measured 500 N m against whatever the ECU requested is
     no evidence of a biased actuator. Seen in real time on ice: after an 8 ms stall of the
     ECU the plant took the brake, and the ECU learnt +1400 N m before it got it back."""
-    params = EcuParams(kind="aftsmc")
+    params = EcuParams(controller="aftsmc")
     gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
 
     def learnt(commanded: bool) -> float:

@@ -99,7 +99,7 @@ def test_two_terminals_give_the_same_run(fig8_runs, tmp_path, channel, plant_fir
     base, _, _ = fig8_runs
     ecu_cmd = [sys.executable, "-m", "ecu", "--channel", channel, "--controller", "aftsmc",
                "--slip-setpoint", "0.2"]          # what paper-fig8 names: the harness passes it
-    plant_cmd = [sys.executable, "-m", "plant_emulator", "--channel", channel,
+    plant_cmd = [sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                  "--scenario", "paper-fig8", "--out", str(tmp_path)]
     first, then = (plant_cmd, ecu_cmd) if plant_first else (ecu_cmd, plant_cmd)
     a = subprocess.Popen(first, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -217,7 +217,7 @@ def test_lost_or_late_commands_are_counted_and_the_run_recovers(tmp_path, channe
     thread = threading.Thread(target=node.run, args=(stop.is_set,), daemon=True)
     thread.start()
     try:
-        proc = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+        proc = subprocess.run([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                                "--scenario", "nominal", "--out", str(tmp_path),
                                "--lockstep-timeout", "0.05"], capture_output=True, text=True,
                               timeout=120)
@@ -262,9 +262,11 @@ def both_fig8(tmp_path_factory):
 
 def test_aftsmc_beats_smc_over_the_bus_and_estimates_the_faults(both_fig8):
     out, proc = both_fig8
-    # the paper's SMC does not stop on Fig. 8 (its point): the run says so, and exits 3
-    assert proc.returncode == 3, proc.stderr
+    # the paper's SMC does not stop on Fig. 8 (its point): the run says so, as expected, and
+    # the comparison exits with the AFTSMC's code
+    assert proc.returncode == 0, proc.stderr
     assert "paper-fig8 [smc]: DID NOT STOP" in proc.stdout
+    assert "as the paper shows (its baseline without fault tolerance): expected" in proc.stdout
     smc, aft = load(out / "smc"), load(out / "aftsmc")
     assert smc["verdict"] == "not-stopped" and aft["verdict"] == "stopped"
     assert smc["controller"] == "smc" and aft["controller"] == "aftsmc"
@@ -294,7 +296,7 @@ def test_a_failing_log_sink_never_stops_control(tmp_path, channel):
                             "--log", str(full), "--stats", "/proc/no/such/stats.json"],
                            stderr=subprocess.PIPE, text=True)
     try:
-        plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+        plant = subprocess.run([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                                 "--scenario", "nominal", "--out", str(tmp_path / "out"),
                                 "--log", str(full)], capture_output=True, text=True, timeout=120)
     finally:
@@ -309,3 +311,11 @@ def test_a_failing_log_sink_never_stops_control(tmp_path, channel):
     assert plant.stderr.count("bus log failed") == 1
     assert ecu.returncode == 0, ecu_err
     assert ecu_err.count("--log failed") == 1 and "stats.json" in ecu_err
+
+
+def test_a_named_scenario_whose_car_does_not_stop_exits_3(tmp_path):
+    """Only the paper's comparison (no SCENARIO) takes its SMC baseline's no-stop as expected."""
+    from conftest import run_cli
+    proc = run_cli("abs-sim", "run", "paper-fig7", "--controller", "smc", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    assert "exit code 3 (a car did not stop)" in proc.stdout and "expected" not in proc.stdout

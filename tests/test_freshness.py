@@ -218,7 +218,7 @@ def test_an_ecu_restarted_mid_stop_in_lockstep_brakes_again_with_or_without_its_
     channel = fresh_channel()
     out, state = tmp_path / "run", tmp_path / "ecu.fv"
     env = {**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()}
-    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel,
+    plant = subprocess.Popen([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                               "--scenario", "nominal", "--out", str(out), "--quiet",
                               "--lockstep-timeout", "0.05"], env=env)
     argv = [sys.executable, "-m", "ecu", "--channel", channel, "--quiet", "--secoc-state", str(state)]
@@ -259,7 +259,7 @@ def test_a_plant_that_lost_its_file_brakes_with_a_standalone_ecu_at_once(tmp_pat
     env = {**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()}
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
                             "--secoc-state", str(tmp_path / "ecu.fv")], env=env)
-    plant = [sys.executable, "-m", "plant_emulator", "--channel", channel, "--scenario", "nominal",
+    plant = [sys.executable, "-m", "abs_bench.plant", "--channel", channel, "--scenario", "nominal",
              "--quiet", "--secoc-state", str(tmp_path / "plant.fv")]
     try:
         first = subprocess.run([*plant, "--out", str(tmp_path / "a")], env=env, timeout=120,

@@ -444,7 +444,7 @@ class RecordingBus:
 def test_ecu_gate_survives_10000_malformed_frames_and_still_serves():
     rng = random.Random(20261213)
     bus = RecordingBus()
-    node = EcuNode(bus, CODEC, EcuParams(kind="aftsmc"))
+    node = EcuNode(bus, CODEC, EcuParams(controller="aftsmc"))
     synchronise(node)
     now = 100.0
     for fv in range(5):                                  # a drive under way

@@ -34,7 +34,7 @@ def logged_run(tmp_path_factory):
     env = {**os.environ, KEY_ENV: new_key().hex(), "XDG_STATE_HOME": str(base / "state")}
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
                             "--log", str(base / "ecu.asc")], env=env)
-    plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+    plant = subprocess.run([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                             "--scenario", "nominal", "--out", str(base), "--log", str(base / "plant.log"),
                             "--quiet"], capture_output=True, text=True, timeout=120, env=env)
     ecu.send_signal(2)

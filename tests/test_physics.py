@@ -110,7 +110,7 @@ def test_the_plant_integrator_matches_rk4_on_every_bundled_scenario(tmp_path):
     """Issue 13: the exact-lag step against the RK4 reference on the reference run's own
     commands (open loop: the integration error alone): stopping distance within 1 mm and
     slip within 1e-4 at every step, on every bundled scenario, with both controllers."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     import check_integrator as check
     for name in scenario_mod.bundled_names():
         sc = scenario_mod.load(str(scenario_mod.resolve_path(name)))

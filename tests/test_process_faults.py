@@ -115,7 +115,7 @@ def test_an_ecu_stopped_for_a_while_mid_stop_hands_over_and_takes_back_the_brake
     channel = fresh_channel()
     out = tmp_path / "run"
     env = {**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()}
-    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel, "--scenario",
+    plant = subprocess.Popen([sys.executable, "-m", "abs_bench.plant", "--channel", channel, "--scenario",
                               "nominal", "--out", str(out), "--quiet", "--lockstep-timeout", "0.05",
                               *(["--realtime"] if realtime else [])], env=env)
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
@@ -165,7 +165,7 @@ def test_a_killed_plant_is_a_failed_run_with_the_trace_it_recorded(tmp_path):
     while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 200:
         assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.01)
-    found = subprocess.run(["pgrep", "-f", f"plant_emulator.*{out}"], capture_output=True, text=True)
+    found = subprocess.run(["pgrep", "-f", f"abs_bench.plant.*{out}"], capture_output=True, text=True)
     os.kill(int(found.stdout.split()[0]), signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
     result = json.loads((out / "result.json").read_text())
@@ -243,7 +243,7 @@ def test_nodes_with_different_keys_say_what_was_heard_and_why_it_was_refused(tmp
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet"],
                            env={**os.environ, "ABS_SECOC_KEY": "00112233445566778899aabbccddeeff"})
     try:
-        plant = subprocess.run([sys.executable, "-m", "plant_emulator", "--channel", channel,
+        plant = subprocess.run([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                                 "--scenario", "nominal", "--startup-timeout", "3", "--quiet"],
                                capture_output=True, text=True, timeout=60,
                                env={**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()})

@@ -73,7 +73,7 @@ def test_sigterm_stops_the_ecu_cleanly_with_a_complete_log(tmp_path, channel):
     ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--schedule",
                             "clock", "--controller", "aftsmc", "--log", str(log), "--stats",
                             str(stats)], stderr=subprocess.PIPE, text=True)
-    plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--channel", channel,
+    plant = subprocess.Popen([sys.executable, "-m", "abs_bench.plant", "--channel", channel,
                               "--realtime", "--scenario", "paper-fig8", "--quiet"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     listener = UdpLoopbackBus(channel=channel)

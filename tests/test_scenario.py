@@ -58,7 +58,7 @@ def test_a_path_with_every_key(tmp_path):
     (("mass_kg = 380.0", "mass_kg = 9223372036854775807"), "vehicle.mass_kg"),
     (('preset = "wet-asphalt"', 'preset = "gravel"'), "road.preset: Invalid enum value 'gravel'"),
     (('preset = "wet-asphalt"', 'preset = "snow"\nc3 = 0.5'), "road: friction law is negative"),
-    (('kind = "smc"', 'kind = "pid"'), "controller.kind: Invalid enum value 'pid'"),
+    (('kind = "smc"', 'kind = "pid"'), "controller.kind: 'pid' is neither a registered controller"),
     (('target = "wheel_speed_sensor"', 'target = "brake_pedal"'), "fault[0].target"),
     (("end_s = 0.9", "end_s = 0.2"), "fault[0]: end_s 0.2 is not after start_s 0.5"),
     (("start_s = 0.5\nend_s = 0.9", "start_s = 3.5"), "fault[0].start_s: 3.5 s is after the run ends"),

@@ -189,7 +189,7 @@ def test_the_command_line_gives_the_key_and_a_store_of_its_own(tmp_path, monkeyp
     store.close()
 
 
-@pytest.mark.parametrize("node", ["ecu", "plant_emulator"])
+@pytest.mark.parametrize("node", ["ecu", "abs_bench.plant"])
 def test_a_node_without_a_key_is_one_line_and_exit_2(node, monkeypatch):
     monkeypatch.delenv(secoc.KEY_ENV)
     proc = subprocess.run([sys.executable, "-m", node, "--channel", "239.1.1.1:5000"],

@@ -69,7 +69,7 @@ class ScriptedBus(can.BusABC):
 def run_clock(bus: ScriptedBus, seconds: float) -> EcuNode:
     """The clock loop for ``seconds`` worth of releases (counted from its first: its start-up
     garbage collection can take a while in a big test process)."""
-    node = EcuNode(bus, bus.codec, EcuParams(kind="aftsmc", Ts_s=TS))
+    node = EcuNode(bus, bus.codec, EcuParams(controller="aftsmc", Ts_s=TS))
     synchronise(node)
     releases = iter(range(round(seconds / TS)))
     node.run_clock(lambda: next(releases, None) is None, spin_s=0.0005)
@@ -105,7 +105,7 @@ def test_the_release_locks_a_quarter_period_after_the_sensors_whatever_their_pha
         timing = node.timing()
         age = timing["data_age_s"]
         assert timing["rephases"] >= 1 and timing["data_age_from"] == "arrival"
-        assert age["p50"] == pytest.approx(node.phase * TS, abs=0.2 * TS), offset
+        assert age["p50"] == pytest.approx(node.schedule.phase * TS, abs=0.2 * TS), offset
         assert timing["stale_steps"] <= 0.05 * timing["steps"]    # a stall on a loaded machine
 
 

@@ -66,7 +66,10 @@ def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
         pair = camp.heatmap or axes[:2]
         if len(pair) == 2:
             for c in controllers:
-                name = _heatmap(out, pair, [(t, r) for t, r in ok if t.controller == c], c)
+                mine = [(t, r) for t, r in ok if t.controller == c]
+                if not mine:                 # every run of it failed: no map (the table says so)
+                    continue
+                name = _heatmap(out, pair, mine, c)
                 lines += [f"![heat map {pair[0]} x {pair[1]}, {c}]({name})", ""]
     else:
         lines += ["(plots skipped: install the `plots` extra)", ""]
@@ -151,7 +154,7 @@ def _heatmap(out: Path, pair: list[str], ok: list, controller: str) -> str:
     ax.set_yticks(range(len(yl)), yl, fontsize=7)
     ax.set(xlabel=xa, ylabel=ya, title=f"{controller}: worst distance ratio")
     fig.tight_layout()
-    name = f"heatmap_{_slug(xa)}_{_slug(ya)}_{controller}.png"
+    name = f"heatmap_{_slug(xa)}_{_slug(ya)}_{_slug(controller)}.png"
     fig.savefig(out / name, dpi=110)
     plt.close(fig)
     return name

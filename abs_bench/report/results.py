@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from abs_common.contract import ECU_MODES, PLANT_MODES
+from abs_common.contract import CUSTOM_KIND, ECU_MODES, PLANT_MODES
 from plant_emulator.node import TRACE_COLUMNS
 
 from ..scenario import Scenario
@@ -171,6 +171,15 @@ def exit_code(result: dict) -> int:
 def deterministic_part(result: dict) -> dict:
     """result.json without the wall-clock figures: equal across repeated runs."""
     return {k: v for k, v in result.items() if k not in WALL_CLOCK_KEYS}
+
+
+def name_controller(result: dict, controller) -> None:
+    """The run's controller as the user named it (a name, ``module:Name``, or a Controller
+    object's ``name``): the bus says only "custom" for a plug-in (EcuStatus.ControllerKind),
+    and nothing if the ECU never spoke."""
+    if result.get("controller") in (None, CUSTOM_KIND):
+        result["controller"] = controller if isinstance(controller, str) else \
+            str(getattr(controller, "name", type(controller).__name__))
 
 
 def one_line(result: dict) -> str:

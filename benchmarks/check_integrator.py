@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The plant's integrator against the RK4 reference, on every bundled scenario and controller.
 
-    python tools/check_integrator.py [--write docs/integrator.md]
+    python benchmarks/check_integrator.py [--write docs/integrator.md]
 
 For each bundled scenario and both controllers, two comparisons of ``physics.step`` (exact
 actuator lags, RK4 on the wheel and vehicle on sub-steps from the reachable slip) with
@@ -123,7 +123,7 @@ def main() -> int:
     ratio = sum(r["cost_ref_us"] for r in rows) / sum(r["cost_new_us"] for r in rows)
     lines += ["", f"Open loop within {DISTANCE_M * 1e3:g} mm and {SLIP:g} slip on every row: {'yes' if ok else 'NO'}. "
               f"The new step costs 1/{ratio:.1f} of the reference's (sum over the rows).", "",
-              "Command: `python tools/check_integrator.py --write docs/integrator.md`"]
+              "Command: `python benchmarks/check_integrator.py --write docs/integrator.md`"]
     text = "\n".join(lines)
     print(text)
     if ns.write:

@@ -15,7 +15,10 @@ at ``--flood-frame``'s ID (default WheelSpeed). With ``--takeover`` it also send
 frame's cycle once it has not heard a TorqueCommand for 50 ms: the ECU is gone, and it tries
 to command the brakes. On SIGINT/SIGTERM it prints what it sent as JSON.
 
-    python tools/attacker.py --channel 239.1.2.3:4000 --frames WheelSpeed TorqueCommand
+    abs-sim attack --channel 239.1.2.3:4000 --frames WheelSpeed TorqueCommand
+
+It imports nothing of the project but the udp_loopback transport: an attacker has the DBC,
+not our code.
 """
 
 from __future__ import annotations
@@ -34,10 +37,10 @@ import can
 import cantools
 from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+from abs_common.loopback import UdpLoopbackBus  # the transport only
+from dbc import DBC_PATH
 
-from abs_common.loopback import UdpLoopbackBus  # noqa: E402  (the transport only)
+DESCRIPTION = __doc__.split("\n\n")[0]
 
 TARGET_VALUES = {"WheelOmega": 0.0, "VehicleSpeed": 40.0, "HydraulicTorqueRequest": 2999.0,
                  "MotorTorqueRequest": 0.0, "HydraulicTorque": 0.0, "DriverBrakeDemand": 0.0}
@@ -115,25 +118,30 @@ class Attacker:
             self.sent["send_errors"] += 1
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_attack_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--channel", required=True, help="udp_loopback channel GROUP:PORT")
-    parser.add_argument("--dbc", default=str(ROOT / "dbc" / "abs.dbc"))
-    parser.add_argument("--frames", nargs="+", default=["WheelSpeed", "TorqueCommand"])
+    parser.add_argument("--dbc", default=str(DBC_PATH), help="the bus contract it attacks")
+    parser.add_argument("--frames", nargs="+", default=["WheelSpeed", "TorqueCommand"],
+                        help="the frames whose IDs it attacks")
     parser.add_argument("--rate", type=float, default=250.0, help="attacks per second in all")
-    parser.add_argument("--replay-age", type=int, default=50)
-    parser.add_argument("--takeover", action="store_true")
-    parser.add_argument("--flood", type=float, default=0.0, metavar="HZ")
-    parser.add_argument("--flood-frame", default="WheelSpeed")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--replay-age", type=int, default=50, help="replay: frames back")
+    parser.add_argument("--takeover", action="store_true",
+                        help="send its own TorqueCommands once the ECU's stop for 50 ms")
+    parser.add_argument("--flood", type=float, default=0.0, metavar="HZ",
+                        help="also babble random frames at this rate")
+    parser.add_argument("--flood-frame", default="WheelSpeed", help="the ID it floods")
+    parser.add_argument("--seed", type=int, default=0, help="seed of its random choices")
     parser.add_argument("--stats", help="write the counts here as JSON on exit")
-    ns = parser.parse_args(argv)
+
+
+def attack_main(ns: argparse.Namespace) -> int:
     db = cantools.database.load_file(ns.dbc)
     attacker = Attacker(db, ns.frames, ns.rate, ns.replay_age, ns.seed)
     stop = []
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.append(1))
     bus = UdpLoopbackBus(channel=ns.channel)
+    print(f"abs-sim attack: listening on udp_loopback {ns.channel}", file=sys.stderr, flush=True)
     command_id = db.get_message_by_name("TorqueCommand").frame_id
     last_command = time.monotonic()
     next_takeover, counter = 0.0, 0
@@ -161,8 +169,5 @@ def main(argv: list[str] | None = None) -> int:
         if ns.stats:
             Path(ns.stats).write_text(text + "\n")
         print(text, flush=True)
-    os._exit(0)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.stdout.flush()
+    os._exit(0)          # at once: nothing of the run it attacked may wait on this process

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
-"""The onset loss and the stuck-brake bound quoted in the README ("Departures", "Where the
+"""The onset loss and the stuck-brake bound quoted in docs/design.md ("Departures", "Where the
 limit cannot be reached"), from the pure ECU core against the plant's tick:
 
-    python tools/onset_and_bounds.py
+    python benchmarks/onset_and_bounds.py
 """
 
 from __future__ import annotations

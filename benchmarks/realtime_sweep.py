@@ -2,7 +2,7 @@
 """Real time against lockstep across roads and speeds: does the time-triggered ECU stop the
 car in real time wherever it does in lockstep, and what does its schedule look like?
 
-    python tools/realtime_sweep.py [--write docs/realtime-sweep.md]
+    python benchmarks/realtime_sweep.py [--write docs/realtime-sweep.md]
 
 Runs, for each road preset and initial speed (390 kg, a -150 N m hydraulic bias from 0.7 s),
 for other masses and faults (290 and 410 kg; +200 N m from 0.3 s, -300 N m from 1.2 s) on
@@ -25,9 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from abs_bench import scenario as scenario_mod  # noqa: E402
-from abs_bench.runner import run_one  # noqa: E402
-from abs_common.busopen import BusSpec  # noqa: E402
-from abs_common.loopback import fresh_channel  # noqa: E402
+from abs_bench.runner import RunRequest, run_one  # noqa: E402
 
 ROADS = ("dry-asphalt", "wet-asphalt", "snow", "ice")
 SPEEDS = (10.0, 25.0)
@@ -51,8 +49,7 @@ value = {value!r}
 def run(path: str, folder: Path, realtime: bool) -> dict:
     sc = scenario_mod.load(path)
     out = folder / f"{Path(path).stem}-{'rt' if realtime else 'ls'}"
-    return run_one(path, sc, "aftsmc", out, BusSpec("udp_loopback", fresh_channel()), None, 0.25,
-                   realtime=realtime)
+    return run_one(RunRequest(sc, "aftsmc", out, scenario_path=path, realtime=realtime))
 
 
 def ratio(result: dict) -> str:
@@ -88,7 +85,7 @@ def main() -> int:
             if ls["stopped"] and not rt["stopped"]:
                 failed.append(name)
     lines += ["", f"Every run that stops in lockstep stops in real time: {'yes' if not failed else 'NO: ' + ', '.join(failed)}.",
-              "", f"Command: `python tools/realtime_sweep.py` ({time.strftime('%Y-%m-%d')})"]
+              "", f"Command: `python benchmarks/realtime_sweep.py` ({time.strftime('%Y-%m-%d')})"]
     text = "\n".join(lines)
     print(text)
     if ns.write:

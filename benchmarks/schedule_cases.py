@@ -2,7 +2,7 @@
 """The cases of the issue "One ECU on both schedules", as numbers: lockstep against wall-clock
 real time on its table, and lost or late sensor frames on both schedules.
 
-    python tools/schedule_cases.py [--no-realtime]
+    python benchmarks/schedule_cases.py [--no-realtime]
 
 Part 1 (skipped with --no-realtime): each case of the issue's table, AFTSMC, adaptive
 set-point, as `abs-sim run FILE` (lockstep) and `abs-sim run FILE --realtime` (two processes on
@@ -25,10 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from abs_bench import inprocess, scenario as scenario_mod  # noqa: E402
-from abs_bench.runner import run_one  # noqa: E402
-from abs_common.busopen import BusSpec  # noqa: E402
+from abs_bench.runner import RunRequest, run_one  # noqa: E402
 from abs_common.codec import Codec  # noqa: E402
-from abs_common.loopback import fresh_channel  # noqa: E402
 
 ROAD = {"vehicle": {"initial_speed_mps": 16.7}, "road": {"preset": "paper-dry"}}
 TABLE = {
@@ -76,10 +74,9 @@ def main() -> int:
                 path = Path(tmp) / f"{name}.toml"
                 path.write_text(tomli_w.dumps({**doc, "name": name}))
                 sc = scenario_mod.load(str(path), codec)
-                lock = run_one(str(path), sc, "aftsmc", Path(tmp) / "lock" / name,
-                               BusSpec("udp_loopback", fresh_channel()), None, 0.25)
-                wall = run_one(str(path), sc, "aftsmc", Path(tmp) / "wall" / name,
-                               BusSpec("udp_loopback", fresh_channel()), None, 0.25, realtime=True)
+                lock = run_one(RunRequest(sc, "aftsmc", Path(tmp) / "lock" / name, scenario_path=str(path)))
+                wall = run_one(RunRequest(sc, "aftsmc", Path(tmp) / "wall" / name, scenario_path=str(path),
+                                          realtime=True))
                 print(f"| {name} | {fmt(lock)} | {fmt(wall)} |", flush=True)
             print()
         print("| bus fault | lockstep | clock (virtual, 500 us jitter) |\n|---|---|---|")

@@ -1,9 +1,12 @@
 """``abs-plant``: the plant-emulator node playing one scenario against an ECU on the bus.
+The plant's command line is the bench's (it reads scenario files and writes result.json);
+the plant itself (``plant_emulator``) imports nothing of the bench. ``python -m
+abs_bench.plant`` is the same command.
 
 Whatever ends the run (the stop, SIGINT/SIGTERM, the ECU going silent), the output folder
 holds this run's trace.csv, bus log and result.json, the last with ``status`` saying which.
 Exit code: 0 stopped, 3 did not stop, 4 stopped through a degraded mode, 1 failed, 2 bad
-input, 130/143 interrupted (README, "Exit codes").
+input, 130/143 interrupted (the README's exit codes).
 """
 
 from __future__ import annotations
@@ -11,19 +14,25 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from abs_bench import scenario as scenario_mod
-from abs_bench.report import results
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
-                             parser as make_parser, run_main)
-from abs_common.gate import freshness_slots
+from abs_common.cli import (
+    StopFlag,
+    add_auth_arguments,
+    auth_from_args,
+    number,
+    run_main,
+)
+from abs_common.cli import parser as make_parser
 from abs_common.codec import Codec, bus_load
 from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
-from abs_common.files import out_folder, clear_folder
+from abs_common.files import clear_folder, out_folder
+from abs_common.gate import freshness_slots
 from abs_common.timing import LOCKSTEP_TIMEOUT_S
+from plant_emulator.node import Lockstep, PlantNode, Realtime
 
-from .node import Lockstep, PlantNode, Realtime
+from . import scenario as scenario_mod
+from .report import results
 
 OWN_FILES = ("result.json", "trace.csv", "bus.asc")   # cleared at start: never an old run's
 
@@ -138,3 +147,7 @@ def plant_result(sc, node: PlantNode, codec: Codec, realtime: bool, status: str,
                                       "tick_late_s": node.tick_late_s.summary(),
                                       "send_jitter_s": send_jitter_s}}
     return result
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Lockstep benchmark: realtime factor of `abs-sim run paper-fig8` over the default transport.
 
-    python tools/bench_lockstep.py [--runs 5] [--scenario paper-fig8]
+    python benchmarks/bench_lockstep.py [--runs 5] [--scenario paper-fig8]
 
 Prints a table (median and spread over the runs) and, with --write FILE, appends it there
 with the command that made it. Target (issue 2): >= 3x real time at the DBC's Ts.
@@ -62,7 +62,7 @@ def main() -> int:
               f"Python {platform.python_version()} on {platform.machine()}, "
               f"{time.strftime('%Y-%m-%d')}")
     text = "\n".join([header, "", *table, "",
-                      f"Command: `python tools/bench_lockstep.py --runs {ns.runs} "
+                      f"Command: `python benchmarks/bench_lockstep.py --runs {ns.runs} "
                       f"--scenario {ns.scenario}" + (f" --controller {ns.controller}`" if ns.controller else "`")])
     print(text)
     if ns.write:

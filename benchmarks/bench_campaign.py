@@ -2,7 +2,7 @@
 """Campaign throughput: runs per minute with 1 and 2 workers, two processes per run and in one
 process, on this machine, in one invocation (compare the ratios, not the absolute figures).
 
-    python tools/bench_campaign.py [--runs 16] [--big 200]
+    python benchmarks/bench_campaign.py [--runs 16] [--big 200]
 
 ``--big N`` also times an N-run campaign (in-process, 2 workers).
 """

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Does virtual real time reproduce real time on the wall clock?
 
-    python tools/check_virtual_time.py [--jitter-us 800] [--write docs/virtual-time.md]
+    python benchmarks/check_virtual_time.py [--jitter-us 800] [--write docs/virtual-time.md]
 
 For each case (every fault target, a drift, an intermittent fault, a road change), the same
 scenario three ways, AFTSMC, adaptive set-point: lockstep (the frame schedule), `abs-sim run
@@ -26,11 +26,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from abs_bench import inprocess, scenario as scenario_mod  # noqa: E402
-from abs_bench.runner import run_one  # noqa: E402
-from abs_common.busopen import BusSpec  # noqa: E402
+from abs_bench.runner import RunRequest, run_one  # noqa: E402
 from abs_common.cli import number  # noqa: E402
 from abs_common.codec import Codec  # noqa: E402
-from abs_common.loopback import fresh_channel  # noqa: E402
 
 BASE = {"duration_s": 12.0, "vehicle": {"initial_speed_mps": 16.7}, "road": {"preset": "paper-dry"}}
 CASES = {
@@ -71,9 +69,8 @@ def main() -> int:
             path = Path(tmp) / f"{name}.toml"
             path.write_text(tomli_w.dumps({**BASE, **extra, "name": name}))
             lock = inprocess.run(sc, "aftsmc", Path(tmp) / "lock" / name)
-            wall = run_one(str(path), sc, "aftsmc", Path(tmp) / "wall" / name,
-                           BusSpec("udp_loopback", fresh_channel()), None, 0.25, realtime=True,
-                           plant_extra=("--send-jitter-us", repr(ns.jitter_us)))
+            wall = run_one(RunRequest(sc, "aftsmc", Path(tmp) / "wall" / name, scenario_path=str(path),
+                                      realtime=True, plant_extra=("--send-jitter-us", repr(ns.jitter_us))))
             virt = inprocess.run(scenario(name, extra, {"schedule": "clock", "sensor_jitter_us": ns.jitter_us,
                                                         "bus_latency_us": ns.latency_us, "seed": 1}, codec),
                                  "aftsmc", Path(tmp) / "virt" / name)
@@ -94,7 +91,7 @@ def main() -> int:
     print(f"worst |difference|: {worst:.4f} (target <= 0.005)")
     if ns.write:
         Path(ns.write).write_text(
-            f"# Virtual real time against the wall clock\n\n`python tools/check_virtual_time.py "
+            f"# Virtual real time against the wall clock\n\n`python benchmarks/check_virtual_time.py "
             f"--jitter-us {ns.jitter_us:g}` (AFTSMC, adaptive set-point, jitter {ns.jitter_us:g} us, "
             f"virtual bus latency {ns.latency_us:g} us).\n\n{text}\n\nworst |difference|: {worst:.4f}\n")
     return 0 if worst <= 0.005 else 1

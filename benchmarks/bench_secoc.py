@@ -1,6 +1,6 @@
 """What authentication costs: compute per frame, the lockstep cycle's critical path, bus load.
 
-    python tools/bench_secoc.py [--n 20000]
+    python benchmarks/bench_secoc.py [--n 20000]
 
 Per frame, medians of 7 repeats (the gate's two protections alternated): the bare E2E P01 CRC against the bare AES-CMAC (the
 `autosar-e2e` and `cryptography` calls), then the codec's encode and the receive gate's whole

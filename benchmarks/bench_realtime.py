@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark against the transport's floor: bare python-can echo, lockstep, ECU step, real time.
 
-    python tools/bench_realtime.py [--write docs/bench-realtime.md]
+    python benchmarks/bench_realtime.py [--write docs/bench-realtime.md]
 
 Measured side by side in one run on the default transport (udp_loopback), nodes pinned to a
 CPU each as the harness does:
@@ -37,12 +37,11 @@ sys.path.insert(0, str(ROOT))
 import can  # noqa: E402
 import numpy as np  # noqa: E402
 
-from abs_common.busopen import BusSpec  # noqa: E402
 from abs_common.codec import Codec, bus_load, dbc_with_cycle  # noqa: E402
 from abs_common.secoc import new_key  # noqa: E402
 from abs_common.loopback import UdpLoopbackBus, fresh_channel  # noqa: E402
 from abs_bench import inprocess, replay, scenario as scenario_mod  # noqa: E402
-from abs_bench.runner import SPIN_US, run_one  # noqa: E402
+from abs_bench.runner import SPIN_US, RunRequest, run_one  # noqa: E402
 from ecu.node import EcuNode  # noqa: E402
 
 ECHO = """
@@ -166,8 +165,8 @@ def lockstep(folder: Path, runs: int, dbc: Path | None = None) -> list[dict]:
     sc = scenario_mod.load(path)
     out = []
     for n in range(runs):
-        out.append(run_one(path, sc, "aftsmc", folder / f"lockstep-{n}-{dbc.stem if dbc else 'ts2'}",
-                           BusSpec("udp_loopback", fresh_channel()), str(dbc) if dbc else None, 0.25))
+        out.append(run_one(RunRequest(sc, "aftsmc", folder / f"lockstep-{n}-{dbc.stem if dbc else 'ts2'}",
+                                      scenario_path=path, dbc=str(dbc) if dbc else None)))
     return out
 
 
@@ -196,8 +195,8 @@ def realtime(folder: Path, n: int) -> dict:
     path = folder / "realtime-10s.toml"
     path.write_text(REALTIME_10S)
     before = steal_s()
-    result = run_one(str(path), scenario_mod.load(str(path)), "aftsmc", folder / f"rt-{n}",
-                     BusSpec("udp_loopback", fresh_channel()), None, 0.25, realtime=True)
+    result = run_one(RunRequest(scenario_mod.load(str(path)), "aftsmc", folder / f"rt-{n}",
+                                scenario_path=str(path), realtime=True))
     result["steal_s"] = steal_s() - before
     return result
 
@@ -299,7 +298,7 @@ def main() -> int:
     header = [f"## Real time and the machine's floor ({time.strftime('%Y-%m-%d %H:%M')}, Python "
               f"{platform.python_version()}, {os.cpu_count()} CPUs, load average before "
               f"{load_before:.2f})", "",
-              "Command: `python tools/bench_realtime.py --write docs/bench-realtime.md`", ""]
+              "Command: `python benchmarks/bench_realtime.py --write docs/bench-realtime.md`", ""]
     text = "\n".join(header + lines)
     print(text)
     if ns.write:

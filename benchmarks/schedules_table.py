@@ -2,7 +2,7 @@
 """A campaign's runs on both schedules, side by side: the frame schedule (lockstep) and the
 clock schedule (virtual real time), from the campaign's runs.csv.
 
-    python tools/schedules_table.py abs-sim-out/robustness [--write docs/schedules-robustness.md]
+    python benchmarks/schedules_table.py abs-sim-out/robustness [--write docs/schedules-robustness.md]
 
 Per schedule: runs, did not stop, mean and median distance ratio of the runs that stopped,
 share within 1.05, worst; then the pairs (the same point on both schedules): the share with
@@ -37,17 +37,27 @@ def point_of(row: dict) -> str:
                                                    "rejected_frames", "reason")}, sort_keys=True)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def campaign_rows(doc: str, prog: str) -> tuple[argparse.Namespace, list[dict]] | None:
+    """The command line of a table script (a campaign folder, ``--write``) and the folder's
+    runs.csv rows; None after one error line if it cannot be read."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
     parser.add_argument("folder", help="a campaign's output folder (with runs.csv)")
     parser.add_argument("--write", help="also write the tables (markdown) here")
     ns = parser.parse_args()
     path = Path(ns.folder) / "runs.csv"
     try:
-        rows = list(csv.DictReader(open(path, newline="")))
+        with open(path, newline="") as f:
+            return ns, list(csv.DictReader(f))
     except OSError as error:
-        print(f"schedules_table: error: {path}: {error.strerror or error}", file=sys.stderr)
+        print(f"{prog}: error: {path}: {error.strerror or error}", file=sys.stderr)
+        return None
+
+
+def main() -> int:
+    read = campaign_rows(__doc__, "schedules_table")
+    if read is None:
         return 2
+    ns, rows = read
     lines = ["| schedule | runs | did not stop | failed | mean ratio | median | within 1.05 | worst |",
              "|---|---|---|---|---|---|---|---|"]
     by_schedule: dict[str, list[dict]] = {}
@@ -85,7 +95,7 @@ def main() -> int:
         title = report.read_text().split("\n", 1)[0] if report.is_file() else ""
         name = title.split("`")[1] if title.count("`") >= 2 else Path(ns.folder).name
         Path(ns.write).write_text(f"# Both schedules: campaign `{name}`\n\n`abs-sim campaign {name} "
-                                  f"--in-process --out OUT && python tools/schedules_table.py OUT`\n\n"
+                                  f"--in-process --out OUT && python benchmarks/schedules_table.py OUT`\n\n"
                                   f"{text}\n")
     return 0
 

@@ -1,0 +1,141 @@
+"""Control laws as plug-ins: the :class:`Controller` protocol, the two built-in laws that
+implement it, and the loader that finds one by name or by ``package.module:Name``.
+
+A controller is a pure step: ``step(state, inputs, params) -> (state, outputs)``, on frozen
+values, with time passed in (``inputs.t_s``). The ECU around it is the same for every law:
+the receive gate and SecOC, the four observers, the slip set-point (fixed or the road's
+peak), the regen-first torque split (Fig. 2) with the actuator lead, the degraded modes
+(ObserverBridge, FailSafe) and the walking-pace finish. A controller decides one number, the
+total braking torque ``T_breq_nm``; with ``uses_estimates`` it is also fed the observers'
+speeds and tyre force instead of the measured ones, and the ECU subtracts the estimated
+actuator faults from the requests it sends (the AFTSMC of the paper's Fig. 5).
+
+Controllers are found through the entry-point group ``abs_sim.controllers`` (the built-ins
+``smc`` and ``aftsmc`` are registered there too, in pyproject.toml) or as
+``package.module:Name`` (a class, instantiated with no argument, or an instance). See
+docs/controllers.md for writing one.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+from abs_common.errors import ConfigError
+from abs_common.plugins import controller_problem, registered_controllers
+
+from .smc import smc_torque_nm
+
+if TYPE_CHECKING:
+    from .params import EcuParams
+
+
+@dataclass(frozen=True, slots=True)
+class ControlInputs:
+    """What a controller sees each step (SI units; ``params.model`` holds R, J, m_hat ...)."""
+    t_s: float                 # time since the drive began (k Ts)
+    omega_radps: float         # the wheel speed to control on: omega_hat if the controller
+    V_mps: float               # uses estimates or the ECU is in ObserverBridge, else measured
+    F_x_n: float               # the tyre force to control on: F_x_hat, or the mean (18)
+    lam_ref: float             # this step's slip set-point (fixed, or the road's peak)
+    omega_meas_radps: float    # measured, less nothing (a lost signal holds its last value)
+    V_meas_mps: float
+    omega_hat_radps: float     # the observers' estimates, eqs (20)-(27)
+    V_hat_mps: float
+    F_x_hat_n: float
+    f_ah_hat_nm: float         # estimated faults: hydraulic and motor actuator biases,
+    f_am_hat_nm: float         # vehicle- and wheel-speed sensor offsets
+    f_sv_hat_mps: float
+    f_sw_hat_radps: float
+    T_h_meas_nm: float         # measured actuator torques
+    T_m_meas_nm: float
+    T_mavail_nm: float         # regenerative torque the motor can give now
+    omega_ok: bool             # each signal usable (receive gate, deadline, stuck detection)
+    V_ok: bool
+    brake_ok: bool
+    degraded: str              # "normal" | "bridge" (ecu.degrade); FailSafe never calls a controller
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutputs:
+    T_breq_nm: float           # total braking torque wanted at the wheel (>= 0 brakes)
+    lam: float                 # the slip this step controlled on (reported on the bus)
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """The protocol every control law implements (a frozen dataclass holding its gains)."""
+    name: str                  # shown in result.json and status lines
+    uses_estimates: bool       # True: fed omega_hat, V_hat, F_x_hat; actuator faults compensated
+
+    def initial(self, params: EcuParams) -> Any:
+        """The state at the start of a drive (None for a memoryless law)."""
+
+    def step(self, state: Any, u: ControlInputs, params: EcuParams) -> tuple[Any, ControlOutputs]:
+        """One period ``params.Ts_s``: the next state and the torque wanted."""
+
+
+@dataclass(frozen=True, slots=True)
+class SMC:
+    """The paper's sliding-mode slip controller, eqs (13)-(19), with the sign of (17)
+    corrected (ecu.smc): on the measured speeds and the mean-parameter force (18). Its
+    gains are the ECU's ``params.smc`` (abs-ecu --smc-k, --smc-epsilon)."""
+    name: str = "smc"
+    uses_estimates: bool = False
+
+    def initial(self, params: EcuParams) -> None:
+        return None
+
+    def step(self, state: None, u: ControlInputs, params: EcuParams) -> tuple[None, ControlOutputs]:
+        T_breq, _, lam = smc_torque_nm(u.omega_radps, u.V_mps, u.F_x_n, params.model, params.smc,
+                                       setpoint=u.lam_ref)
+        return None, ControlOutputs(T_breq, lam)
+
+
+@dataclass(frozen=True, slots=True)
+class AFTSMC(SMC):
+    """The active fault-tolerant SMC (the paper's Fig. 5): the same law on the observers'
+    omega_hat, V_hat and F_x_hat, with the estimated actuator faults compensated."""
+    name: str = "aftsmc"
+    uses_estimates: bool = True
+
+
+def _check(obj: Any, spec: str) -> Controller:
+    if isinstance(obj, type):
+        try:
+            obj = obj()
+        except Exception as error:      # a user's class: say which, in one line
+            raise ConfigError(f"controller {spec!r}: {obj.__name__}() failed: {error}") from None
+    missing = [a for a in ("name", "uses_estimates", "initial", "step") if not hasattr(obj, a)]
+    if missing:
+        raise ConfigError(f"controller {spec!r} is not a Controller (missing {', '.join(missing)}; "
+                          "see docs/controllers.md)")
+    return obj
+
+
+available = registered_controllers
+
+
+def load(spec: str | Controller) -> Controller:
+    """A controller by registered name (``smc``, ``aftsmc``, a plug-in's entry point) or by
+    ``package.module:Name``; an instance is returned as it is. ConfigError in one line if it
+    cannot be found or is not a controller."""
+    if not isinstance(spec, str):
+        return _check(spec, getattr(spec, "name", type(spec).__name__))
+    problem = controller_problem(spec)
+    if problem:
+        raise ConfigError(f"controller {problem}")
+    target = spec if ":" in spec else available()[spec]
+    module_name, _, attr = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as error:
+        raise ConfigError(f"controller {spec!r}: cannot import {module_name!r} ({error}); put its "
+                          "folder on PYTHONPATH or pip install it") from None
+    obj: Any = module
+    for part in attr.split("."):
+        obj = getattr(obj, part, None)
+        if obj is None:
+            raise ConfigError(f"controller {spec!r}: {module_name!r} has no {attr!r}")
+    return _check(obj, spec)

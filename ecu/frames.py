@@ -1,0 +1,101 @@
+"""Between frames and the control step, pure: the step's inputs from the latest decoded
+frames, the instant a step computes for (from the sensors' freshness counters), and the
+values of the frames the ECU sends. No bus, no clock: ecu.node does the I/O around these.
+
+Signal names are the DBC's (dbc/abs.dbc); values are in the DBC's units, which are SI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from abs_common.codec import COUNTER_MODULO
+from abs_common.contract import PLANT_MODES, mode_number
+from abs_common.freshness import msg_of, trip_of
+
+from . import core, degrade
+
+SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
+SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
+PLANT_NORMAL = mode_number("Normal", PLANT_MODES)      # the DBC's value table
+MAX_SAMPLE_LAG = 4      # plant cycles a measurement may be older than the step's instant
+
+
+def health_of(usable: dict[str, bool]) -> degrade.Health:
+    """Which measurements the step may use, from each sensor frame's usability (the receive
+    gate's deadlines and sequence, stuck detection)."""
+    return degrade.Health(usable["WheelSpeed"], usable["VehicleSpeed"],
+                          usable["BrakeFeedback"] and usable["VehicleStatus"])
+
+
+def inputs_of(latest: dict[str, dict], health: degrade.Health, degraded: str,
+              omega_fresh: bool) -> core.EcuInputs:
+    """The control step's inputs from the latest value of every sensor frame."""
+    ws, vs, bf, vst = (latest[n] for n in SENSOR_FRAMES)
+    return core.EcuInputs(
+        omega_meas_radps=ws["WheelOmega"], V_meas_mps=vs["VehicleSpeed"],
+        T_h_meas_nm=bf["HydraulicTorque"], T_m_meas_nm=bf["MotorTorque"], soc=vst["StateOfCharge"],
+        omega_ok=health.wheel_speed, V_ok=health.vehicle_speed, brake_ok=health.brake_feedback,
+        degraded=degraded, driver_demand_nm=vst["DriverBrakeDemand"], omega_fresh=omega_fresh,
+        commanded=vst["PlantMode"] == PLANT_NORMAL)
+
+
+def command_values(out: core.EcuOutputs | None, ws_counter: int) -> dict:
+    """TorqueCommand: the requests, echoing the WheelSpeed counter they answer; with no
+    output, zero torque and Standby (the brakes back to the base system)."""
+    sync = msg_of(ws_counter) % COUNTER_MODULO
+    if out is None:
+        return {"SyncCounter": sync, "MotorTorqueRequest": 0.0, "HydraulicTorqueRequest": 0.0,
+                "CommandMode": core.MODE_STANDBY}
+    return {"SyncCounter": sync, "MotorTorqueRequest": out.T_mf_nm,
+            "HydraulicTorqueRequest": out.T_hf_nm, "CommandMode": out.mode}
+
+
+def status_values(out: core.EcuOutputs | None, kind: int) -> dict:
+    """EcuStatus: the mode, the slip and the two fault estimates the paper's Fig. 5 shows,
+    the warning lamp in a degraded mode; with no output (between drives), Standby."""
+    if out is None:
+        return {"EcuMode": core.MODE_STANDBY, "ControllerKind": kind}
+    return {"EcuMode": out.mode, "SlipEstimate": out.lam, "ControllerKind": kind,
+            "WarningLamp": int(out.mode in (core.MODE_FAILSAFE, core.MODE_BRIDGE)),
+            "HydraulicFaultEstimate": out.f_ah_hat_nm, "SpeedSensorFaultEstimate": out.f_sv_hat_mps}
+
+
+@dataclass(frozen=True, slots=True)
+class Instant:
+    """The plant cycle the last step computed for, and its freshness trip."""
+    cycle: int | None = None
+    trip: int = -1
+
+
+def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], skipped: int,
+                 restart: bool, clock_schedule: bool, command_delay_cycles: int,
+                 max_delta_counter: int) -> tuple[Instant, dict]:
+    """This step's instant in plant cycles, and what it asks of the control step: the cycles
+    to ``advance`` since the last step and each measurement's lag (``sample_lag``, ``V_lag``,
+    ``brake_lag``). The instant is the newest wheel speed's message counter plus
+    ``command_delay_cycles`` (when the plant will apply this step's command), or, on the clock
+    schedule when no newer sample came, one cycle on from the last step (and the ``skipped``
+    releases)."""
+    sample = msg_of(ws_fv)
+    target = sample + command_delay_cycles
+    if restart or last.cycle is None or trip_of(ws_fv) != last.trip:
+        instant, advance = target, 1
+    else:
+        instant = max(last.cycle + 1 + skipped if clock_schedule else target, target)
+        advance = instant - last.cycle
+        if advance > max_delta_counter + 1:
+            advance = 1            # beyond what the observers bridge: the node resynchronises
+    lag = instant - sample
+    if lag > MAX_SAMPLE_LAG:       # the clock ran ahead of the samples: anchor on them again
+        instant, lag = target, command_delay_cycles
+
+    def lag_of(name: str) -> int:  # each frame's own sample (a lost one: the one before)
+        other = latest_fv.get(name)
+        if other is None or trip_of(other) != trip_of(ws_fv):
+            return lag
+        return min(max(instant - msg_of(other), 0), MAX_SAMPLE_LAG)
+
+    return Instant(instant, trip_of(ws_fv)), {
+        "advance": max(advance, 1), "sample_lag": lag,
+        "V_lag": lag_of("VehicleSpeed"), "brake_lag": lag_of("BrakeFeedback")}

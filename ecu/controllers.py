@@ -19,7 +19,9 @@ docs/controllers.md for writing one.
 from __future__ import annotations
 
 import importlib
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from abs_common.errors import ConfigError
@@ -117,6 +119,23 @@ def _check(obj: Any, spec: str) -> Controller:
 available = registered_controllers
 
 
+def _import(module_name: str):
+    """Import ``module_name``; a module that is nowhere on the path but in the current folder
+    (a user's ``my_law.py`` beside their scenario) is found there, searched last, so it never
+    shadows an installed package. The bench's nodes start in the same folder and find it the
+    same way."""
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        top = module_name.split(".")[0]
+        here = Path.cwd()
+        if error.name != top or not ((here / f"{top}.py").is_file() or (here / top / "__init__.py").is_file()):
+            raise
+        if str(here) not in sys.path:
+            sys.path.append(str(here))
+        return importlib.import_module(module_name)
+
+
 def load(spec: str | Controller) -> Controller:
     """A controller by registered name (``smc``, ``aftsmc``, a plug-in's entry point) or by
     ``package.module:Name``; an instance is returned as it is. ConfigError in one line if it
@@ -129,7 +148,7 @@ def load(spec: str | Controller) -> Controller:
     target = spec if ":" in spec else available()[spec]
     module_name, _, attr = target.partition(":")
     try:
-        module = importlib.import_module(module_name)
+        module = _import(module_name)
     except ImportError as error:
         raise ConfigError(f"controller {spec!r}: cannot import {module_name!r} ({error}); put its "
                           "folder on PYTHONPATH or pip install it") from None

@@ -116,3 +116,17 @@ def test_a_campaign_naming_a_missing_controller_says_which(tmp_path):
     from abs_bench import campaign
     with pytest.raises(ConfigError, match=r"c.toml: controllers: controller 'nope:X': cannot import"):
         campaign.load(str(camp), Codec())
+
+
+def test_a_controller_beside_the_user_is_found_from_their_folder(tmp_path, monkeypatch):
+    """``my_law.py`` in the current folder, nowhere on the path: found there, searched last."""
+    (tmp_path / "my_law.py").write_text(
+        "from dataclasses import dataclass\nfrom ecu.controllers import ControlOutputs\n\n"
+        "@dataclass(frozen=True)\nclass Hold:\n    name: str = 'hold'\n    uses_estimates: bool = True\n"
+        "    def initial(self, params):\n        return None\n"
+        "    def step(self, state, u, params):\n"
+        "        return None, ControlOutputs(params.model.R_m * u.F_x_n, 0.0)\n")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    assert controllers.load("my_law:Hold").name == "hold"
+    assert sys.path[-1] == str(tmp_path)                # last: it shadows nothing installed

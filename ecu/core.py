@@ -145,13 +145,13 @@ def _locked(omega_radps: float, V_mps: float, T_b_nm: float, F_x_n: float, p: Ec
 def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, ticks: int) -> EcuState:
     """``ticks`` plant cycles with no measurement (a wheel-speed frame lost, a release
     skipped): every observer predicts, the requests held as sent."""
-    m, Ts = p.model, p.Ts_s
+    m = p.model
     o = s.observers
     wheel, vehicle, hydraulic, motor = o.wheel, o.vehicle, o.hydraulic, o.motor
     for _ in range(ticks):
         T_b = hydraulic.T_h_hat + motor.T_h_hat
-        wheel = obs.wheel_step(wheel, None, T_b, gains.wheel, m, Ts)
-        vehicle = obs.vehicle_step(vehicle, None, wheel.F_x_hat, gains.vehicle, m, Ts)
+        wheel = obs.wheel_step(wheel, None, T_b, gains.wheel, m)
+        vehicle = obs.vehicle_step(vehicle, None, wheel.F_x_hat, gains.vehicle, m)
         hydraulic = obs.hydraulic_step(hydraulic, None, s.T_hf_nm, gains.hydraulic, p.T_hmax_nm,
                                        commanded=u.commanded)
         motor = obs.hydraulic_step(motor, None, s.T_mf_nm, gains.motor, s.T_mavail_nm,
@@ -200,7 +200,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     else:                                                        # (7), as predicted
         T_b_meas = o.hydraulic.T_h_hat + o.motor.T_h_hat
     wheel = obs.wheel_step(o.wheel, u.omega_meas_radps if u.omega_ok and u.omega_fresh else None,
-                           0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, Ts, u.sample_lag,
+                           0.5 * (s.T_b_meas_nm + T_b_meas), gains.wheel, m, u.sample_lag,
                            u.commanded)
     # a locked wheel: its speed is no evidence of the tyre force (and the road's sample,
     # eq (4) solved for F_x, reads the brake's torque instead of the tyre's)
@@ -210,7 +210,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     unlocked = 0 if locked else s.unlocked + 1
     track = unlocked * Ts < p.lock_settle_s - 1e-12
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
-                               wheel.F_x_hat, gains.vehicle, m, Ts, track=track)
+                               wheel.F_x_hat, gains.vehicle, m, track=track)
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
                                    s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=u.commanded)
     T_mavail_now = available_regen_torque_nm(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok

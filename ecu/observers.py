@@ -38,6 +38,7 @@ from .params import VehicleModel
 # --- wheel observer, eqs (21)-(22) -----------------------------------------------------------
 @dataclass(frozen=True, slots=True)
 class WheelGains:
+    Ts_s: float          # the period these gains are designed for (the steps use it)
     l_omega: float       # correction of omega_hat per rad/s of innovation
     l_F: float           # correction of F_x_hat (N) per rad/s of innovation
     jump_radps: float = math.inf   # an innovation beyond this is a sensor step, not motion
@@ -77,12 +78,12 @@ def wheel_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.004,
     b = Ts_s * model.R_m / model.J_kgm2
     jump = b * model.mu_peak_max * model.m_max_kg * model.g_mps2
     # L_c = A_d^-1 L with A_d = [[1, b], [0, 1]]
-    return WheelGains(l1 - b * l2, l2, jump, Ts_s * T_b_max_nm / model.J_kgm2)
+    return WheelGains(Ts_s=Ts_s, l_omega=l1 - b * l2, l_F=l2, jump_radps=jump,
+                      blind_radps=Ts_s * T_b_max_nm / model.J_kgm2)
 
 
 def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: WheelGains,
-               model: VehicleModel, Ts_s: float, lag_cycles: int = 0,
-               torque_known: bool = True) -> WheelState:
+               model: VehicleModel, lag_cycles: int = 0, torque_known: bool = True) -> WheelState:
     """``omega_meas`` None (no usable frame): prediction only. A step in the sensor (an
     innovation no tyre force explains) goes to ``f_sw_hat``; omega_hat keeps the wheel's.
     What a tyre-force error can explain grows with the cycles the innovation spans: those
@@ -93,6 +94,7 @@ def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: Whee
     cycle predicted blind), and stays raised
     for as many samples after old data as the data were old (``span``: the estimates they
     corrupted take that long to heal)."""
+    Ts_s = g.Ts_s
     # prediction, eq (21) without correction, and F_x constant (22); a wheel does not reverse
     omega_bar = max(s.omega_hat + Ts_s * (model.R_m * s.F_x_hat - T_b_prev) / model.J_kgm2, 0.0)
     if omega_meas is None:
@@ -127,8 +129,8 @@ def wheel_step(s: WheelState, omega_meas: float | None, T_b_prev: float, g: Whee
     return WheelState(omega_bar + g.l_omega * e, s.F_x_hat + g.l_F * e, f_sw, 0.0, 0, span)
 
 
-def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.ndarray:
-    A = np.array([[1.0, Ts_s * model.R_m / model.J_kgm2], [0.0, 1.0]])
+def wheel_error_matrix(g: WheelGains, model: VehicleModel) -> np.ndarray:
+    A = np.array([[1.0, g.Ts_s * model.R_m / model.J_kgm2], [0.0, 1.0]])
     L = np.array([[g.l_omega], [g.l_F]])
     C = np.array([[1.0, 0.0]])
     return (np.eye(2) - L @ C) @ A
@@ -137,6 +139,7 @@ def wheel_error_matrix(g: WheelGains, model: VehicleModel, Ts_s: float) -> np.nd
 # --- vehicle-speed observer on the augmented state, eqs (23)-(25) ---------------------------
 @dataclass(frozen=True, slots=True)
 class VehicleGains:
+    Ts_s: float          # the period these gains are designed for (the steps use it)
     alpha: float         # Ts A_z: the augmented state's filter gain per step
     l_V: float           # Ts K_pv / m
     l_f: float           # Ts K_iv
@@ -203,19 +206,20 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     holdoff = math.ceil(5.0 / (-math.log(1.0 - alpha)))      # 5 time constants of the z filter
     # alignment: the vehicle cannot change speed by more than (mu_peak_max g + margin) Ts
     jump = 2.0 * model.mu_peak_max * model.g_mps2 * Ts_s + 0.05
-    return VehicleGains(alpha, l_V, l_f, gamma, F_min_n=0.005 * model.m_min_kg * model.g_mps2,
+    return VehicleGains(Ts_s=Ts_s, alpha=alpha, l_V=l_V, l_f=l_f, gamma_theta=gamma, F_min_n=0.005 * model.m_min_kg * model.g_mps2,
                         holdoff_steps=holdoff, align_steps=math.ceil(align_s / Ts_s),
                         jump_mps=jump, F_ref_n=0.3 * model.m_min_kg * model.g_mps2,
                         info_max=8.0, gate_rel=0.35, steady=0.3)
 
 
 def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
-                 model: VehicleModel, Ts_s: float, track: bool = False) -> VehicleState:
+                 model: VehicleModel, track: bool = False) -> VehicleState:
     """``V_meas`` None (no usable frame): dead reckoning, z held on z_hat so that the
     innovation starts from zero when the sensor returns. ``track``: ``F_x_hat`` is no
     evidence this step (a locked wheel, or one just released from a lock): V_hat follows the
     sensor as in the onset alignment (a sensor step still goes to ``f_sv_hat``), and the mass
     is not learnt."""
+    Ts_s = g.Ts_s
     if V_meas is None:
         V_hat = s.V_hat - Ts_s * s.theta_hat * (model.c_a * s.V_hat * s.V_hat + F_x_hat)
         z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z_hat)
@@ -275,12 +279,11 @@ def anchor(s: VehicleState, V_meas: float, V_true: float) -> VehicleState:
     return replace(s, z=V_meas, V_hat=V_true, f_sv_hat=f_sv, z_hat=V_meas, V_meas_prev=V_meas, I_F=0.0)
 
 
-def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, Ts_s: float,
-                         V_mps: float) -> np.ndarray:
+def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, V_mps: float) -> np.ndarray:
     """Error dynamics of (e_V, e_f, e_z, e_theta_filter), drag linearised at V. The mass
     estimator's own pole, 1 - gamma, is decoupled from the speed errors to first order."""
     a = 2.0 * model.c_a * V_mps / model.m_hat_kg
-    return np.array([[1.0 - Ts_s * a, 0.0, -g.l_V, 0.0],
+    return np.array([[1.0 - g.Ts_s * a, 0.0, -g.l_V, 0.0],
                      [0.0, 1.0, -g.l_f, 0.0],
                      [g.alpha, g.alpha, 1.0 - g.l_f, 0.0],
                      [0.0, 0.0, 0.0, 1.0 - g.gamma_theta]])

@@ -20,18 +20,18 @@ def moduli(matrix):
 @pytest.mark.parametrize("Ts", SAMPLE_TIMES)
 def test_error_dynamics_poles_inside_unit_circle(Ts):
     g = obs.design(Ts, MODEL)
-    assert moduli(obs.wheel_error_matrix(g.wheel, MODEL, Ts)).max() < 1.0
+    assert moduli(obs.wheel_error_matrix(g.wheel, MODEL)).max() < 1.0
     assert moduli(obs.hydraulic_error_matrix(g.hydraulic)).max() < 1.0
     for V in (0.5, 5.0, 16.7, 40.0):
-        assert moduli(obs.vehicle_error_matrix(g.vehicle, MODEL, Ts, V)).max() < 1.0
+        assert moduli(obs.vehicle_error_matrix(g.vehicle, MODEL, V)).max() < 1.0
 
 
 def test_shipped_poles_are_the_designed_ones():
     Ts = EcuParams().Ts_s
     g = obs.design(Ts, MODEL)
-    assert moduli(obs.wheel_error_matrix(g.wheel, MODEL, Ts)) == pytest.approx([math.exp(-Ts / 0.004)] * 2, rel=1e-6)
+    assert moduli(obs.wheel_error_matrix(g.wheel, MODEL)) == pytest.approx([math.exp(-Ts / 0.004)] * 2, rel=1e-6)
     assert moduli(obs.hydraulic_error_matrix(g.hydraulic)) == pytest.approx([math.exp(-Ts / 0.004)] * 2, rel=1e-6)
-    v = sorted(moduli(obs.vehicle_error_matrix(g.vehicle, MODEL, Ts, 16.7)))
+    v = sorted(moduli(obs.vehicle_error_matrix(g.vehicle, MODEL, 16.7)))
     assert v[:2] == pytest.approx([math.exp(-Ts / 0.008)] * 2, rel=1e-4)
     assert v[2] == pytest.approx(math.exp(-Ts / 0.03), rel=1e-9)     # mass estimator
     assert 0.9999 < v[3] < 1.0          # the V / f_sv ambiguity: only drag moves it off 1
@@ -77,7 +77,7 @@ def test_wheel_observer_finds_the_tyre_force_within_25_ms():
     errors = []
     for _ in range(100):
         omega += Ts * (MODEL.R_m * F_x - T_b) / MODEL.J_kgm2
-        s = obs.wheel_step(s, omega, T_b, g, MODEL, Ts)
+        s = obs.wheel_step(s, omega, T_b, g, MODEL)
         errors.append(s.F_x_hat - F_x)
     assert settle_time(errors, Ts, 0.05 * F_x) <= 0.025
     assert errors[-1] == pytest.approx(0.0, abs=1e-3)
@@ -93,7 +93,7 @@ def test_vehicle_observer_puts_a_sensor_step_on_f_sv_within_60_ms():
     for k in range(400):
         V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
         bias = 2.0 if k * Ts >= 0.3 else 0.0
-        s = obs.vehicle_step(s, V + bias, F_x, g, MODEL, Ts)
+        s = obs.vehicle_step(s, V + bias, F_x, g, MODEL)
         if k * Ts >= 0.3:
             f_err.append(s.f_sv_hat - bias)
             V_err.append(s.V_hat - V)
@@ -109,7 +109,7 @@ def brake_vehicle(m_true, F_x, V, steps, measure, Ts=0.002, at=None):
     s, mass_at = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle, None
     for k in range(steps):
         V -= Ts * (F_x + MODEL.c_a * V * V) / m_true
-        s = obs.vehicle_step(s, measure(k, V), F_x, g, MODEL, Ts)
+        s = obs.vehicle_step(s, measure(k, V), F_x, g, MODEL)
         if k == at:
             mass_at = 1 / s.theta_hat
     return s, V, mass_at
@@ -147,7 +147,7 @@ def test_paper_observer_without_mass_estimation_drifts():
         s = obs.initial(V / MODEL.R_m, V, 0.0, MODEL).vehicle
         for _ in range(750):
             V -= Ts * (F_x + MODEL.c_a * V * V) / m_true          # eq (1), drag included
-            s = obs.vehicle_step(s, V, F_x, g, MODEL, Ts)
+            s = obs.vehicle_step(s, V, F_x, g, MODEL)
         drift[name] = abs(s.V_hat - V)
     assert drift["plain"] > 0.3 and drift["ours"] < 0.02
 
@@ -161,13 +161,13 @@ def test_a_locked_wheel_holds_the_tyre_force_estimate():
     s, omega = obs.WheelState(2.0, 2500.0), 2.0
     for _ in range(50):                                 # the driver's 1500 N m locks it
         omega = max(omega + Ts * (MODEL.R_m * 2500.0 - 1500.0) / MODEL.J_kgm2, 0.0)
-        s = obs.wheel_step(s, omega, 1500.0, g, MODEL, Ts)
+        s = obs.wheel_step(s, omega, 1500.0, g, MODEL)
     assert s.omega_hat == 0.0 and s.F_x_hat == pytest.approx(2500.0, rel=0.01)
     assert s.f_sw_hat == 0.0
     omega, F_x = 0.0, 2300.0                            # released: the tyre spins it up
     for _ in range(40):
         omega += Ts * MODEL.R_m * F_x / MODEL.J_kgm2
-        s = obs.wheel_step(s, omega, 0.0, g, MODEL, Ts)
+        s = obs.wheel_step(s, omega, 0.0, g, MODEL)
         assert s.f_sw_hat == 0.0 and s.pending == 0.0
     assert s.F_x_hat == pytest.approx(F_x, rel=0.02)
 
@@ -185,15 +185,15 @@ def test_cycles_the_ecu_did_not_see_are_not_taken_for_a_wheel_speed_sensor_step(
     s = obs.WheelState(omega, F_x + 2000.0)
     for _ in range(blind):
         omega += Ts * (R * F_x - T_b - 1500.0) / J
-        s = obs.wheel_step(s, None, T_b, g, MODEL, Ts)
+        s = obs.wheel_step(s, None, T_b, g, MODEL)
     for _ in range(3):          # the plant reports its base brake: the torque was not ours
         omega += Ts * (R * F_x - T_b) / J
-        s = obs.wheel_step(s, omega, T_b, g, MODEL, Ts, torque_known=False)
+        s = obs.wheel_step(s, omega, T_b, g, MODEL, torque_known=False)
     assert s.f_sw_hat == 0.0
     fresh, omega = obs.WheelState(40.0, F_x), 40.0
     for _ in range(2):
         omega += Ts * (R * F_x - T_b) / J
-        fresh = obs.wheel_step(fresh, omega + 3.0, T_b, g, MODEL, Ts)
+        fresh = obs.wheel_step(fresh, omega + 3.0, T_b, g, MODEL)
     assert fresh.f_sw_hat == pytest.approx(3.0, abs=0.05)
 
 
@@ -208,6 +208,6 @@ def test_a_road_that_gains_grip_at_once_is_not_a_wheel_speed_sensor_step():
     for k in range(60):
         F_x = 700.0 if k < 5 else 5000.0
         omega += Ts * R * F_x / J
-        s = obs.wheel_step(s, omega, 0.0, g, MODEL, Ts)
+        s = obs.wheel_step(s, omega, 0.0, g, MODEL)
         assert s.f_sw_hat == 0.0
     assert s.F_x_hat == pytest.approx(5000.0, rel=0.01)

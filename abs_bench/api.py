@@ -95,10 +95,7 @@ class Run:
 
     def first_mode(self, node: str, mode: str, after_s: float = 0.0) -> float | None:
         """When ``node`` ("ecu" or "plant") first entered ``mode`` at or after ``after_s``."""
-        for change in self.modes:
-            if change["node"] == node and change["mode"] == mode and change["t_s"] >= after_s:
-                return change["t_s"]
-        return None
+        return first_mode(self.result, node, mode, after_s)
 
     def __getitem__(self, key: str):
         """result.json's ``key`` (``run["out"]``: the folder)."""
@@ -106,6 +103,15 @@ class Run:
 
     def __repr__(self) -> str:
         return f"Run({results.one_line(self.result)!r}, out={str(self.out)!r})"
+
+
+def first_mode(result: Run | dict, node: str, mode: str, after_s: float = 0.0) -> float | None:
+    """When ``node`` first entered ``mode`` at or after ``after_s`` in a run (its result.json
+    or its Run), or None."""
+    for change in result["modes"]:
+        if change["node"] == node and change["mode"] == mode and change["t_s"] >= after_s:
+            return change["t_s"]
+    return None
 
 
 def _merge(base: dict, changes: dict) -> dict:

@@ -22,7 +22,7 @@ import pytest
 
 from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S
 
-from .api import Run, run
+from .api import Run, first_mode, run
 
 
 class AbsSim:
@@ -39,13 +39,7 @@ class AbsSim:
         return run(scenario, controller, bus_faults=bus_faults, in_process=in_process,
                    out=self.folder / f"run-{self.runs}", lockstep_timeout_s=lockstep_timeout_s)
 
-    @staticmethod
-    def first_mode(result: Run | dict, node: str, mode: str, after_s: float = 0.0) -> float | None:
-        """When ``node`` first entered ``mode`` (at or after ``after_s``), or None."""
-        for change in result["modes"]:
-            if change["node"] == node and change["mode"] == mode and change["t_s"] >= after_s:
-                return change["t_s"]
-        return None
+    first_mode = staticmethod(first_mode)    # abs_bench.api.first_mode: a Run or its result.json
 
 
 @pytest.fixture

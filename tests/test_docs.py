@@ -148,11 +148,10 @@ def test_the_home_page_is_the_readme():
 def test_the_readme_is_short_and_points_nowhere_outside_the_repository():
     assert len(README.encode()) <= 10_000
     for path in DOCS:
-        text = path.read_text()
-        assert "../shared" not in text, path
-        for target in re.findall(r"\]\(([^)#]+)", text):
+        for target in re.findall(r"\]\(([^)#]+)", path.read_text()):
             if not target.startswith("http"):
-                assert (path.parent / target).exists(), (path, target)
+                where = (path.parent / target).resolve()
+                assert where.exists() and where.is_relative_to(ROOT), (path, target)
 
 
 def _numbers(line: str) -> list[str]:

@@ -48,12 +48,14 @@ nav:
       - Campaigns: campaigns.md
       - Degradation: degradation.md
       - Architecture, frames and SecOC: architecture.md
+      - Diagnostics, UDS and DTCs: diagnostics.md
   - Design:
       - Controllers, observers and models: design.md
       - Notes on the paper's equations: paper-notes.md
       - The robustness campaign: robustness.md
       - Controllers compared: controllers-compared.md
       - Schedules on the robustness map: schedules-robustness.md
+      - Fault detection on the robustness map: fdi-robustness.md
       - Schedules on the wide sample: schedules-wide.md
       - Virtual time against the wall clock: virtual-time.md
       - Results and benchmarks: measurements.md

@@ -78,6 +78,12 @@ class Run:
         return self.result.get("modes", [])
 
     @property
+    def dtcs(self) -> dict[str, dict]:
+        """The DTCs the ECU set, by code (dbc/dtcs.toml): status byte, first_failed_s,
+        healed_s, occurrences, snapshot. ``result["fault_detection"]`` scores them."""
+        return {d["code"]: d for d in (self.result.get("diagnostics") or {}).get("dtcs", [])}
+
+    @property
     def exit_code(self) -> int:
         """What ``abs-sim run`` would exit with for this run."""
         return results.exit_code(self.result)
@@ -202,7 +208,7 @@ class Campaign:
 
 def run_campaign(file: str | Path, out: str | Path | None = None, *, workers: int | None = None,
              in_process: bool = True, scheduler: str | None = None, dbc: str | None = None,
-             progress: bool = False) -> Campaign:
+             progress: bool = False, keep: str | None = None) -> Campaign:
     """Run a campaign (a bundled name such as ``"robustness"`` or a TOML path) and return its
     table. A folder that already holds some of its runs reuses them (resumable)."""
     import csv
@@ -212,7 +218,8 @@ def run_campaign(file: str | Path, out: str | Path | None = None, *, workers: in
     if not Path(path).exists() and (bundled := campaign_mod._bundled(path)) is not None:
         path = bundled
     folder = Path(out) if out is not None else Path("abs-sim-out") / re.sub(r"\.toml$", "", Path(path).name)
-    summary = campaign_mod.run_campaign(path, folder, workers, scheduler, in_process, dbc, progress=progress)
+    summary = campaign_mod.run_campaign(path, folder, workers, scheduler, in_process, dbc, progress=progress,
+                                        keep=keep)
     with open(folder / "runs.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     return Campaign(rows, folder, summary)

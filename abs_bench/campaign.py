@@ -50,7 +50,8 @@ from abs_common.timing import LOCKSTEP_TIMEOUT_S
 from ecu import controllers
 
 from . import scenario as scenario_mod
-from .report import campaign_report
+from . import storage as storage_mod
+from .report import campaign_report, fdi
 from .runner import RunRequest, check_interrupted, execute as execute_run
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
@@ -305,8 +306,11 @@ def store(out: Path, task: Task, files: dict) -> dict:
     try:
         runs.mkdir(parents=True, exist_ok=True)
         staging = Path(tempfile.mkdtemp(prefix=f".{task.key}-", dir=runs))
-        for name, text in files.items():
-            (staging / name).write_text(text)
+        for name, content in files.items():
+            if isinstance(content, bytes):
+                (staging / name).write_bytes(content)
+            else:
+                (staging / name).write_text(content)
         final = runs / task.key
         for _ in range(100):
             try:
@@ -349,6 +353,7 @@ def row(task: Task, result: dict) -> dict:
         value = {"modes_entered": entered, "rejected_frames": rejected}.get(metric, result.get(metric))
         out[metric] = ";".join("" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
                                for v in value) if isinstance(value, list) else value
+    out.update(fdi.row_values(result))      # fault detection and isolation (abs_bench.report.fdi)
     return out
 
 
@@ -381,12 +386,16 @@ class Summary:
     not_stopped: int = 0
     interrupted: bool = False
     signum: int | None = None        # the signal that interrupted it (SIGTERM: exit 143)
+    keep: str = "all"                # what was kept of each run (abs_bench.storage)
+    size_bytes: int | None = None    # the campaign's folder
 
     def line(self) -> str:
         extra = f", {self.not_stopped} did not stop" if self.not_stopped else ""
         stop = " (interrupted: rerun to finish)" if self.interrupted else ""
+        size = (f"; {storage_mod.human(self.size_bytes)} on disk (traces kept: {self.keep})"
+                if self.size_bytes is not None else "")
         return (f"{self.total} runs: {self.executed} executed, {self.reused} reused, "
-                f"{self.failed} failed{extra}{stop}")
+                f"{self.failed} failed{extra}{stop}{size}")
 
     @property
     def exit_code(self) -> int:
@@ -418,12 +427,18 @@ def writable(out: Path) -> None:
 
 def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: str | None = None,
                  in_process: bool = False, dbc: str | None = None, progress: bool = True,
-                 report: bool = True) -> Summary:
+                 report: bool = True, keep: str | None = None,
+                 keep_worst: int = storage_mod.WORST) -> Summary:
+    """``keep``: what to keep of each run's trace and bus log (abs_bench.storage: all, worst,
+    failed, none; default all up to 100 runs, else the ``keep_worst`` worst and the failed)."""
     codec = Codec(dbc)
     camp, tasks = load(path, codec)       # everything validated before the first run
     dbc_text = load_dbc(Path(dbc)).as_dbc_string() if dbc else None
     writable(out)
-    summary = Summary(total=len(tasks))
+    if keep is not None and keep not in storage_mod.KEEP:
+        raise ConfigError(f"--keep {keep}: one of {', '.join(storage_mod.KEEP)}")
+    kept = storage_mod.Storage(storage_mod.policy(keep, len(tasks)), keep_worst)
+    summary = Summary(total=len(tasks), keep=kept.keep if kept.keep != "worst" else f"worst {keep_worst} and failed")
     found: dict[str, dict] = {}
     todo = []
     for task in tasks:
@@ -433,13 +448,17 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
         else:
             found[task.key] = result
             summary.reused += 1
+            kept.seen(task.key, result, out / "runs" / task.key)
     bar = None
     if progress:
         bar = tqdm(total=len(tasks), initial=summary.reused, unit="run", desc=camp.name,
                    file=sys.stderr, dynamic_ncols=True)
 
     def finished(task: Task, files: dict) -> None:
+        files, evicted = kept.admit(task.key, json.loads(files["result.json"]), files)
         result = store(out, task, files)
+        for key in evicted:                  # pushed out of the worst: its bulky files go
+            storage_mod.drop(out / "runs", key)
         found[task.key] = result
         summary.executed += 1
         summary.failed += result.get("status") != "completed"
@@ -474,6 +493,7 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
     except OSError as error:
         raise ConfigError(f"--out {out}: runs.csv or report.md not written: "
                           f"{error.strerror or error}") from None
+    summary.size_bytes = storage_mod.folder_size(out)
     return summary
 
 
@@ -545,7 +565,7 @@ def cmd_campaign(ns: argparse.Namespace) -> int:
     if not Path(file).exists() and (bundled := _bundled(file)) is not None:
         file = bundled
     summary = run_campaign(file, out, ns.workers, ns.scheduler, ns.in_process, ns.dbc,
-                           progress=not ns.no_progress)
+                           progress=not ns.no_progress, keep=ns.keep, keep_worst=ns.keep_worst)
     print(summary.line())
     print(f"  {out}/runs.csv, {out}/report.md")
     return summary.exit_code

@@ -40,7 +40,7 @@ from abs_common.loopback import fresh_channel
 from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S, LOCKSTEP_TIMEOUT_S
 from ecu import controllers
 
-from . import adapters, attack, campaign, gateway, replay, watch
+from . import adapters, attack, campaign, diag, gateway, replay, storage, watch
 from . import scenario as scenario_mod
 from .report import results
 from .runner import Interrupted, RunRequest, combined_exit, execute, install_interrupt_handlers
@@ -226,6 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
                       help="plant and ECU in one process on python-can's virtual bus")
     camp.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
+    camp.add_argument("--keep", choices=storage.KEEP, help="each run's trace.csv and bus.asc "
+                      "(gzip-compressed): all, worst (the --keep-worst highest ratios and every "
+                      "run that failed or did not stop), failed, none; default all up to "
+                      f"{storage.AUTO_ALL_UP_TO} runs, else worst. result.json and scenario.toml "
+                      "are always kept")
+    camp.add_argument("--keep-worst", type=number(1, 100_000, integer=True), default=storage.WORST,
+                      metavar="N", help=f"--keep worst: how many (default {storage.WORST})")
     camp.set_defaults(func=campaign.cmd_campaign)
     for name, help_text, module, add_arguments, func in (
             ("inject", "a fault-injecting gateway between two real buses", gateway,
@@ -237,7 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
             ("watch", "a live view of a bus, decoded through the DBC", watch,
              watch.add_watch_arguments, watch.watch_main),
             ("attack", "a hostile node that knows only the DBC: replays, forges, floods, "
-             "takes over", attack, attack.add_attack_arguments, attack.attack_main)):
+             "takes over", attack, attack.add_attack_arguments, attack.attack_main),
+            ("diag", "a UDS tester: DTCs with status and snapshots, DIDs, clear, calibration",
+             diag, diag.add_diag_arguments, diag.diag_main)):
         tool = sub.add_parser(name, help=help_text, description=module.DESCRIPTION,
                               formatter_class=parser.formatter_class)
         add_common_arguments(tool, f"abs-sim {name}")

@@ -28,7 +28,7 @@ from plant_emulator.node import Lockstep, PlantNode
 from . import virtual
 from .injector import Injector
 from .plant import plant_result, prepare_out
-from .report import results
+from .report import fdi, results
 from .scenario import Scenario
 
 _channels = itertools.count()
@@ -78,9 +78,12 @@ def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None
         "ecu_phase_us", "ecu_drift_ppm", "sensor_jitter_us", "bus_latency_us", "seed")},
         "stalls": len(sc.timing.stall), "ecu": ecu.timing()}
     result["nodes"]["ecu"] = {k: v for k, v in ecu.stats.as_dict().items()}
+    result["diagnostics"] = ecu.diagnostics()
+    result["fault_detection"] = fdi.score(sc, result["diagnostics"], node.trace.columns())
     if injector is not None:
         result["nodes"]["injector"] = injector.summary()
-    result["ecu_params"] = {"command_delay_cycles": ecu.params.command_delay_cycles}
+    result["ecu_params"] = {"command_delay_cycles": ecu.params.command_delay_cycles,
+                            "command_timing": ecu.params.command_timing}
     results.name_controller(result, controller)
     results.write(out / "result.json", result)
     return result
@@ -140,6 +143,8 @@ def run_lockstep(sc: Scenario, controller: str, out: Path, dbc: str | None = Non
             bus.shutdown()
     result = plant_result(sc, node, codec, False, status, reason)
     result["nodes"]["ecu"] = {k: v for k, v in ecu.stats.as_dict().items()}
+    result["diagnostics"] = ecu.diagnostics()
+    result["fault_detection"] = fdi.score(sc, result["diagnostics"], node.trace.columns())
     if injector is not None:
         result["nodes"]["injector"] = injector.summary()
     results.name_controller(result, controller)

@@ -23,6 +23,7 @@ import pytest
 from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S
 
 from .api import Run, first_mode, run
+from .diag import expect_dtcs
 
 
 class AbsSim:
@@ -40,6 +41,7 @@ class AbsSim:
                    out=self.folder / f"run-{self.runs}", lockstep_timeout_s=lockstep_timeout_s)
 
     first_mode = staticmethod(first_mode)    # abs_bench.api.first_mode: a Run or its result.json
+    expect_dtcs = staticmethod(expect_dtcs)  # abs_bench.diag.expect_dtcs: assert on the DTCs set
 
 
 @pytest.fixture

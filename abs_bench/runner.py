@@ -32,7 +32,7 @@ from abs_common.loopback import fresh_channel
 from abs_common.timing import LOCKSTEP_TIMEOUT_BUS_FAULTS_S, LOCKSTEP_TIMEOUT_S
 
 from . import scenario as scenario_mod
-from .report import results
+from .report import fdi, results
 
 SPIN_US = 300  # busy-poll before sleeping, when the nodes are pinned to a CPU each
 RUN_FILES = ("result.json", "trace.csv", "bus.asc", "ecu_stats.json", "injector.json",
@@ -372,10 +372,14 @@ def _merge(out: Path, sc, controller: str, ecu_stats: Path, failure: str | None,
         try:
             stats = json.loads(ecu_stats.read_text())
             result["nodes"]["ecu"] = {k: stats[k] for k in ("sent", "received", "rejected", "lost",
-                                                            "late", "send_errors", "timeouts",
+                                                            "late", "send_errors", "timeouts", "diagnostic",
                                                             "rejected_by_reason") if k in stats}
             if stats.get("timing"):
                 result.setdefault("timing", {})["ecu"] = stats["timing"]
+            if stats.get("diagnostics") is not None:
+                result["diagnostics"] = stats["diagnostics"]
+                result["fault_detection"] = fdi.score(sc, stats["diagnostics"],
+                                                      results.read_trace(out / "trace.csv"))
         except ValueError:
             pass
     results.name_controller(result, controller)

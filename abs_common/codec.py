@@ -143,6 +143,11 @@ class Decoded:
     counter: int
 
 
+def is_diagnostic(attrs: dict) -> bool:
+    """A diagnostic frame (Vector's DiagRequest/DiagResponse message attributes)."""
+    return any(getattr(attrs.get(a), "value", 0) in (1, "yes") for a in ("DiagRequest", "DiagResponse"))
+
+
 class Codec:
     """Encode and decode this project's frames from a DBC file."""
 
@@ -156,8 +161,14 @@ class Codec:
         self._layouts: dict[str, Layout | None] = {}
         self._messages: dict[str, object] = {}
         self._ranges: dict[str, dict[str, tuple[float, float]]] = {}
+        # UDS over ISO-TP (DiagRequest/DiagResponse "yes"): raw transport frames, no E2E or
+        # SecOC, no cycle; their IDs by name (ecu.diag serves them, abs_bench.diag asks)
+        self.diagnostic: dict[str, int] = {}
         for message in self.db.messages:
             attrs = message.dbc.attributes if message.dbc else {}
+            if is_diagnostic(attrs):
+                self.diagnostic[message.name] = message.frame_id
+                continue
             cycle_ms = message.cycle_time
             if not cycle_ms:
                 raise ConfigError(f"{path}: message {message.name} has no GenMsgCycleTime")

@@ -137,7 +137,7 @@ class RxFreshness:
 
     def __init__(self, codec: Codec, node: str, trip: int | None = 0) -> None:
         self.names = [m.name for m in codec.db.messages
-                      if node in m.receivers and codec.frames[m.name].auth
+                      if m.name in codec.frames and node in m.receivers and codec.frames[m.name].auth
                       and not codec.frames[m.name].sync]
         self.sender_of = {n: codec.frames[n].sender for n in self.names}
         self.new_trip(trip)
@@ -174,7 +174,7 @@ class ReceiveGate:
         self.plausible = plausible      # (name, values, counter) -> bool, for genuine frames
         self.config = config or GateConfig()
         names = [m.name for m in codec.db.messages
-                 if node in m.receivers and not codec.frames[m.name].sync]
+                 if m.name in codec.frames and node in m.receivers and not codec.frames[m.name].sync]
         self.accepts = {codec.frames[n].frame_id: n for n in names}
         self.specs = {n: codec.frames[n] for n in names}
         self.freshness = freshness or RxFreshness(codec, node)

@@ -14,6 +14,7 @@ class FrameStats:
     late: int = 0
     send_errors: int = 0
     timeouts: int = 0          # lockstep cycles that went without an answer
+    diagnostic: int = 0        # frames handed to the UDS stack (ISO-TP counts its own errors)
     rejected_by_reason: Counter = field(default_factory=Counter)
 
     def reject(self, reason: str) -> None:
@@ -26,5 +27,6 @@ class FrameStats:
     def as_dict(self) -> dict:
         return {"sent": self.sent, "received": self.received, "rejected": self.rejected,
                 "lost": self.lost, "late": self.late, "send_errors": self.send_errors, "timeouts": self.timeouts,
+                "diagnostic": self.diagnostic,
                 "rejected_by_reason": dict(sorted(self.rejected_by_reason.items()))}
 

@@ -19,6 +19,13 @@ import statistics
 import sys
 from pathlib import Path
 
+from abs_bench.campaign import METRICS
+from abs_bench.report import fdi
+
+
+# runs.csv's result columns (every other column is the run's point)
+RESULTS = (*METRICS, *fdi.row_values({}))
+
 
 def schedule_of(row: dict) -> str:
     try:
@@ -30,11 +37,7 @@ def schedule_of(row: dict) -> str:
 def point_of(row: dict) -> str:
     """The run's point without its schedule: what pairs a frame run with its clock twin."""
     return json.dumps({k: v for k, v in row.items() if k not in ("key", "timing", "timing.schedule")
-                       and k.split(".")[0] not in ("status", "verdict", "stopping_distance_m",
-                                                   "limit_distance_m", "distance_ratio",
-                                                   "slip_mae", "recovery_time_s",
-                                                   "degraded_modes", "modes_entered",
-                                                   "rejected_frames", "reason")}, sort_keys=True)
+                       and k.split(".")[0] not in RESULTS}, sort_keys=True)
 
 
 def campaign_rows(doc: str, prog: str) -> tuple[argparse.Namespace, list[dict]] | None:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import can
 
+from abs_common import diagnostics
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
 from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
                              parser as make_parser, run_main)
@@ -57,7 +58,10 @@ def build_parser():
                         "period on a CPU of its own gives the steadiest periods)")
     parser.add_argument("--log", help="record every frame the ECU sends and hears (.asc, .blf, "
                         ".log, .csv ... as python-can's Logger writes them)")
-    parser.add_argument("--stats", help="write frame counts and timing as JSON here on exit")
+    parser.add_argument("--stats", help="write frame counts, timing and the DTCs as JSON here on exit")
+    parser.add_argument("--diag-key-file", metavar="FILE", help="the UDS SecurityAccess key, 32 hex "
+                        f"digits (not the SecOC key; default ${diagnostics.DIAG_KEY_ENV}, else the "
+                        "catalogue's development key, dbc/dtcs.toml)")
     parser.add_argument("--quiet", action="store_true", help="no status lines")
     return parser
 
@@ -71,12 +75,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         key, store = auth_from_args(ns, "ecu", freshness_slots(Codec(ns.dbc), "ABS_ECU"))
+        diag_key = diagnostics.diag_key(ns.diag_key_file)
         codec = Codec(ns.dbc, key=key)
         params = params_from_args(ns, codec)
         stop = StopFlag()
         spec = spec_from_args(ns)
         bus = open_bus(spec, spin_s=ns.spin_us * 1e-6, default_bitrate=codec.bitrate)
-        node = EcuNode(bus, codec, params, store=store)
+        node = EcuNode(bus, codec, params, store=store, diag_key=diag_key)
         if ns.log:
             try:
                 node.bus_log = can.Logger(ns.log)
@@ -119,7 +124,8 @@ def write_stats(path: Path, node: EcuNode, params: EcuParams, schedule: str) -> 
         path.write_text(json.dumps(
             {"node": "ecu", "controller": params.kind, "schedule": schedule,
              "drives": node.drives, "heartbeats": node.heartbeats, "resumes": node.resumes,
-             "resyncs": node.resyncs, **node.stats.as_dict(), "freshness": node.fvm.stats.as_dict(),
+             "resyncs": node.resyncs, "resets": node.resets, **node.stats.as_dict(),
+             "freshness": node.fvm.stats.as_dict(), "diagnostics": node.diagnostics(),
              "timing": node.timing() if schedule == "clock" else None}, indent=2) + "\n")
     except OSError as error:
         log.warning("--stats %s: %s", path, error.strerror or error)

@@ -62,6 +62,8 @@ class EcuInputs:
     commanded: bool = True         # the plant applies this ECU's requests (VehicleStatus
                                    # PlantMode Normal), not the driver's base brake
     advance: int = 1               # plant cycles since the last step (> 1: cycles to predict)
+    command_split: float = 0.0     # the last request took effect this fraction of a period
+                                   # after the sample (clock schedule: its release's data age)
     sample_lag: int = 0            # plant cycles the wheel speed is older than this step's
                                    # instant (the one its command is applied from)
     V_lag: int = 0                 # ... the vehicle speed
@@ -92,6 +94,8 @@ class EcuState:
     T_b_meas_nm: float         # last measured braking torque (for the wheel observer)
     T_mf_nm: float = 0.0       # last requests sent
     T_hf_nm: float = 0.0
+    T_mf_before_nm: float = 0.0   # ... and the ones before them
+    T_hf_before_nm: float = 0.0
     peak: setpoint.PeakState | None = None
     control: object = None     # the controller's own state (Controller.initial, .step)
     T_mavail_nm: float = 0.0   # last available regenerative torque (motor observer's limit)
@@ -211,12 +215,18 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     track = unlocked * Ts < p.lock_settle_s - 1e-12
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
                                wheel.F_x_hat, gains.vehicle, m, track=track)
+    # a plant that does not wait for the command (it takes one when it arrives, command_split
+    # > 0) brakes its first cycle on the base brake: the drive's first request has not acted
+    # on this sample, and the actuator observers follow the measurement and learn no bias
+    applied = u.commanded and not (s.k == 1 and u.command_split > 0.0)
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
-                                   s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=u.commanded)
+                                   s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=applied,
+                                   T_hf_before=s.T_hf_before_nm, split=u.command_split)
     T_mavail_now = available_regen_torque_nm(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok
                                              else wheel.omega_hat, u.soc, p.motor)
     motor = obs.hydraulic_step(o.motor, u.T_m_meas_nm if u.brake_ok else None,       # (11)
-                               s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now, u.commanded)
+                               s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now, applied,
+                               s.T_mf_before_nm, u.command_split)
     observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
     V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
     f_am = motor.f_ah_hat if est else 0.0
@@ -302,7 +312,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
                      omega_hat_radps=wheel.omega_hat, V_hat_mps=V_hat_now, lam_ref=lam_ref,
                      f_am_hat_nm=motor.f_ah_hat, f_sw_hat_radps=wheel.f_sw_hat)
     state = EcuState(k=s.k + 1, observers=observers, T_b_meas_nm=T_b_meas, T_mf_nm=T_mf,
-                     T_hf_nm=T_hf, peak=peak, control=control, T_mavail_nm=T_mavail,
+                     T_hf_nm=T_hf, T_mf_before_nm=s.T_mf_nm, T_hf_before_nm=s.T_hf_nm,
+                     peak=peak, control=control, T_mavail_nm=T_mavail,
                      # a step with no new sample keeps the last one (and counts the cycles
                      # since): dropping it cost the next sample too, and on a loaded clock
                      # schedule, alternating, every road sample and the free-roll re-anchor

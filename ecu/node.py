@@ -23,12 +23,15 @@ Before the first drive and between drives it announces itself with EcuStatus fra
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import random
 import time
 from dataclasses import replace
 
 import can
 
+from abs_common import diagnostics
 from abs_common.codec import Codec
 from abs_common.contract import kind_number
 from abs_common.freshness import Slave, join, msg_of, trip_of
@@ -36,7 +39,7 @@ from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slot
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 
-from . import core, degrade, frames, observers, plausibility
+from . import core, degrade, diag, dtc, frames, observers, plausibility
 from .frames import SENSOR_FRAMES, SPEED_SIGNALS
 from .params import EcuParams
 from .schedule import ClockSchedule
@@ -46,12 +49,31 @@ log = logging.getLogger(__name__)
 MAX_BATCH = 4096        # frames taken in one turn of the frame schedule's receive loop
 
 
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("abs-sim")
+    except Exception:              # not installed (a source tree on sys.path)
+        return "unknown"
+
+
+SOFTWARE_VERSION = _version()
+_DBC_HASHES: dict[str, str] = {}
+
+
+def _dbc_hash(codec: Codec) -> str:
+    key = str(codec.path)
+    if key not in _DBC_HASHES:
+        _DBC_HASHES[key] = hashlib.sha256(codec.path.read_bytes()).hexdigest()[:16]
+    return _DBC_HASHES[key]
+
+
 
 class EcuNode:
     def __init__(self, bus: can.BusABC, codec: Codec, params: EcuParams,
                  gate_config: GateConfig | None = None,
                  degrade_params: degrade.DegradeParams | None = None,
-                 store: FreshnessStore | None = None) -> None:
+                 store: FreshnessStore | None = None, diag_key: bytes | None = None) -> None:
         self.bus, self.codec, self.params = bus, codec, params
         self.stats = FrameStats()
         self.gate_config = gate_config or GateConfig()
@@ -75,6 +97,8 @@ class EcuNode:
         self._resync = False
         self._ws_pending = False           # a wheel speed in the batch being handled
         self._instant = frames.Instant()   # the last step's instant, in plant cycles (ws msg counter)
+        self.release_age_s = 0.0           # clock schedule: this release's age of the newest sample
+        self._command_age_s = 0.0          # ... and the last step's (when its request acted)
         self.schedule: ClockSchedule | None = None   # the clock schedule, once started
         self._latest_fv: dict[str, int] = {}   # the FV of each frame's newest accepted sample
         self.skipped_since_step = 0       # clock schedule: releases skipped since the last step
@@ -106,11 +130,31 @@ class EcuNode:
                                          # simulated one (abs_bench.virtual)
         self.status_printer = None       # called with a readable line about once a second
         self._last_status_line = time.monotonic()
+        # diagnostics: DTCs from the monitors each step (ecu.dtc), UDS for a tester (ecu.diag)
+        self.catalogue = diagnostics.load()
+        self.monitors = dtc.compile_monitors(self.catalogue, params.Ts_s)
+        self.dtc_memory = dtc.new_memory(self.monitors)
+        self._implausible: dict[str, bool] = {}   # frames failing plausibility since the last step
+        self._auth_failures = 0
+        self.resets = 0
+        self.diag: diag.DiagLink | None = None
+        if all(n in codec.diagnostic for n in (self.catalogue.uds.physical_request,
+                                               self.catalogue.uds.functional_request,
+                                               self.catalogue.uds.response)):
+            services = diag.Services(self, self.catalogue, diag_key or diagnostics.diag_key(),
+                                     random.SystemRandom())
+            self.diag = diag.DiagLink(services, codec.diagnostic, self._send_raw)
+            self.diag.on_reset = self.soft_reset
 
     # --- receive -------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float, trigger: bool = True) -> None:
         """Process one received frame. Never raises: a bad frame is counted and dropped.
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
+        if self.diag is not None and self.diag.accepts(msg):   # a tester's: served when idle
+            self._log_frame(msg)
+            self.stats.diagnostic += 1
+            self.diag.on_frame(msg)
+            return
         if self.fvm.is_sync(msg):            # freshness management (abs_common.freshness)
             self._log_frame(msg)
             if self.fvm.on_sync(msg):            # counted in fvm.stats (--stats "freshness")
@@ -222,6 +266,8 @@ class EcuNode:
             return True
         self._samples[name], ok = plausibility.check(self._samples[name], name, values[signal], fv,
                                                      self.params.Ts_s, self.plausibility)
+        if not ok:
+            self._implausible[name] = True
         return ok
 
     def _gap(self) -> bool:
@@ -249,6 +295,7 @@ class EcuNode:
         self.gate = self._new_gate()
         self.degrade_state = degrade.DegradeState()
         self._stuck = {n: degrade.StuckState() for n in self._stuck}
+        self.dtc_memory = dtc.new_cycle(self.dtc_memory)     # an operation cycle is a drive
 
     def safe_step(self) -> bool:
         try:
@@ -286,9 +333,10 @@ class EcuNode:
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        inputs = replace(inputs, **self._cycles(resynced))
+        inputs = replace(inputs, **self._cycles(resynced), command_split=self._command_split())
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
+        self._diagnose(out)
         fv = self._next_fv()                 # one freshness value per step, for both frames
         if fv is None:
             return True                      # not synchronised: nothing authentic to send
@@ -296,6 +344,101 @@ class EcuNode:
         if self.state.k % self.status_every == 1 or self.status_every == 1:
             self._send_status(out, fv)
         return True
+
+    def _command_split(self) -> float:
+        """When the last request took effect, as a fraction of the plant's period after the
+        sample this step reads: on the clock schedule the data's age at its release (the plant
+        takes a command when it arrives); 0 in lockstep, where the plant waits for it."""
+        age, self._command_age_s = self._command_age_s, self.release_age_s
+        if not self.clock_schedule or not self.params.command_timing:
+            return 0.0
+        return min(max(age / self.params.Ts_s, 0.0), 1.0)
+
+    def _diagnose(self, out: core.EcuOutputs) -> None:
+        """This step's observations into the DTC memory (ecu.dtc)."""
+        reasons = self.stats.rejected_by_reason
+        auth = sum(reasons[r] for r in dtc.AUTH_REASONS)
+        t = self.drive_time_s()
+        seen = dtc.Observations(
+            out, {n: self.gate.usable(n) for n in SENSOR_FRAMES},
+            {n: s.stuck for n, s in self._stuck.items()}, self._implausible,
+            auth > self._auth_failures, out.mode, out.V_hat_mps > self.standstill_mps, t,
+            observers.mass_at_bound(self.state.observers.vehicle.theta_hat, self.params.model))
+        self._auth_failures = auth
+        if self._implausible:
+            self._implausible = {}
+        self.dtc_memory = dtc.step(self.dtc_memory, self.monitors, seen, t, self._snapshot)
+
+    def drive_time_s(self) -> float:
+        """Time since the drive began, in plant cycles (the WheelSpeed counters)."""
+        return self._ws_steps * self.params.Ts_s
+
+    def _snapshot(self) -> tuple:
+        values = self.live_values()
+        return tuple(values[n] for n in self.catalogue.snapshot.dids)
+
+    def live_values(self) -> dict:
+        """Every DID's value now (the catalogue names them; ecu.diag encodes them)."""
+        out, p = self.last_out, self.params
+        theta = self.state.observers.vehicle.theta_hat if self.state is not None else 0.0
+        st = self.stats
+        values = {"software_version": SOFTWARE_VERSION, "dbc_hash": _dbc_hash(self.codec),
+                  "controller_kind": self._kind, "controller_name": p.kind,
+                  "time_s": self.drive_time_s(), "mode": out.mode if out else core.MODE_STANDBY,
+                  "mass_kg": 1.0 / theta if theta > 0 else 0.0,
+                  "frames_received": st.received, "frames_rejected": st.rejected,
+                  "frames_lost": st.lost, "frames_sent": st.sent,
+                  "smc_k": p.smc.k, "smc_epsilon": p.smc.eps,
+                  "slip_setpoint_fixed": 0.0 if p.adaptive_setpoint else p.smc.slip_setpoint,
+                  "tau_h_s": p.model.tau_h_s}
+        for name, field in (("V_hat_mps", "V_hat_mps"), ("omega_hat_radps", "omega_hat_radps"),
+                            ("slip", "lam"), ("slip_setpoint", "lam_ref"), ("f_ah_hat_nm", "f_ah_hat_nm"),
+                            ("f_am_hat_nm", "f_am_hat_nm"), ("f_sv_hat_mps", "f_sv_hat_mps"),
+                            ("f_sw_hat_radps", "f_sw_hat_radps")):
+            values[name] = getattr(out, field) if out is not None else 0.0
+        return values
+
+    def braking(self) -> bool:
+        """A stop under way: no reset, clear or calibration write now."""
+        out = self.last_out
+        return (self.state is not None and out is not None and out.V_hat_mps > self.standstill_mps
+                and self.clock.monotonic() - self.last_ws_wall <= self.reset_gap_s)
+
+    def write_calibration(self, name: str, value: float) -> None:
+        """A tester's calibration write (ecu.diag checked session, security and range)."""
+        p = self.params
+        if name == "smc_k":
+            p = replace(p, smc=replace(p.smc, k=float(value)))
+        elif name == "smc_epsilon":
+            p = replace(p, smc=replace(p.smc, eps=float(value)))
+        elif name == "slip_setpoint_fixed":
+            p = replace(p, adaptive_setpoint=value == 0.0,
+                        smc=replace(p.smc, slip_setpoint=float(value) or p.smc.slip_setpoint))
+        elif name == "tau_h_s":
+            p = replace(p, model=replace(p.model, tau_h_s=float(value)))
+            self.gains = observers.design(p.Ts_s, p.model, p.T_b_max_nm)
+        else:
+            raise KeyError(name)
+        self.params = p
+        log.info("ECU: calibration %s = %g", name, value)
+
+    def soft_reset(self) -> None:
+        """ECUReset: the node resumes as after a restart (the DTC memory, non-volatile, stays):
+        no drive, a new freshness trip asked for."""
+        self.resets += 1
+        self._new_drive()
+        self.last_out = None
+        self.fvm.resynchronise()
+
+    def serve_tester(self, now: float) -> None:
+        """UDS requests that have arrived, between control steps."""
+        if self.diag is not None:
+            self.diag.poll(now)
+
+    def diagnostics(self) -> dict:
+        """What result.json and --stats report: the DTCs set since the last clear."""
+        return {"dtcs": dtc.report(self.dtc_memory, self.monitors), "cycles": self.dtc_memory.cycle,
+                "uds": dict(self.diag.services.counts) if self.diag is not None else None}
 
     def _cycles(self, restart: bool) -> dict:
         """This step's instant and the measurements' age (ecu.frames.step_instant)."""
@@ -338,6 +481,7 @@ class EcuNode:
         """Between drives, announce presence; and the freshness requests due. Called on every
         turn of a receive loop, whatever traffic there is."""
         self.service(now)
+        self.serve_tester(now)
         if now - self.last_ws_wall > self.reset_gap_s and now - self._last_announce >= self.announce_period_s:
             fv = self._next_fv()
             if fv is not None:

@@ -295,6 +295,8 @@ class HydraulicGains:
     phi: float           # exp(-Ts / tau_h)
     l_T: float
     l_f: float
+    Ts_s: float = 0.0    # the period and the lag they are designed for (the split prediction)
+    tau_lag_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,12 +319,13 @@ def lag_design(Ts_s: float, tau_lag_s: float, tau_s: float = 0.004) -> Hydraulic
     l1 = 1.0 + phi - 2.0 * z                        # trace = phi - l1 + 1 = 2 z
     l2 = (z * z - phi + l1) / (1.0 - phi)           # det = phi - l1 + l2 (1 - phi) = z^2
     # L_c = A_d^-1 L; A_d^-1 = [[1/phi, -(1 - phi)/phi], [0, 1]]
-    return HydraulicGains(phi, (l1 - (1.0 - phi) * l2) / phi, l2)
+    return HydraulicGains(phi, (l1 - (1.0 - phi) * l2) / phi, l2, Ts_s, tau_lag_s)
 
 
 def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: float,
                    g: HydraulicGains, T_hmax_nm: float, limit_now: float | None = None,
-                   commanded: bool = True) -> HydraulicState:
+                   commanded: bool = True, T_hf_before: float | None = None,
+                   split: float = 0.0) -> HydraulicState:
     """``T_h_meas`` None (no usable frame): prediction only. ``commanded`` False: the actuator
     is not following this ECU's requests (the plant reports base braking): the estimate
     follows the measurement and the bias is held, since the driver's brake is no evidence of
@@ -334,7 +337,15 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
     # prediction: the actuator follows request + fault through its lag; a brake cannot push
     raw = T_hf_sent_prev + s.f_ah_hat
     u = min(max(raw, 0.0), T_hmax_nm)
-    T_bar = g.phi * s.T_h_hat + (1.0 - g.phi) * u                    # (12), exact ZOH
+    if split > 0.0 and T_hf_before is not None:
+        # the request took effect ``split`` of the period in (a plant that takes a command
+        # when it arrives, not at its tick): the one before held until then. Exact ZOH of
+        # (12) with the switch: phi T + (a - phi) u_before + (1 - a) u, a = exp(-(1-split) Ts/tau)
+        u_before = min(max(T_hf_before + s.f_ah_hat, 0.0), T_hmax_nm)
+        a = math.exp(-(1.0 - split) * g.Ts_s / g.tau_lag_s)
+        T_bar = g.phi * s.T_h_hat + (a - g.phi) * u_before + (1.0 - a) * u
+    else:
+        T_bar = g.phi * s.T_h_hat + (1.0 - g.phi) * u                # (12), exact ZOH
     clipped = limit_now is not None and T_bar > limit_now
     if clipped:
         T_bar = limit_now
@@ -380,6 +391,13 @@ def design(Ts_s: float, model: VehicleModel, T_b_max_nm: float = 0.0) -> Observe
     """``T_b_max_nm``: the most brake torque the actuators give (EcuParams.T_b_max_nm)."""
     return ObserverGains(wheel_design(Ts_s, model, T_b_max_nm=T_b_max_nm), vehicle_design(Ts_s, model),
                          hydraulic_design(Ts_s, model), lag_design(Ts_s, model.tau_m_s))
+
+
+def mass_at_bound(theta_hat: float, model: VehicleModel) -> bool:
+    """The mass estimate pinned at a bound of what vehicle_step lets it take (m_min / 1.25 to
+    m_max / 0.8, 240 to 500 kg): no car of the class is there, the speed signal's deceleration is off (a
+    drift the estimator tried to take for mass)."""
+    return theta_hat <= 0.8 / model.m_max_kg * 1.0001 or theta_hat >= 1.25 / model.m_min_kg * 0.9999
 
 
 def onset_offset_mps(omega_meas: float, V_meas: float, model: VehicleModel) -> float:

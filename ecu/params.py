@@ -95,6 +95,10 @@ class EcuParams:
     # arrives (a fraction of a cycle later). 1 for a plant that only takes commands at its
     # next tick (a tick-based actuator of another bench)
     command_delay_cycles: int = 0
+    # the actuator observers predict each request from when it took effect: on the clock
+    # schedule its release's data age into the plant's period (the plant takes a command when
+    # it arrives); False: from the period's start, as in lockstep (where it is exact)
+    command_timing: bool = True
     node: NodeParams = field(default_factory=NodeParams)
 
     def __post_init__(self) -> None:

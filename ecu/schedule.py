@@ -124,6 +124,7 @@ class ClockSchedule:
             self.drain_s.add(clock.perf_counter() - start)
             age = wall - node.last_ws_stamp     # release to the newest wheel speed's arrival
             node.ws_current = age <= Ts
+            node.release_age_s = age            # when this release's request will act
             active = now - node.last_ws_wall <= self.stale_s
             if active:
                 node.service(now)
@@ -136,6 +137,7 @@ class ClockSchedule:
                         self.period_s.add(start - previous)
                     if sent > release + Ts:
                         self.deadline_misses += 1
+                    node.serve_tester(clock.monotonic())   # a tester's requests, after the step
                 previous = start
             else:
                 previous = None

@@ -134,3 +134,31 @@ def test_a_dask_cluster_gives_the_same_runs_csv_as_the_local_pool(tmp_path, smal
                                   progress=False)
     assert on_dask.executed == local.executed == 8
     assert _rows(tmp_path / "dask" / "runs.csv") == _rows(tmp_path / "local" / "runs.csv")
+
+
+def test_a_campaign_keeps_the_worst_runs_traces_compressed_and_the_same_runs_csv(tmp_path, small):
+    """Storage: result.json and scenario.toml always; the trace and bus log, gzip-compressed,
+    of the N worst runs and of every run that failed or did not stop; runs.csv unchanged, and
+    a rerun reuses every run and keeps the same files."""
+    import gzip
+    full = campaign.run_campaign(str(small), tmp_path / "all", workers=2, in_process=True, progress=False)
+    lean = campaign.run_campaign(str(small), tmp_path / "lean", workers=2, in_process=True,
+                                 progress=False, keep="worst", keep_worst=2)
+    rows = _rows(tmp_path / "lean" / "runs.csv")
+    assert rows == _rows(tmp_path / "all" / "runs.csv")
+    stopped = sorted((r for r in rows if r["verdict"] == "stopped"), key=lambda r: -float(r["distance_ratio"]))
+    expected = {r["key"] for r in rows if r["verdict"] != "stopped"} | {r["key"] for r in stopped[:2]}
+    runs = tmp_path / "lean" / "runs"
+    kept = {p.parent.name for p in runs.glob("*/trace.csv.gz")}
+    assert kept == expected == {p.parent.name for p in runs.glob("*/bus.asc.gz")}
+    assert all((d / "result.json").exists() and (d / "scenario.toml").exists() for d in runs.iterdir())
+    key = stopped[0]["key"]
+    assert gzip.decompress((runs / key / "trace.csv.gz").read_bytes()) == \
+        gzip.decompress((tmp_path / "all" / "runs" / key / "trace.csv.gz").read_bytes())
+    assert "traces kept: worst 2 and failed" in lean.line() and lean.size_bytes < full.size_bytes
+    again = campaign.run_campaign(str(small), tmp_path / "lean", workers=2, in_process=True,
+                                  progress=False, keep="worst", keep_worst=2)
+    assert (again.executed, again.reused) == (0, 8)
+    assert {p.parent.name for p in runs.glob("*/trace.csv.gz")} == expected
+    with pytest.raises(ConfigError, match="--keep"):
+        campaign.run_campaign(str(small), tmp_path / "x", keep="some", progress=False)

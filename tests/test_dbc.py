@@ -15,6 +15,8 @@ CODEC = Codec(key=TEST_KEY)
 AUTHENTICATED = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
                  "EcuStatus", "FreshnessSync", "FreshnessRequest")
 SYNC_FRAMES = ("FreshnessSync", "FreshnessRequest")
+# UDS over ISO-TP, 11-bit normal addressing: functional and physical request, response
+DIAGNOSTIC = {"DiagFunctionalRequest": 0x7DF, "DiagRequest": 0x7E0, "DiagResponse": 0x7E8}
 
 SAMPLES = {
     "FreshnessSync": {"Reply": 1, "TripCounter": 4_000_000_123},
@@ -32,8 +34,8 @@ SAMPLES = {
 
 def test_dbc_loads_strictly_and_every_frame_has_cycle_e2e_and_units():
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
-    assert {m.name for m in db.messages} == set(SAMPLES)
-    for m in db.messages:
+    assert {m.name for m in db.messages} == set(SAMPLES) | set(DIAGNOSTIC)
+    for m in (m for m in db.messages if m.name not in DIAGNOSTIC):
         assert m.cycle_time, m.name
         assert m.get_signal_by_name("Counter").length == 4 and "E2EDataID" in m.dbc.attributes
         assert m.name in AUTHENTICATED  # every frame: SecOC, a 24-bit MAC last
@@ -125,7 +127,7 @@ def test_the_compiled_layout_codes_every_frame_exactly_as_cantools(raw, fraction
     """The codec packs and unpacks bits itself (one integer per frame, read from the DBC);
     cantools stays the reference: the same values and types from any bytes, the same bytes
     from any values, rounding included."""
-    for message in CODEC.db.messages:
+    for message in (m for m in CODEC.db.messages if m.name in CODEC.frames):
         layout = CODEC._layouts[message.name]
         assert layout is not None, message.name
         data = raw[:message.length]
@@ -146,3 +148,13 @@ def test_the_compiled_layout_codes_every_frame_exactly_as_cantools(raw, fraction
         else:
             got = word.to_bytes(message.length, "little")
         assert got == expected, message.name
+
+
+def test_the_diagnostic_frames_are_uds_on_the_usual_ids_outside_e2e_and_secoc():
+    """ISO-TP carries its own sequence: the diagnostic frames are raw 8-byte frames the codec
+    leaves to the UDS stack, on the IDs a workshop tester expects."""
+    assert CODEC.diagnostic == DIAGNOSTIC
+    assert not set(DIAGNOSTIC) & set(CODEC.frames)
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    assert {m.name for m in db.messages if "ABS_ECU" in m.receivers and m.name in DIAGNOSTIC} \
+        == {"DiagFunctionalRequest", "DiagRequest"}

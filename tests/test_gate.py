@@ -459,7 +459,8 @@ def test_ecu_gate_survives_10000_malformed_frames_and_still_serves():
         node.handle(malformed(rng, CODEC, counters), now)   # never raises
     assert len(bus.sent) == commands_before              # and never triggers a step
     fvm = node.fvm.stats                                 # sync frames: counted there
-    assert node.stats.received + node.stats.rejected + sum(fvm.rejected.values()) - base == n
+    diag = node.stats.diagnostic                         # 0x7DF/0x7E0: the UDS stack's
+    assert node.stats.received + node.stats.rejected + sum(fvm.rejected.values()) + diag - base == n
     reasons = node.stats.rejected_by_reason
     for reason in ("not_accepted", "bad_dlc", "bad_mac", "replayed"):
         assert reasons[reason] > 100, reasons

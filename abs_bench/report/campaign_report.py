@@ -73,6 +73,7 @@ def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
                 lines += [f"![heat map {pair[0]} x {pair[1]}, {c}]({name})", ""]
     else:
         lines += ["(plots skipped: install the `plots` extra)", ""]
+    lines += _detection(out, ok)
     stopped = sorted(((t, r) for t, r in ok if _ratio(r) is not None), key=lambda tr: -_ratio(tr[1]))
     lines += ["## Worst runs", "", "| ratio | controller | values | reproduce |", "|---|---|---|---|"]
     for t, r in stopped[:10]:
@@ -90,6 +91,52 @@ def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _detection(out: Path, ok: list) -> list[str]:
+    """Fault detection per target (abs_bench.report.fdi): DTC set, isolation, detection
+    times, and the false alarms of the fault-free runs; a plot of detection times."""
+    per: dict[str, list[dict]] = {}
+    free = alarms = 0
+    for _, r in ok:
+        fd = r.get("fault_detection")
+        if fd is None:
+            continue
+        if not fd["faults"]:
+            free += 1
+            alarms += bool(fd["false_alarms"])
+        for f in fd["faults"]:
+            if f.get("applicable", True):
+                per.setdefault(f["target"], []).append(f)
+    if not per and not free:
+        return []
+    lines = ["## Fault detection", "",
+             "DTCs the ECU set (dbc/dtcs.toml) against the injected faults that acted "
+             "(docs/diagnostics.md). Detection time: from when the fault acted to testFailed.", "",
+             "| target | faults | DTC set | isolated | detection p50 / p95 / max (ms) |", "|---|---|---|---|---|"]
+    for target, found in sorted(per.items()):
+        times = sorted(f["detection_ms"] for f in found if f["detection_ms"] is not None)
+        q = (lambda x: times[min(len(times) - 1, int(x * len(times)))]) if times else None
+        spread = f"{q(0.5):.0f} / {q(0.95):.0f} / {times[-1]:.0f}" if times else "-"
+        lines.append(f"| {target} | {len(found)} | {sum(f['detected'] for f in found) / len(found):.1%} | "
+                     f"{sum(f['isolated'] for f in found) / len(found):.1%} | {spread} |")
+    lines += ["", f"Fault-free runs: {free}, {alarms} with a false alarm.", ""]
+    if plt is not None and per:
+        fig, ax = plt.subplots(figsize=(7, 3.4))
+        names = sorted(per)
+        for i, target in enumerate(names):
+            ys = [f["detection_ms"] for f in per[target] if f["detection_ms"] is not None]
+            ax.scatter([i + (k % 7 - 3) * 0.03 for k in range(len(ys))], ys, s=10, alpha=0.6)
+        ax.axhline(100.0, color="0.5", lw=0.6, ls="--")
+        ax.set_xticks(range(len(names)), names, fontsize=7)
+        ax.set(ylabel="detection time (ms)", title="detection time per fault target")
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "detection_time.png", dpi=110)
+        plt.close(fig)
+        lines += ["![detection time per fault target](detection_time.png)", ""]
+    return lines
 
 
 def _values(task) -> str:

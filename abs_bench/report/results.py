@@ -9,6 +9,7 @@ degraded mode: a warning lamp on a real car) or ``not-stopped``. It is written a
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import os
 import tempfile
@@ -130,8 +131,11 @@ def _estimates(trace: dict, i: int) -> dict:
 def read_trace(path: Path) -> dict[str, list[float]]:
     """trace.csv as columns; a missing or partial file gives what it holds."""
     columns = {name: [] for name in TRACE_COLUMNS}
+    path = Path(path)
+    if not path.exists() and path.with_name(path.name + ".gz").exists():
+        path = path.with_name(path.name + ".gz")     # a campaign keeps its traces compressed
     try:
-        with open(path, newline="") as f:
+        with (gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="")) as f:
             rows = list(csv.reader(f))
     except OSError:
         return columns

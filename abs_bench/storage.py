@@ -1,0 +1,119 @@
+"""What a campaign keeps of each run (``abs-sim campaign --keep``).
+
+result.json and scenario.toml are always kept: runs.csv, the report and resuming need nothing
+else, and the scenario reproduces the run (``abs-sim run runs/<key>/scenario.toml``). The
+trace and the bus log, about a megabyte a run, are kept
+
+* ``all``: for every run;
+* ``worst``: for the ``worst`` runs with the highest distance ratio, and every run that failed
+  or did not stop (the default for campaigns of more than ``AUTO_ALL_UP_TO`` runs);
+* ``failed``: only for the runs that failed or did not stop;
+* ``none``: for no run.
+
+Kept files are gzip-compressed (trace.csv.gz, bus.asc.gz): python-can reads a .asc.gz as it
+is, and abs_bench.report.results.read_trace reads either.
+"""
+
+from __future__ import annotations
+
+import gzip
+import heapq
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+KEEP = ("all", "worst", "failed", "none")
+AUTO_ALL_UP_TO = 100           # campaigns up to this many runs keep everything by default
+WORST = 20
+BULKY = ("trace.csv", "bus.asc")
+
+
+def policy(keep: str | None, runs: int) -> str:
+    return keep or ("all" if runs <= AUTO_ALL_UP_TO else "worst")
+
+
+def _needs_keeping(result: dict) -> bool:
+    return result.get("status") != "completed" or result.get("verdict") == "not-stopped" \
+        or not isinstance(result.get("distance_ratio"), (int, float))
+
+
+@dataclass
+class Storage:
+    keep: str
+    worst: int = WORST
+    compress: bool = True
+    _heap: list = field(default_factory=list)      # (ratio, key): the kept worst, lowest first
+
+    def admit(self, key: str, result: dict, files: dict) -> tuple[dict, list[str]]:
+        """The files to store for this run, and the runs whose bulky files go now."""
+        keep, evict = self._decide(key, result)
+        out = {}
+        for name, content in files.items():
+            if name in BULKY:
+                if not keep:
+                    continue
+                if self.compress:
+                    data = content.encode() if isinstance(content, str) else content
+                    out[name + ".gz"] = gzip.compress(data, compresslevel=6, mtime=0)
+                    continue
+            out[name] = content
+        return out, evict
+
+    def _decide(self, key: str, result: dict) -> tuple[bool, list[str]]:
+        if self.keep == "none":
+            return False, []
+        if self.keep == "all" or _needs_keeping(result):
+            return True, []
+        if self.keep != "worst":
+            return False, []
+        ratio = float(result["distance_ratio"])
+        if len(self._heap) < self.worst:
+            heapq.heappush(self._heap, (ratio, key))
+            return True, []
+        if ratio <= self._heap[0][0]:
+            return False, []
+        _, out = heapq.heapreplace(self._heap, (ratio, key))
+        return True, [out]
+
+    def seen(self, key: str, result: dict, folder: Path) -> None:
+        """A run reused from an earlier campaign: it takes its place among the worst if its
+        files are there."""
+        if self.keep == "worst" and not _needs_keeping(result) and \
+                any((folder / n).exists() or (folder / f"{n}.gz").exists() for n in BULKY):
+            ratio = float(result["distance_ratio"])
+            if len(self._heap) < self.worst:
+                heapq.heappush(self._heap, (ratio, key))
+            elif ratio > self._heap[0][0]:
+                _, out = heapq.heapreplace(self._heap, (ratio, key))
+                drop(folder.parent, out)
+            else:
+                drop(folder.parent, key)
+
+
+def drop(runs: Path, key: str) -> None:
+    """A run's trace and bus log go; its result.json and scenario stay."""
+    for name in BULKY:
+        for path in (runs / key / name, runs / key / f"{name}.gz"):
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                pass
+
+
+def folder_size(path: Path) -> int:
+    total = 0
+    for root, _, names in os.walk(path):
+        for name in names:
+            try:
+                total += os.lstat(os.path.join(root, name)).st_size
+            except OSError:
+                pass
+    return total
+
+
+def human(size: int) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if size < 1000 or unit == "GB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1000
+    return f"{size:.1f} GB"

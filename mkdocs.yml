@@ -56,6 +56,7 @@ nav:
       - Controllers compared: controllers-compared.md
       - Schedules on the robustness map: schedules-robustness.md
       - Fault detection on the robustness map: fdi-robustness.md
+      - Fault detection on the wide sample: fdi-wide.md
       - Schedules on the wide sample: schedules-wide.md
       - Virtual time against the wall clock: virtual-time.md
       - Results and benchmarks: measurements.md

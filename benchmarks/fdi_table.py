@@ -34,6 +34,7 @@ def collect(out: Path):
     per = defaultdict(lambda: {"runs": 0, "detected": 0, "isolated": 0, "times": [], "large": [],
                                "drift_at": [], "latent": 0})
     free = defaultdict(lambda: [0, 0, set()])     # schedule -> [runs, with a false alarm, codes]
+    bus = defaultdict(lambda: [0, 0])             # schedule -> [bus faults, a lost-frame DTC set]
     for row in rows:
         path = out / "runs" / row["key"] / "result.json"
         if not path.exists():
@@ -50,6 +51,10 @@ def collect(out: Path):
                 free[schedule][1] += 1
                 free[schedule][2].update(fd["false_alarms"])
         for f, spec in zip(fd["faults"], faults + [{}] * len(fd["faults"])):
+            if f["target"].startswith("bus:"):      # bus faults: a line of their own
+                bus[schedule][0] += 1
+                bus[schedule][1] += f["detected"]
+                continue
             cell = per[(f["target"], schedule)]
             if not f.get("applicable", True):       # it never acted: after the stop, or latent
                 cell["latent"] += 1
@@ -63,11 +68,11 @@ def collect(out: Path):
                     cell["large"].append(f["detection_ms"])
                 if f.get("size_at_detection") is not None:
                     cell["drift_at"].append(f["size_at_detection"])
-    return per, free
+    return per, free, bus
 
 
 def table(out: Path) -> str:
-    per, free = collect(out)
+    per, free, bus = collect(out)
     lines = [f"# Fault detection: `{out.name}`", "",
              "| target | schedule | faulted runs | never acted | DTC set | isolated | detection p50 / p95 / max (ms) "
              "| large biases p95 (ms) | drifts: size at detection |",
@@ -84,6 +89,10 @@ def table(out: Path) -> str:
     lines += ["", "Fault-free runs: " + "; ".join(
         f"{s} {n} runs, {bad} with a false alarm{' (' + ', '.join(sorted(codes)) + ')' if codes else ''}"
         for s, (n, bad, codes) in sorted(free.items()))]
+    if bus:
+        lines += ["", "Bus faults on sensor frames (random loss, one-cycle delays): a lost-frame DTC on " + "; ".join(
+            f"{s} {d} of {n}" for s, (n, d) in sorted(bus.items())) + ". A loss the receive deadline "
+            "absorbs is tolerated: the frame never becomes unusable for the DTC's 10 ms."]
     return "\n".join(lines) + "\n"
 
 

@@ -64,6 +64,8 @@ class EcuInputs:
     advance: int = 1               # plant cycles since the last step (> 1: cycles to predict)
     command_split: float = 0.0     # the last request took effect this fraction of a period
                                    # after the sample (clock schedule: its release's data age)
+    plant_waits: bool = True       # the plant waits for each command (lockstep); False: it
+                                   # takes one when it arrives (real time, the clock schedule)
     sample_lag: int = 0            # plant cycles the wheel speed is older than this step's
                                    # instant (the one its command is applied from)
     V_lag: int = 0                 # ... the vehicle speed
@@ -164,6 +166,17 @@ def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, 
                    V_prev=vehicle.V_hat, prev_ticks=s.prev_ticks + ticks, unlocked=s.unlocked + ticks)
 
 
+def _limit_tolerance(omega_radps: float, soc: float, T_mavail_nm: float, p: EcuParams) -> float:
+    """How far the motor's true limit may be from the one computed: the state of charge on
+    the bus is quantised (``p.soc_resolution``), and where k_soc falls (0.8 to 0.9) half a step
+    of it moves the limit by up to 13 N m. 0 where the limit does not depend on it."""
+    if not p.soc_resolution or soc < 0.8 - p.soc_resolution:
+        return 0.0
+    h = 0.5 * p.soc_resolution
+    return max(abs(available_regen_torque_nm(omega_radps, soc - h, p.motor) - T_mavail_nm),
+               abs(available_regen_torque_nm(omega_radps, soc + h, p.motor) - T_mavail_nm))
+
+
 def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
     """Measurements ``u.sample_lag`` cycles old, moved to this step's instant by the model the
     observers run: the wheel by eq (4) under the measured torque and the estimated tyre force,
@@ -215,18 +228,19 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     track = unlocked * Ts < p.lock_settle_s - 1e-12
     vehicle = obs.vehicle_step(o.vehicle, u.V_meas_mps if u.V_ok else None,
                                wheel.F_x_hat, gains.vehicle, m, track=track)
-    # a plant that does not wait for the command (it takes one when it arrives, command_split
-    # > 0) brakes its first cycle on the base brake: the drive's first request has not acted
-    # on this sample, and the actuator observers follow the measurement and learn no bias
-    applied = u.commanded and not (s.k == 1 and u.command_split > 0.0)
+    # a plant that does not wait for the command (it takes one when it arrives) brakes its
+    # first cycle on the base brake: the drive's first request has not acted on this sample,
+    # and the actuator observers follow the measurement and learn no bias from it
+    applied = u.commanded and not (s.k == 1 and not u.plant_waits)
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
                                    s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=applied,
                                    T_hf_before=s.T_hf_before_nm, split=u.command_split)
-    T_mavail_now = available_regen_torque_nm(max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok
-                                             else wheel.omega_hat, u.soc, p.motor)
+    omega_avail = max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok else wheel.omega_hat
+    T_mavail_now = available_regen_torque_nm(omega_avail, u.soc, p.motor)
     motor = obs.hydraulic_step(o.motor, u.T_m_meas_nm if u.brake_ok else None,       # (11)
                                s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now, applied,
-                               s.T_mf_before_nm, u.command_split)
+                               s.T_mf_before_nm, u.command_split,
+                               _limit_tolerance(omega_avail, u.soc, T_mavail_now, p))
     observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
     V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
     f_am = motor.f_ah_hat if est else 0.0

@@ -333,7 +333,8 @@ class EcuNode:
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        inputs = replace(inputs, **self._cycles(resynced), command_split=self._command_split())
+        inputs = replace(inputs, **self._cycles(resynced), command_split=self._command_split(),
+                         plant_waits=not self.clock_schedule)
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._diagnose(out)

@@ -325,7 +325,7 @@ def lag_design(Ts_s: float, tau_lag_s: float, tau_s: float = 0.004) -> Hydraulic
 def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: float,
                    g: HydraulicGains, T_hmax_nm: float, limit_now: float | None = None,
                    commanded: bool = True, T_hf_before: float | None = None,
-                   split: float = 0.0) -> HydraulicState:
+                   split: float = 0.0, limit_tolerance: float = 0.0) -> HydraulicState:
     """``T_h_meas`` None (no usable frame): prediction only. ``commanded`` False: the actuator
     is not following this ECU's requests (the plant reports base braking): the estimate
     follows the measurement and the bias is held, since the driver's brake is no evidence of
@@ -357,7 +357,9 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
     if raw < u:                                   # predicted at 0
         learn = g.l_f if e > 0.0 else 0.0
     elif raw > u or clipped:                      # predicted at the limit
-        learn = g.l_f if e < 0.0 else 0.0
+        # below it by more than the limit's own uncertainty (``limit_tolerance``: the motor's
+        # limit from a quantised state of charge): the actuator is short of it, a bias
+        learn = g.l_f if e < -limit_tolerance else 0.0
     else:
         learn = g.l_f
     return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + learn * e)  # (26), (27)

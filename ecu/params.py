@@ -95,10 +95,15 @@ class EcuParams:
     # arrives (a fraction of a cycle later). 1 for a plant that only takes commands at its
     # next tick (a tick-based actuator of another bench)
     command_delay_cycles: int = 0
-    # the actuator observers predict each request from when it took effect: on the clock
+    # True: the actuator observers predict each request from when it took effect, on the clock
     # schedule its release's data age into the plant's period (the plant takes a command when
-    # it arrives); False: from the period's start, as in lockstep (where it is exact)
-    command_timing: bool = True
+    # it arrives); False (the default): from the period's start, as in lockstep, where it is
+    # exact. Measured both ways on the wide sample (docs/design.md): True halves the onset
+    # transient of the actuator estimates on the clock schedule and moves nothing else
+    command_timing: bool = False
+    # the resolution of the state of charge on the bus (the DBC's; set from the codec): the
+    # motor's limit the ECU computes from it is that uncertain where k_soc falls (0.8-0.9)
+    soc_resolution: float = 0.0
     node: NodeParams = field(default_factory=NodeParams)
 
     def __post_init__(self) -> None:
@@ -129,4 +134,5 @@ def from_settings(codec, controller, slip_setpoint: float | str = "adaptive",
                   k=base.k if k is None else k, eps=base.eps if eps is None else eps)
     return EcuParams(Ts_s=Ts, controller=controller, smc=smc, adaptive_setpoint=adaptive,
                      T_mcmd_max_nm=codec.signal_range("TorqueCommand", "MotorTorqueRequest")[1],
-                     command_delay_cycles=0)
+                     command_delay_cycles=0,
+                     soc_resolution=codec.resolution("VehicleStatus", "StateOfCharge"))

@@ -318,13 +318,17 @@ CLOCK = {"schedule": "clock", "sensor_jitter_us": 500.0, "ecu_drift_ppm": 100.0,
 @pytest.mark.parametrize("road", [{"preset": "paper-dry"},
                                   {"preset": "dry-asphalt", "change": [{"at_m": 6.0, "preset": "snow"}]}],
                          ids=["dry", "dry-to-snow"])
-def test_a_fault_free_stop_sets_no_dtc_on_either_schedule(tmp_path, timing, road):
+@pytest.mark.parametrize("soc", [0.5, 0.824557], ids=["soc-0.5", "soc-0.82"])
+def test_a_fault_free_stop_sets_no_dtc_on_either_schedule(tmp_path, timing, road, soc):
     """No false alarm: brake onset (thousands of N m in a few cycles), a road change, the end
     of the stop, on the frame and the clock schedule. The clock schedule's plant takes a
     command when it arrives (and its first cycle is base braking): before the actuator
-    observers knew, a phantom -80 N m motor bias set C1002-77 on every such stop."""
-    sc = abs_bench.build_scenario("nominal", road=road, vehicle={"initial_speed_mps": 12.0, "mass_kg": 290.0},
-                                  timing=timing)
+    observers knew, a phantom -80 N m motor bias set C1002-77 on every such stop. Between 0.8
+    and 0.9 state of charge the motor's limit falls steeply and the bus carries the charge to
+    0.004: the limit the ECU computes is 13 N m off, which the motor observer ratcheted into a
+    -160 N m bias before it knew the limit's uncertainty."""
+    sc = abs_bench.build_scenario("nominal", road=road, timing=timing,
+                                  vehicle={"initial_speed_mps": 12.0, "mass_kg": 290.0, "state_of_charge": soc})
     run = abs_bench.run(sc, "aftsmc", out=tmp_path / "r")
     assert run.verdict == "stopped"
     expect_dtcs(run, [])

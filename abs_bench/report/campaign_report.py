@@ -106,7 +106,7 @@ def _detection(out: Path, ok: list) -> list[str]:
             free += 1
             alarms += bool(fd["false_alarms"])
         for f in fd["faults"]:
-            if f.get("applicable", True):
+            if f.get("applicable", True) and not f["target"].startswith("bus:"):
                 per.setdefault(f["target"], []).append(f)
     if not per and not free:
         return []

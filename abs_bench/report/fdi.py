@@ -3,8 +3,9 @@
 From the DTCs the ECU set (result.json ``diagnostics``: its DTC memory, as a tester reads it
 over UDS) and the scenario's faults, per injected fault:
 
-* ``effective_s``: when the fault first changed what the ECU sees, from the plant's trace: a
-  sensor fault at its onset while the car moves; an actuator fault once its effect on the
+* ``effective_s``: when the fault first changed what the ECU sees by the DTC's threshold, from
+  the plant's trace: a sensor bias at its onset while the car moves (a drift once it has grown
+  to the threshold; a bias under it never); an actuator fault once its effect on the
   torque exceeds the DTC's threshold (a -200 N m hydraulic bias does nothing while the request
   is 0, the motor carrying the stop on ice; a -100 N m motor bias nothing once regeneration
   has faded to 40 N m). None: it never did (``applicable`` false: nothing to detect);
@@ -42,9 +43,15 @@ def effective_s(f: dict, trace: dict | None, cat: Catalogue) -> float | None:
         active &= t < f["end_s"]
     active &= np.asarray(trace["V_mps"], dtype=float) > MOVING_MPS
     target = f["target"]
+    threshold = min((d.threshold for d in cat.dtc if d.primary and d.monitor == "estimate"
+                     and d.covers(target)), default=0.0)
+    if f["value"] is not None and f["kind"] == "bias" and abs(f["value"]) <= threshold:
+        return None                        # below what the DTC is set for: nothing to detect
+    if f["value"] is not None and f["kind"] == "drift":
+        if f["value"] == 0.0:
+            return None
+        active &= t >= f["start_s"] + threshold / abs(f["value"]) - 1e-9   # grown to the threshold
     if target in ACTUATOR_TRACE:
-        threshold = min((d.threshold for d in cat.dtc if d.primary and d.monitor == "estimate"
-                         and d.covers(target)), default=0.0)
         actual, command = (np.asarray(trace[c], dtype=float) for c in ACTUATOR_TRACE[target])
         if target == "hydraulic_actuator" and "fault_ah_nm" in trace:
             fault = np.asarray(trace["fault_ah_nm"], dtype=float)   # the brake cannot push

@@ -46,7 +46,7 @@ from abs_common.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, vers
 from abs_common.codec import Codec, load_dbc
 from abs_common.files import out_folder
 from abs_common.errors import ConfigError
-from abs_common.timing import LOCKSTEP_TIMEOUT_S
+from abs_common.timing import LOCKSTEP_TIMEOUT_S, freeze_process
 from ecu import controllers
 
 from . import scenario as scenario_mod
@@ -233,6 +233,9 @@ def _short(value) -> str:
 _SLOT: list[int] | None = None     # the CPUs of this worker process
 
 
+_FROZEN = False
+
+
 def _init_worker(slots) -> None:
     global _SLOT
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent handles Ctrl-C ...
@@ -254,6 +257,10 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
     """Run one task in a temporary folder; return its files (result.json, trace.csv, bus.asc,
     scenario.toml) as text, so a Dask worker elsewhere sends them back the same way."""
     cpus = cpus if cpus is not None else _SLOT
+    global _FROZEN
+    if not _FROZEN:                 # once a worker: its runs' collections skip the imports
+        freeze_process()
+        _FROZEN = True
     with tempfile.TemporaryDirectory(prefix="abs-campaign-") as tmp:
         folder = Path(tmp)
         sc_path = folder / "scenario.toml"

@@ -1,4 +1,4 @@
-"""One lockstep run with the plant and the ECU in one process, on python-can's ``virtual`` bus.
+"""One lockstep run with the plant and the ECU in one process, on an in-process bus.
 
 The same nodes (:class:`ecu.node.EcuNode`, :class:`plant_emulator.node.PlantNode`), the same
 codec, frames, receive gates and lockstep protocol as the two-process run: only the transport
@@ -12,6 +12,7 @@ dominates (a campaign's ``--in-process``).
 
 from __future__ import annotations
 
+import collections
 import itertools
 import os
 import time
@@ -34,8 +35,49 @@ from .scenario import Scenario
 _channels = itertools.count()
 
 
+_segments: dict[str, list] = {}
+
+
+class LocalBus(can.BusABC):
+    """python-can's ``virtual`` bus for one thread: every frame sent reaches the other buses
+    of the segment as a copy stamped with the wall clock at sending, as ``virtual`` does, but
+    without its deep copy and locked queues (a third of an in-process run's bus time)."""
+
+    def __init__(self, segment: str) -> None:
+        self.name = segment
+        self.segment = _segments.setdefault(segment, [])
+        self.queue: collections.deque = collections.deque()
+        self.segment.append(self)
+        super().__init__(channel=segment)
+        self.channel_info = f"in-process segment {segment}"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        stamp = time.time()
+        for bus in self.segment:
+            if bus is not self:
+                bus.queue.append(can.Message(
+                    timestamp=stamp, arbitration_id=msg.arbitration_id,
+                    is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                    is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
+                    channel=self.name, is_rx=True, check=False))
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # one thread: nothing can arrive while waiting, so never wait (no filters are set)
+        return self.queue.popleft() if self.queue else None
+
+    def _recv_internal(self, timeout):
+        return (self.queue.popleft() if self.queue else None), False
+
+    def shutdown(self) -> None:
+        if self in self.segment:
+            self.segment.remove(self)
+            if not self.segment:
+                _segments.pop(self.name, None)
+        super().shutdown()
+
+
 def _virtual(channel: str) -> can.BusABC:
-    return can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    return LocalBus(channel)
 
 
 def ecu_params(sc: Scenario, controller: str, codec: Codec, schedule: str = "frame") -> EcuParams:

@@ -46,8 +46,12 @@ MAX_DBC_BYTES = 1 << 20
 
 
 def load_dbc(path: Path):
-    """A DBC file read with a size limit and strict checks, or one ConfigError line."""
-    raw = read_limited(path, MAX_DBC_BYTES, "DBC file")
+    """A DBC file read with a size limit and strict checks, or one ConfigError line (a new
+    database each call: the caller may change it)."""
+    return _parse_dbc(path, read_limited(path, MAX_DBC_BYTES, "DBC file"))
+
+
+def _parse_dbc(path: Path, raw: bytes):
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
@@ -153,47 +157,16 @@ class Codec:
 
     def __init__(self, dbc_path: str | Path | None = None, key: bytes | None = None) -> None:
         path = Path(dbc_path) if dbc_path else DBC_PATH
-        self.db = load_dbc(path)
+        raw = read_limited(path, MAX_DBC_BYTES, "DBC file")
+        tables = _CONTRACTS.get(raw)
+        if tables is None:                  # parsed once a process: a campaign worker's runs,
+            tables = _contract(path, raw)   # the nodes and the scenario checks share it
+            while len(_CONTRACTS) >= 8:
+                _CONTRACTS.pop(next(iter(_CONTRACTS)))
+            _CONTRACTS[raw] = tables
+        self.__dict__.update(tables)        # read-only tables, shared; only the key is ours
         self.path = path
         self.auth = Authenticator(key) if key is not None else None
-        self.frames: dict[str, FrameSpec] = {}
-        self._by_id: dict[int, tuple[FrameSpec, object, dict]] = {}
-        self._layouts: dict[str, Layout | None] = {}
-        self._messages: dict[str, object] = {}
-        self._ranges: dict[str, dict[str, tuple[float, float]]] = {}
-        # UDS over ISO-TP (DiagRequest/DiagResponse "yes"): raw transport frames, no E2E or
-        # SecOC, no cycle; their IDs by name (ecu.diag serves them, abs_bench.diag asks)
-        self.diagnostic: dict[str, int] = {}
-        for message in self.db.messages:
-            attrs = message.dbc.attributes if message.dbc else {}
-            if is_diagnostic(attrs):
-                self.diagnostic[message.name] = message.frame_id
-                continue
-            cycle_ms = message.cycle_time
-            if not cycle_ms:
-                raise ConfigError(f"{path}: message {message.name} has no GenMsgCycleTime")
-            spec = _frame_spec(path, message, attrs, cycle_ms)
-            ranges = {}
-            for sig in message.signals:
-                if sig.name in ("CRC",) + SECOC_FIELDS:
-                    continue
-                if sig.minimum is None or sig.maximum is None:
-                    raise ConfigError(f"{path}: signal {message.name}.{sig.name} has no [min|max] range")
-                ranges[sig.name] = (float(sig.minimum), float(sig.maximum))
-            self.frames[message.name] = spec
-            self._messages[message.name] = message
-            self._ranges[message.name] = ranges
-            self._layouts[message.name] = Layout(message) if Layout.expressible(message) else None
-            self._by_id[message.frame_id] = (spec, message, ranges)
-        try:
-            self.bitrate = int(self.db.dbc.attributes["Baudrate"].value)
-        except (KeyError, AttributeError, TypeError, ValueError):
-            raise ConfigError(f"{path}: no Baudrate attribute") from None
-        check_value_tables(self.db, path)
-        for name in ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
-                     "EcuStatus"):
-            if name not in self.frames:
-                raise ConfigError(f"{path}: frame {name} is missing (the bus contract needs it)")
 
     def cycle_s(self, name: str) -> float:
         return self.frames[name].cycle_s
@@ -302,6 +275,55 @@ class Codec:
             if not (low <= value <= high):          # NaN fails it too
                 raise FrameError("out_of_range", f"{spec.name}.{signal}={value}")
         return values, int(counter)
+
+
+_CONTRACTS: dict[bytes, dict] = {}      # DBC bytes -> a Codec's tables (Codec.__init__)
+
+
+def _contract(path: Path, raw: bytes) -> dict:
+    """What a Codec reads from a DBC: the frames, layouts, ranges and checks (ConfigError)."""
+    db = _parse_dbc(path, raw)
+    frames: dict[str, FrameSpec] = {}
+    by_id: dict[int, tuple[FrameSpec, object, dict]] = {}
+    layouts: dict[str, Layout | None] = {}
+    messages: dict[str, object] = {}
+    all_ranges: dict[str, dict[str, tuple[float, float]]] = {}
+    # UDS over ISO-TP (DiagRequest/DiagResponse "yes"): raw transport frames, no E2E or
+    # SecOC, no cycle; their IDs by name (ecu.diag serves them, abs_bench.diag asks)
+    diagnostic: dict[str, int] = {}
+    for message in db.messages:
+        attrs = message.dbc.attributes if message.dbc else {}
+        if is_diagnostic(attrs):
+            diagnostic[message.name] = message.frame_id
+            continue
+        cycle_ms = message.cycle_time
+        if not cycle_ms:
+            raise ConfigError(f"{path}: message {message.name} has no GenMsgCycleTime")
+        spec = _frame_spec(path, message, attrs, cycle_ms)
+        ranges = {}
+        for sig in message.signals:
+            if sig.name in ("CRC",) + SECOC_FIELDS:
+                continue
+            if sig.minimum is None or sig.maximum is None:
+                raise ConfigError(f"{path}: signal {message.name}.{sig.name} has no [min|max] range")
+            ranges[sig.name] = (float(sig.minimum), float(sig.maximum))
+        frames[message.name] = spec
+        messages[message.name] = message
+        all_ranges[message.name] = ranges
+        layouts[message.name] = Layout(message) if Layout.expressible(message) else None
+        by_id[message.frame_id] = (spec, message, ranges)
+    try:
+        bitrate = int(db.dbc.attributes["Baudrate"].value)
+    except (KeyError, AttributeError, TypeError, ValueError):
+        raise ConfigError(f"{path}: no Baudrate attribute") from None
+    check_value_tables(db, path)
+    for name in ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
+                 "EcuStatus"):
+        if name not in frames:
+            raise ConfigError(f"{path}: frame {name} is missing (the bus contract needs it)")
+    return {"db": db, "frames": frames, "_by_id": by_id, "_layouts": layouts,
+            "_messages": messages, "_ranges": all_ranges, "diagnostic": diagnostic,
+            "bitrate": bitrate}
 
 
 def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:

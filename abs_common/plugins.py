@@ -6,6 +6,7 @@ checks a name against this list without importing ECU code."""
 
 from __future__ import annotations
 
+import functools
 from importlib.metadata import entry_points
 
 GROUP = "abs_sim.controllers"
@@ -14,10 +15,17 @@ BUILT_IN = {"smc": "ecu.controllers:SMC", "aftsmc": "ecu.controllers:AFTSMC"}
 
 def registered_controllers() -> dict[str, str]:
     """Registered controller names -> their ``module:Name``."""
+    return dict(_registered())
+
+
+@functools.cache
+def _registered() -> tuple[tuple[str, str], ...]:
+    """Read once a process (the scan of the installed packages takes about 8 ms, and a
+    campaign worker asks for every run); a package installed later needs a new process."""
     found = dict(BUILT_IN)
     for ep in entry_points(group=GROUP):
         found[ep.name] = ep.value
-    return found
+    return tuple(found.items())
 
 
 def controller_problem(spec: str) -> str | None:

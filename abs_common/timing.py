@@ -52,9 +52,10 @@ def no_cyclic_gc():
     """Python's cyclic garbage collector off for a node's loop: its pauses grow with the heap
     (a plant holding thousands of trace rows stalled for milliseconds, so its real-time frames
     left late) and the loops make no reference cycles (reference counting still frees
-    everything). What exists before is collected and frozen first; on exit it is back on."""
+    everything). What the heap holds is collected first (objects frozen by
+    :func:`freeze_process` are not scanned again: a campaign worker's runs do not pay a
+    full collection each); on exit the collector is back on."""
     gc.collect()
-    gc.freeze()
     enabled = gc.isenabled()
     gc.disable()
     try:
@@ -62,7 +63,14 @@ def no_cyclic_gc():
     finally:
         if enabled:
             gc.enable()
-        gc.unfreeze()
+
+
+def freeze_process() -> None:
+    """Collect, then move every object alive now (the imported modules, the parsed DBC) out of
+    the cyclic collector's reach for good: a worker that runs many runs calls it once, so
+    each run's collection scans only what that run made (about 25 ms a run saved here)."""
+    gc.collect()
+    gc.freeze()
 
 
 class Recorder:

@@ -158,3 +158,22 @@ def test_the_diagnostic_frames_are_uds_on_the_usual_ids_outside_e2e_and_secoc():
     db = cantools.database.load_file(str(DBC_PATH), strict=True)
     assert {m.name for m in db.messages if "ABS_ECU" in m.receivers and m.name in DIAGNOSTIC} \
         == {"DiagFunctionalRequest", "DiagRequest"}
+
+
+def test_a_dbc_is_parsed_once_a_process_and_again_when_its_bytes_change(tmp_path, monkeypatch):
+    """A campaign worker builds codecs for every run: the same contract is not parsed again
+    (whatever path it is read from), a changed one is, and each codec keeps its own key."""
+    parses = []
+    real = cantools.database.load_string
+    monkeypatch.setattr(cantools.database, "load_string",
+                        lambda *a, **k: parses.append(1) or real(*a, **k))
+    path = tmp_path / "copy.dbc"
+    text = DBC_PATH.read_text()
+    path.write_text(text.replace("BA_ \"GenMsgCycleTime\" BO_ 289 10;", "BA_ \"GenMsgCycleTime\" BO_ 289 20;"))
+    first, again = Codec(path, key=TEST_KEY), Codec(path, key=bytes(16))
+    assert len(parses) == 1 and again.auth is not first.auth and again.path == path
+    assert first.encode("WheelSpeed", {"WheelOmega": 10.0}, 5).data != \
+        again.encode("WheelSpeed", {"WheelOmega": 10.0}, 5).data      # not the same key
+    path.write_text(text.replace("BA_ \"GenMsgCycleTime\" BO_ 289 10;", "BA_ \"GenMsgCycleTime\" BO_ 289 30;"))
+    changed = Codec(path)
+    assert len(parses) == 2 and changed.cycle_s("VehicleStatus") != first.cycle_s("VehicleStatus")

@@ -208,7 +208,8 @@ class Campaign:
 
 def run_campaign(file: str | Path, out: str | Path | None = None, *, workers: int | None = None,
              in_process: bool = True, scheduler: str | None = None, dbc: str | None = None,
-             progress: bool = False, keep: str | None = None) -> Campaign:
+             progress: bool = False, keep: str | None = None,
+             trace_format: str = "csv") -> Campaign:
     """Run a campaign (a bundled name such as ``"robustness"`` or a TOML path) and return its
     table. A folder that already holds some of its runs reuses them (resumable)."""
     import csv
@@ -219,7 +220,7 @@ def run_campaign(file: str | Path, out: str | Path | None = None, *, workers: in
         path = bundled
     folder = Path(out) if out is not None else Path("abs-sim-out") / re.sub(r"\.toml$", "", Path(path).name)
     summary = campaign_mod.run_campaign(path, folder, workers, scheduler, in_process, dbc, progress=progress,
-                                        keep=keep)
+                                        keep=keep, trace_format=trace_format)
     with open(folder / "runs.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     return Campaign(rows, folder, summary)

@@ -435,16 +435,20 @@ def writable(out: Path) -> None:
 def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: str | None = None,
                  in_process: bool = False, dbc: str | None = None, progress: bool = True,
                  report: bool = True, keep: str | None = None,
-                 keep_worst: int = storage_mod.WORST) -> Summary:
+                 keep_worst: int = storage_mod.WORST, trace_format: str = "csv") -> Summary:
     """``keep``: what to keep of each run's trace and bus log (abs_bench.storage: all, worst,
-    failed, none; default all up to 100 runs, else the ``keep_worst`` worst and the failed)."""
+    failed, none; default all up to 100 runs, else the ``keep_worst`` worst and the failed);
+    ``trace_format``: a kept trace as ``csv`` (gzip) or ``npz`` (columnar)."""
     codec = Codec(dbc)
     camp, tasks = load(path, codec)       # everything validated before the first run
     dbc_text = load_dbc(Path(dbc)).as_dbc_string() if dbc else None
     writable(out)
     if keep is not None and keep not in storage_mod.KEEP:
         raise ConfigError(f"--keep {keep}: one of {', '.join(storage_mod.KEEP)}")
-    kept = storage_mod.Storage(storage_mod.policy(keep, len(tasks)), keep_worst)
+    if trace_format not in storage_mod.TRACE_FORMATS:
+        raise ConfigError(f"--trace-format {trace_format}: one of {', '.join(storage_mod.TRACE_FORMATS)}")
+    kept = storage_mod.Storage(storage_mod.policy(keep, len(tasks)), keep_worst,
+                               trace_format=trace_format)
     summary = Summary(total=len(tasks), keep=kept.keep if kept.keep != "worst" else f"worst {keep_worst} and failed")
     found: dict[str, dict] = {}
     todo = []
@@ -572,7 +576,8 @@ def cmd_campaign(ns: argparse.Namespace) -> int:
     if not Path(file).exists() and (bundled := _bundled(file)) is not None:
         file = bundled
     summary = run_campaign(file, out, ns.workers, ns.scheduler, ns.in_process, ns.dbc,
-                           progress=not ns.no_progress, keep=ns.keep, keep_worst=ns.keep_worst)
+                           progress=not ns.no_progress, keep=ns.keep, keep_worst=ns.keep_worst,
+                           trace_format=ns.trace_format)
     print(summary.line())
     print(f"  {out}/runs.csv, {out}/report.md")
     return summary.exit_code

@@ -223,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--scheduler", metavar="ADDRESS",
                       help="a Dask scheduler (tcp://127.0.0.1:8786) instead of the local pool")
     camp.add_argument("--in-process", action="store_true",
-                      help="plant and ECU in one process on python-can's virtual bus")
+                      help="plant and ECU in one process on an in-process bus")
     camp.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     camp.add_argument("--no-progress", action="store_true", help="no progress bar")
     camp.add_argument("--keep", choices=storage.KEEP, help="each run's trace.csv and bus.asc "
@@ -233,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "are always kept")
     camp.add_argument("--keep-worst", type=number(1, 100_000, integer=True), default=storage.WORST,
                       metavar="N", help=f"--keep worst: how many (default {storage.WORST})")
+    camp.add_argument("--trace-format", choices=storage.TRACE_FORMATS, default="csv",
+                      help="a kept trace as csv (trace.csv.gz, the default) or npz (trace.npz: "
+                      "one float64 array per column, for numpy, pandas and MATLAB readers)")
     camp.set_defaults(func=campaign.cmd_campaign)
     for name, help_text, module, add_arguments, func in (
             ("inject", "a fault-injecting gateway between two real buses", gateway,

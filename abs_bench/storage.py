@@ -11,13 +11,17 @@ trace and the bus log, about a megabyte a run, are kept
 * ``none``: for no run.
 
 Kept files are gzip-compressed (trace.csv.gz, bus.asc.gz): python-can reads a .asc.gz as it
-is, and abs_bench.report.results.read_trace reads either.
+is, and abs_bench.report.results.read_trace reads either. ``--trace-format npz`` keeps the
+trace columnar instead: trace.npz, one float64 array per column, named as trace.csv's header
+(``numpy.load(path)["V_mps"]``: about the size of trace.csv.gz, loaded without parsing text).
 """
 
 from __future__ import annotations
 
+import csv
 import gzip
 import heapq
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +30,8 @@ KEEP = ("all", "worst", "failed", "none")
 AUTO_ALL_UP_TO = 100           # campaigns up to this many runs keep everything by default
 WORST = 20
 BULKY = ("trace.csv", "bus.asc")
+TRACE_FORMATS = ("csv", "npz")
+STORED_AS = ("trace.csv", "trace.csv.gz", "trace.npz", "bus.asc", "bus.asc.gz")
 
 
 def policy(keep: str | None, runs: int) -> str:
@@ -42,6 +48,7 @@ class Storage:
     keep: str
     worst: int = WORST
     compress: bool = True
+    trace_format: str = "csv"
     _heap: list = field(default_factory=list)      # (ratio, key): the kept worst, lowest first
 
     def admit(self, key: str, result: dict, files: dict) -> tuple[dict, list[str]]:
@@ -51,6 +58,9 @@ class Storage:
         for name, content in files.items():
             if name in BULKY:
                 if not keep:
+                    continue
+                if name == "trace.csv" and self.trace_format == "npz":
+                    out["trace.npz"] = trace_npz(content)
                     continue
                 if self.compress:
                     data = content.encode() if isinstance(content, str) else content
@@ -79,7 +89,7 @@ class Storage:
         """A run reused from an earlier campaign: it takes its place among the worst if its
         files are there."""
         if self.keep == "worst" and not _needs_keeping(result) and \
-                any((folder / n).exists() or (folder / f"{n}.gz").exists() for n in BULKY):
+                any((folder / n).exists() for n in STORED_AS):
             ratio = float(result["distance_ratio"])
             if len(self._heap) < self.worst:
                 heapq.heappush(self._heap, (ratio, key))
@@ -92,12 +102,31 @@ class Storage:
 
 def drop(runs: Path, key: str) -> None:
     """A run's trace and bus log go; its result.json and scenario stay."""
-    for name in BULKY:
-        for path in (runs / key / name, runs / key / f"{name}.gz"):
-            try:
-                path.unlink()
-            except FileNotFoundError:
-                pass
+    for name in STORED_AS:
+        try:
+            (runs / key / name).unlink()
+        except FileNotFoundError:
+            pass
+
+
+def trace_npz(text: str | bytes) -> bytes:
+    """trace.csv's text as an .npz: one float64 array per column, in the header's order (a
+    row cut short by a dying process ends it, as read_trace reads the text)."""
+    import numpy as np
+
+    if isinstance(text, bytes):
+        text = text.decode()
+    rows = list(csv.reader(io.StringIO(text)))
+    header, body = (rows[0], rows[1:]) if rows else ([], [])
+    whole = []
+    for r in body:
+        if len(r) != len(header):
+            break
+        whole.append(r)
+    table = np.array(whole, dtype=np.float64).reshape(len(whole), len(header))
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **{name: table[:, i] for i, name in enumerate(header)})
+    return buffer.getvalue()
 
 
 def folder_size(path: Path) -> int:

@@ -162,3 +162,26 @@ def test_a_campaign_keeps_the_worst_runs_traces_compressed_and_the_same_runs_csv
     assert {p.parent.name for p in runs.glob("*/trace.csv.gz")} == expected
     with pytest.raises(ConfigError, match="--keep"):
         campaign.run_campaign(str(small), tmp_path / "x", keep="some", progress=False)
+
+
+def test_a_campaign_keeps_traces_columnar_when_asked_and_reads_them_back(tmp_path, small):
+    """--trace-format npz: each kept trace is trace.npz, one float64 array per trace.csv
+    column with the same values; the report and runs.csv read it as they read the text."""
+    import numpy as np
+
+    from abs_bench.report import results
+    csv_run = campaign.run_campaign(str(small), tmp_path / "csv", workers=2, in_process=True, progress=False)
+    npz_run = campaign.run_campaign(str(small), tmp_path / "npz", workers=2, in_process=True,
+                                    progress=False, trace_format="npz")
+    assert _rows(tmp_path / "npz" / "runs.csv") == _rows(tmp_path / "csv" / "runs.csv")
+    runs = sorted((tmp_path / "npz" / "runs").iterdir())
+    assert runs and all((d / "trace.npz").exists() and not (d / "trace.csv.gz").exists() for d in runs)
+    key = runs[0].name
+    text = results.read_trace(tmp_path / "csv" / "runs" / key / "trace.csv")
+    columnar = results.read_trace(tmp_path / "npz" / "runs" / key / "trace.csv")
+    assert columnar == text and len(text["t_s"]) > 100
+    with np.load(runs[0] / "trace.npz") as arrays:
+        assert arrays["V_mps"].dtype == np.float64 and list(arrays.files) == list(text)
+    assert npz_run.executed == csv_run.executed == 8
+    with pytest.raises(ConfigError, match="--trace-format"):
+        campaign.run_campaign(str(small), tmp_path / "x", trace_format="mf4", progress=False)

@@ -129,9 +129,18 @@ def _estimates(trace: dict, i: int) -> dict:
 
 
 def read_trace(path: Path) -> dict[str, list[float]]:
-    """trace.csv as columns; a missing or partial file gives what it holds."""
+    """trace.csv as columns; a missing or partial file gives what it holds. A campaign's
+    kept trace is read where it is: trace.csv.gz, or trace.npz (``--trace-format npz``)."""
     columns = {name: [] for name in TRACE_COLUMNS}
     path = Path(path)
+    npz = path.with_suffix(".npz")
+    if not path.exists() and npz.exists():
+        import numpy as np
+        try:
+            with np.load(npz) as arrays:
+                return {**columns, **{name: arrays[name].tolist() for name in arrays.files}}
+        except (OSError, ValueError, KeyError):
+            return columns
     if not path.exists() and path.with_name(path.name + ".gz").exists():
         path = path.with_name(path.name + ".gz")     # a campaign keeps its traces compressed
     try:

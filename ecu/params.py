@@ -80,7 +80,7 @@ class EcuParams:
     peak: PeakParams = field(default_factory=PeakParams)
     failsafe_fraction: float = 0.85  # FailSafe with a speed signal: this share of the peak force
     stop_torque_nm: float = 1500.0  # below v_floor: at least this (holds the car on any road)
-    free_mu: float = 0.004        # |tyre force| / (m g) below this: the wheel rolls freely
+    free_mu: float = 0.02         # |tyre force| / (m g) below this: the wheel rolls freely
     free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
     lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
     # a locked wheel (omega R below lock_slip_margin of V) carries no information on the tyre

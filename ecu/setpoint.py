@@ -20,7 +20,11 @@ in slip, the set-point is ``lam_init``.
 A road that changes: while samples miss the fitted curve the set-point holds (neither the old
 fit nor a slope over two roads' samples is the new road's); after ``change_steps`` misses the
 fit restarts with a wide dither (the probe), and the local slope climbs a steep side fast
-(``esc_up_probe``: a grippy road reached at low slip is climbed in about 0.15 s). The fitted
+(``esc_up_probe``: a grippy road reached at low slip is climbed in about 0.15 s). A new road
+that grips well beyond the old one's peak (``grip_ratio``: snow to asphalt) starts the search
+at ``lam_grip`` = 0.1 at once, which gives at least 0.93 of the peak force on every preset at
+any speed: climbing from snow's 0.03 cost 0.1 s of weak braking (1.08 x on a snow-to-dry stop
+from 8 m/s). The fitted
 curve may not fall below zero at lock (C3 <= C1): such a curve fits samples of two roads at
 once and would hide the change.
 
@@ -67,6 +71,11 @@ class PeakParams:
     change_steps: int = 10             # ... for this many samples in a row
     probe_s: float = 0.15              # then this long of a wide dither, to see the new curve
     probe_dither: float = 0.5
+    # a change to a road that grips well beyond the old one's peak (snow to asphalt): the slip
+    # that held the old peak is far below the new one; start the search at lam_grip, which
+    # gives >= 0.93 of the peak force on every preset at any speed (0.95 where the peak mu > 0.3)
+    grip_ratio: float = 1.3
+    lam_grip: float = 0.1
     c3_max_ratio: float = 1.0          # the fitted curve's C3 <= this C1 (see _fit)
     C2_grid: tuple[float, ...] = field(default=C2_GRID)
 
@@ -220,8 +229,10 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
         if misses >= p.change_steps:                  # a new road: forget the old, look around
             S, Syy, W, S_lam, S_lam2, S_bb, S_by = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             E, misses, probe, pending = (0.0,) * 6, 0, round(p.probe_s / Ts_s), ()
+            grippier = y > p.grip_ratio * curve(C1, C2, C3, 0.0, peak_of(C1, C2, C3, 0.0))
             s = PeakState(S=S, Syy=Syy, W=W, S_lam=S_lam, S_lam2=S_lam2, lam_fit=s.lam_fit,
-                          lam_ref=s.lam_ref, C=(0.0, 0.0, 0.0), k=s.k, E=E, lam_base=s.lam_base,
+                          lam_ref=s.lam_ref, C=(0.0, 0.0, 0.0), k=s.k, E=E,
+                          lam_base=max(s.lam_base, p.lam_grip) if grippier else s.lam_base,
                           misses=0, probe=probe)
         pending += ((lam, y),)       # into S (per C2) at the next fit, all at once: same sums
         Syy, W = beta * Syy + y * y, beta * W + 1.0

@@ -145,6 +145,38 @@ def test_the_peak_search_finds_a_curve_it_is_shown():
         assert s.lam_fit == pytest.approx(lam_true, rel=0.1), road
 
 
+def _feed(s, pp, road, slips, V=8.0):
+    t = physics.ROAD_PRESETS[road]
+    bases = []
+    for lam in slips:
+        s = setpoint.step(s, lam, physics.mu(lam, V, t), V, True, pp, 0.03, 0.002)
+        bases.append(s.lam_base)
+    return s, bases
+
+
+def _swept(lo, hi, n, period=60):
+    return [lo + (hi - lo) * (k % period) / (period - 1) for k in range(n)]
+
+
+@pytest.mark.parametrize("grips", [True, False])
+def test_a_road_that_grips_far_more_starts_its_search_near_its_peak(grips):
+    """Snow, then dry asphalt at the slip the snow's peak was held at (the same torque now
+    slips far less): once the change is seen (20 ms of misses) the set-point's base is at
+    least lam_grip at once, not a climb from 0.03. With the jump off it is still below 0.07
+    30 ms after the change; a change to a road that grips less (snow to ice) never jumps."""
+    pp = setpoint.PeakParams() if grips else setpoint.PeakParams(grip_ratio=float("inf"))
+    s, _ = _feed(setpoint.initial(pp), pp, "snow", _swept(0.01, 0.2, 300))
+    s, _ = _feed(s, pp, "snow", [0.05 * (1 + 0.03 * np.sin(k)) for k in range(150)])
+    assert s.lam_base < 0.07
+    _, bases_ice = _feed(s, pp, "ice", [0.05] * 15)
+    assert max(bases_ice) < 0.07
+    s, bases = _feed(s, pp, "dry-asphalt", [0.02] * 15)
+    if grips:
+        assert max(bases) >= pp.lam_grip
+    else:
+        assert max(bases) < 0.07
+
+
 @pytest.mark.process
 def test_an_outage_mid_stop_does_not_wipe_the_estimates(abs_sim):
     """Every sensor frame lost for 40 ms mid-stop (in lockstep with bus faults that is a

@@ -1,0 +1,96 @@
+#!/usr/bin/env python3
+"""The worst cases the issue "One ECU on both schedules" lists from its hidden sample, rebuilt
+from their descriptions (what the issue does not give is chosen here and named in each case),
+on both schedules, in-process; and node stalls in virtual time.
+
+    python benchmarks/issue_cases.py [--stalls]
+
+Prints the distance ratio and verdict of each case, lockstep (frame schedule) and the clock
+schedule in simulated time (600 us send jitter, -150 ppm ECU clock, as the `wide` campaign).
+``--stalls`` adds an ECU or plant stall of 10 or 20 ms at 0.3 or 1.1 s on four presets from
+12 and 25 m/s (64 runs, clock schedule). Run it inside a private network namespace like any
+bench command (in-process runs open no socket, but the harness may).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from abs_bench import api  # noqa: E402
+
+CLOCK = {"schedule": "clock", "sensor_jitter_us": 600.0, "ecu_drift_ppm": -150.0, "seed": 7}
+
+
+def fault(target: str, start_s: float, value: float, **kw) -> dict:
+    return {"target": target, "start_s": start_s, "value": value, **kw}
+
+
+def case(name: str, road: dict, speed_mps: float, mass_kg: float, faults: list[dict]) -> tuple[str, dict]:
+    return name, {"name": name, "duration_s": 120.0, "road": road, "controller": {"kind": "aftsmc"},
+                  "vehicle": {"initial_speed_mps": speed_mps, "mass_kg": mass_kg}, "fault": faults}
+
+
+def cases() -> list[tuple[str, dict]]:
+    out = []
+    for off_s in (0.05, 0.15):              # the issue gives the on time only
+        out.append(case(f"int-speed-p0.5-on37ms-off{round(off_s * 1000)}ms-hyd-171", {"preset": "dry-asphalt"}, 12.0, 270.0,
+                        [fault("vehicle_speed_sensor", 0.016, 0.5, on_s=0.037, off_s=off_s),
+                         fault("hydraulic_actuator", 0.0, -171.0)]))
+    for speed in (15.0, 25.0):
+        out.append(case(f"dry-to-cobble-2.1m-speed-m0.96-{speed:g}mps",
+                        {"preset": "dry-asphalt", "change": [{"at_m": 2.1, "preset": "wet-cobblestone"}]},
+                        speed, 350.0, [fault("vehicle_speed_sensor", 0.48, -0.96)]))
+    for road in ("paper-dry", "wet-asphalt"):
+        out.append(case(f"int-speed-m2.15-on65ms-28.5mps-{road}", {"preset": road}, 28.5, 350.0,
+                        [fault("vehicle_speed_sensor", 0.02, -2.15, on_s=0.065, off_s=0.1)]))
+    out.append(case("ice-drift-m1.0-bias-p2.3", {"preset": "ice"}, 15.0, 350.0,
+                    [fault("vehicle_speed_sensor", 0.3, -1.0, kind="drift"), fault("vehicle_speed_sensor", 0.5, 2.3)]))
+    out.append(case("ice-drift-m0.9-36mps", {"preset": "ice"}, 36.0, 350.0,
+                    [fault("vehicle_speed_sensor", 0.3, -0.9, kind="drift")]))
+    out.append(case("cobble-int-wheel-m3.6", {"preset": "wet-cobblestone"}, 20.0, 350.0,
+                    [fault("wheel_speed_sensor", 0.3, -3.6, on_s=0.1, off_s=0.1)]))
+    out.append(case("paper-dry-to-wet-int-speed-m0.8",
+                    {"preset": "paper-dry", "change": [{"at_s": 0.6, "preset": "wet-asphalt"}]}, 20.0, 350.0,
+                    [fault("vehicle_speed_sensor", 0.3, -0.8, on_s=0.1, off_s=0.1)]))
+    return out
+
+
+def ratio(doc: dict) -> str:
+    result = api.run(doc, out=tempfile.mkdtemp(prefix="issue-case-")).result
+    if result.get("distance_ratio") is None:
+        return f"- ({result.get('verdict') or result['status']})"
+    return f"{result['distance_ratio']:.4f} ({result['verdict']})"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--stalls", action="store_true", help="also the 64 node-stall runs")
+    ns = parser.parse_args()
+    print("| case | frame | clock |\n|---|---|---|")
+    for name, doc in cases():
+        print(f"| {name} | {ratio(dict(doc, timing={'schedule': 'frame'}))} | {ratio(dict(doc, timing=CLOCK))} |", flush=True)
+    if ns.stalls:
+        ratios = []
+        print("\n| road | speed | stalled node | at | ms | clock |\n|---|---|---|---|---|---|")
+        for road, speed, node, at_s, ms in itertools.product(("paper-dry", "wet-asphalt", "snow", "ice"), (12.0, 25.0),
+                                                             ("ecu", "plant"), (0.3, 1.1), (10.0, 20.0)):
+            _, doc = case("stall", {"preset": road}, speed, 350.0, [])
+            doc["timing"] = dict(CLOCK, seed=3, stall=[{"node": node, "at_s": at_s, "duration_ms": ms}])
+            result = api.run(doc, out=tempfile.mkdtemp(prefix="issue-stall-")).result
+            ratios.append(result["distance_ratio"])
+            print(f"| {road} | {speed:g} | {node} | {at_s} | {ms:g} | {result['distance_ratio']:.4f} ({result['verdict']}) |",
+                  flush=True)
+        print(f"\nstalls: mean {statistics.fmean(ratios):.4f}, max {max(ratios):.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -31,7 +31,7 @@ AUTO_ALL_UP_TO = 100           # campaigns up to this many runs keep everything 
 WORST = 20
 BULKY = ("trace.csv", "bus.asc")
 TRACE_FORMATS = ("csv", "npz")
-STORED_AS = ("trace.csv", "trace.csv.gz", "trace.npz", "bus.asc", "bus.asc.gz")
+STORED_AS = (*BULKY, *(f"{name}.gz" for name in BULKY), "trace.npz")   # what a run may hold of them
 
 
 def policy(keep: str | None, runs: int) -> str:

@@ -7,7 +7,10 @@ on both schedules, in-process; and node stalls in virtual time.
 
 Prints the distance ratio and verdict of each case, lockstep (frame schedule) and the clock
 schedule in simulated time (600 us send jitter, -150 ppm ECU clock, as the `wide` campaign).
-``--stalls`` adds an ECU or plant stall of 10 or 20 ms at 0.3 or 1.1 s on four presets from
+``--intermittent N`` adds N seeded random points of the intermittent vehicle-speed class (any
+preset, 6-40 m/s, 250-450 kg, +-3 m/s, onset 0-1.5 s, on 20-200 ms, off 20-300 ms), both
+schedules, and counts those beyond 1.05 and 1.10. ``--stalls`` adds an ECU or plant stall
+of 10 or 20 ms at 0.3 or 1.1 s on four presets from
 12 and 25 m/s (64 runs, clock schedule). Run it inside a private network namespace like any
 bench command (in-process runs open no socket, but the harness may).
 """
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import random
 import statistics
 import sys
 import tempfile
@@ -73,10 +77,32 @@ def ratio(doc: dict) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--stalls", action="store_true", help="also the 64 node-stall runs")
+    parser.add_argument("--intermittent", type=int, default=0, metavar="N",
+                        help="also N random intermittent vehicle-speed faults (seeded)")
     ns = parser.parse_args()
     print("| case | frame | clock |\n|---|---|---|")
     for name, doc in cases():
         print(f"| {name} | {ratio(dict(doc, timing={'schedule': 'frame'}))} | {ratio(dict(doc, timing=CLOCK))} |", flush=True)
+    if ns.intermittent:
+        rng = random.Random(2026)
+        presets = ("paper-dry", "dry-asphalt", "wet-asphalt", "wet-cobblestone", "snow", "ice")
+        ratios = []
+        print("\n| road | speed | mass | bias | onset | on ms | off ms | frame | clock |\n|---|---|---|---|---|---|---|---|---|")
+        for _ in range(ns.intermittent):
+            road, speed, mass = rng.choice(presets), rng.uniform(6.0, 40.0), rng.uniform(250.0, 450.0)
+            bias, onset = rng.uniform(-3.0, 3.0), rng.uniform(0.0, 1.5)
+            on_s, off_s = rng.uniform(0.02, 0.2), rng.uniform(0.02, 0.3)
+            _, doc = case("intermittent", {"preset": road}, speed, mass,
+                          [fault("vehicle_speed_sensor", onset, bias, on_s=on_s, off_s=off_s)])
+            row = []
+            for timing in ({"schedule": "frame"}, CLOCK):
+                result = api.run(dict(doc, timing=timing), out=tempfile.mkdtemp(prefix="issue-int-")).result
+                ratios.append(result["distance_ratio"] or float("inf"))
+                row.append(f"{ratios[-1]:.4f}")
+            print(f"| {road} | {speed:.1f} | {mass:.0f} | {bias:+.2f} | {onset:.2f} | {on_s * 1000:.0f} | {off_s * 1000:.0f} | "
+                  f"{row[0]} | {row[1]} |", flush=True)
+        print(f"\nintermittent: {len(ratios)} runs, mean {statistics.fmean(ratios):.4f}, beyond 1.05 "
+              f"{sum(r > 1.05 for r in ratios)}, beyond 1.10 {sum(r > 1.10 for r in ratios)}, max {max(ratios):.4f}")
     if ns.stalls:
         ratios = []
         print("\n| road | speed | stalled node | at | ms | clock |\n|---|---|---|---|---|---|")

@@ -222,7 +222,10 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # a locked wheel: its speed is no evidence of the tyre force (and the road's sample,
     # eq (4) solved for F_x, reads the brake's torque instead of the tyre's)
     fresh = u.omega_ok and u.omega_fresh
-    V_ref = u.V_meas_mps - o.vehicle.f_sv_hat if u.V_ok else o.vehicle.V_hat
+    # the sensor's offset with this sample's step in it (an intermittent bias switching off
+    # must not read as a locked wheel for the one sample before f_sv_hat has it)
+    V_ref = u.V_meas_mps - o.vehicle.f_sv_hat - obs.speed_sensor_step(
+        o.vehicle, u.V_meas_mps, wheel.F_x_hat, gains.vehicle, m) if u.V_ok else o.vehicle.V_hat
     locked = fresh and _locked(raw.omega_meas_radps - wheel.f_sw_hat, V_ref, T_b_meas, wheel.F_x_hat, p)
     unlocked = 0 if locked else s.unlocked + 1
     track = unlocked * Ts < p.lock_settle_s - 1e-12

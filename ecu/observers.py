@@ -151,7 +151,7 @@ class VehicleGains:
     F_min_n: float = 1000.0    # below this tyre force the mass is not estimated
     holdoff_steps: int = 0     # after a rejected sample, this many more are not used either
     align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
-    jump_mps: float = math.inf  # in alignment, a one-step change beyond this is a sensor step
+    jump_mps: float = math.inf  # a one-step change beyond the car's own and this is a sensor step
     F_ref_n: float = 1.0       # mass estimation gain scales with (F / F_ref)^2 below F_ref
     info_max: float = math.inf  # the mass is learnt for this many time constants, then held
     steady: float = math.inf   # after onset, a force this share (of at least F_ref) off its
@@ -169,7 +169,7 @@ class VehicleState:
     F_filt: float        # F_x_hat + F_a_hat through the same filter as z
     holdoff: int         # steps until the mass estimator listens again
     age: int = 0         # steps since brake onset
-    V_meas_prev: float = 0.0   # last measurement (alignment: sensor-step detection)
+    V_meas_prev: float = 0.0   # last measurement, carried by the estimate over lost ones (sensor steps)
     I_F: float = 0.0           # integral of (F_a_hat + F_x_hat) dt since V_hat was anchored
     info: float = 0.0          # what the mass estimator has learnt, in its time constants
 
@@ -187,9 +187,10 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
     350 kg: 1.5 m/s off after 1.5 s, tests/test_observers.py). The augmented state already differentiates the sensor:
     A_z (V_meas - z) is the deceleration through a first-order filter. Compared with the
     tyre force through the same filter it gives 1/m; theta_hat follows it with time constant
-    tau_theta. A sensor step makes that deceleration spike far beyond anything a tyre can do,
-    and samples whose residual exceeds ``gate_mps2`` are ignored, with the 5 filter time
-    constants after them (the spike's tail), so steps stay with f_sv_hat.
+    tau_theta. A sensor step beyond ``jump_mps`` goes to f_sv_hat at once (vehicle_step); a
+    smaller one makes that deceleration spike beyond what a tyre can do, and samples whose
+    residual exceeds ``gate_mps2`` are ignored, with the 5 filter time constants after them
+    (the spike's tail), so steps stay with f_sv_hat.
     A slowly growing sensor error passes the gate and looks like a mass error: see docs/design.md, "Observers".
 
     Alignment: for ``align_s`` after brake onset V_hat follows the sensor. The wheel
@@ -212,6 +213,15 @@ def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: 
                         info_max=8.0, gate_rel=0.35, steady=0.3)
 
 
+def speed_sensor_step(s: VehicleState, V_meas: float, F_x_hat: float, g: VehicleGains,
+                      model: VehicleModel) -> float:
+    """The sensor step in this sample, 0 if none: the change of the reading since the last
+    sample beyond the car's own by (23), when it is more than ``g.jump_mps`` (no car changes
+    speed that fast)."""
+    step = V_meas - s.V_meas_prev + g.Ts_s * s.theta_hat * (model.c_a * s.V_hat * s.V_hat + F_x_hat)
+    return step if abs(step) > g.jump_mps else 0.0
+
+
 def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: VehicleGains,
                  model: VehicleModel, track: bool = False) -> VehicleState:
     """``V_meas`` None (no usable frame): dead reckoning, z held on z_hat so that the
@@ -225,9 +235,20 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
         z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z_hat)
         # the mass estimator takes no sample this cycle; its holdoff stands (reset, a lost
         # WheelSpeed frame in ten kept it from ever learning: 350 kg held for a 444 kg car)
+        # the last measurement moves on with the estimate, so that the sensor-step test
+        # compares the next sample with where the sensor would read now
         return VehicleState(z_hat, max(V_hat, 0.0), s.f_sv_hat, z_hat, s.theta_hat, s.F_filt,
-                            s.holdoff, s.age + 1, s.V_meas_prev,
+                            s.holdoff, s.age + 1, s.V_meas_prev + max(V_hat, 0.0) - s.V_hat,
                             s.I_F + Ts_s * (model.c_a * s.V_hat * s.V_hat + F_x_hat), s.info)
+    step = speed_sensor_step(s, V_meas, F_x_hat, g, model)
+    if step:
+        # a sensor step (an intermittent bias switching on or off) goes to f_sv_hat at once,
+        # with the sensor's filter states, instead of through the innovation, which follows
+        # it a time constant late. The mass estimator sits out this sample and the next two
+        # (a switch usually costs a frame rejected as implausible, and the sample after a
+        # lost one reads the innovation the prediction dropped as deceleration)
+        s = replace(s, z=s.z + step, z_hat=s.z_hat + step, f_sv_hat=s.f_sv_hat + step,
+                    holdoff=max(s.holdoff, 3))
     e = s.z - s.z_hat                                                    # innovation
     F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)
     V_hat = s.V_hat - Ts_s * s.theta_hat * (F_a_hat + F_x_hat) + g.l_V * e   # (23)
@@ -261,9 +282,6 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     V_hat -= (theta - s.theta_hat) * I_F
     if s.age < g.align_steps or track:                   # onset alignment: V_hat[k+1] from
         f_sv_hat = s.f_sv_hat                            # V_meas[k], less any sensor step
-        step = V_meas - s.V_meas_prev
-        if abs(step) > g.jump_mps:                       # no car changes speed this fast
-            f_sv_hat += step
         V_clean = V_meas - f_sv_hat
         V_hat = V_clean - Ts_s * s.theta_hat * (model.c_a * V_clean * V_clean + F_x_hat)
         z_hat = z

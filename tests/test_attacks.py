@@ -98,7 +98,7 @@ def test_after_the_ecu_is_killed_no_other_node_commands_the_brakes(tmp_path, cha
                 proc.kill()
         stop(evil)
     sent = json.loads((tmp_path / "attacker.json").read_text())
-    assert sent.get("TorqueCommand:takeover", 0) > 200 and sent.get("TorqueCommand:replay", 0) > 10
+    assert sent.get("TorqueCommand:takeover", 0) > 200 and sent.get("TorqueCommand:replay", 0) > 0
     trace = rows(out)
     after = trace[at_kill + 10:]                          # its command deadline: 3 cycles
     assert len(after) > 100

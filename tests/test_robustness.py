@@ -77,6 +77,23 @@ def test_a_speed_sensor_bias_at_or_just_after_onset_is_estimated(start_s):
     assert tr["ratio"] is not None and tr["ratio"] < 1.02
 
 
+def test_an_intermittent_speed_sensor_bias_is_followed_at_each_switch():
+    """+0.5 m/s switching on for 37 ms and off for 50 ms from 0.016 s, with a -171 N m hydraulic
+    bias, a 270 kg car on dry asphalt from 12 m/s (the worst case of a random sample: 1.47 x
+    once, 1.19 x while only the innovation followed the switches, half a period late, so that
+    V_hat read the bias as speed and the ECU released the brake). A one-cycle change no car
+    can make goes to f_sv_hat at that cycle: the estimate is within 0.1 m/s of the bias at
+    every sample but the switching ones, and the stop is the hydraulic fault's alone."""
+    bias = Fault("vehicle_speed_sensor", "bias", 0.016, None, 0.5, on_s=0.037, off_s=0.05)
+    hyd = Fault("hydraulic_actuator", "bias", 0.0, None, -171.0)
+    tr, _ = drive("dry-asphalt", V0=12.0, m=270.0, faults=[bias, hyd])
+    alone, _ = drive("dry-asphalt", V0=12.0, m=270.0, faults=[hyd])
+    truth = np.array([bias.offset(t) for t in tr["t"]])
+    settled = np.r_[False, truth[1:] == truth[:-1]] & np.r_[False, False, truth[2:] == truth[:-2]]
+    assert np.max(np.abs(tr["f_sv"] - truth)[settled]) < 0.1
+    assert tr["ratio"] is not None and tr["ratio"] < alone["ratio"] + 0.005
+
+
 def test_a_wheel_speed_sensor_step_does_not_stop_the_stop():
     tr, es = drive(faults=[Fault("wheel_speed_sensor", "bias", 0.2, None, -3.0)])
     assert es.observers.wheel.f_sw_hat == pytest.approx(-3.0, abs=0.05)

@@ -146,7 +146,8 @@ def test_forged_sensor_frames_are_never_accepted_and_never_step_the_ecu(abs_sim,
     forged = result["nodes"]["injector"]["injected"]
     assert forged > 100 and ecu_rejected(result, "bad_mac") == forged
     assert result["nodes"]["plant"]["late"] == 0          # one command per step, never an extra
-    assert result["nodes"]["ecu"]["sent"] <= len(trace(result)) + 1 + len(trace(result)) // 5
+    steps = len(trace(result)) + 1                        # a command each, an EcuStatus every 5th
+    assert result["nodes"]["ecu"]["sent"] <= steps + (steps + 4) // 5
     assert abs_sim.first_mode(result, "ecu", "ObserverBridge", after_s=0.01) is None
     assert result["distance_ratio"] <= 1.05
 

@@ -152,6 +152,7 @@ class VehicleGains:
     holdoff_steps: int = 0     # after a rejected sample, this many more are not used either
     align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
     jump_mps: float = math.inf  # a one-step change beyond the car's own and this is a sensor step
+    step_holdoff_steps: int = 3  # after a sensor step, the mass estimator sits out this many samples
     F_ref_n: float = 1.0       # mass estimation gain scales with (F / F_ref)^2 below F_ref
     info_max: float = math.inf  # the mass is learnt for this many time constants, then held
     steady: float = math.inf   # after onset, a force this share (of at least F_ref) off its
@@ -244,11 +245,11 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     if step:
         # a sensor step (an intermittent bias switching on or off) goes to f_sv_hat at once,
         # with the sensor's filter states, instead of through the innovation, which follows
-        # it a time constant late. The mass estimator sits out this sample and the next two
+        # it a time constant late. The mass estimator sits out this sample and the next ones
         # (a switch usually costs a frame rejected as implausible, and the sample after a
         # lost one reads the innovation the prediction dropped as deceleration)
         s = replace(s, z=s.z + step, z_hat=s.z_hat + step, f_sv_hat=s.f_sv_hat + step,
-                    holdoff=max(s.holdoff, 3))
+                    holdoff=max(s.holdoff, g.step_holdoff_steps))
     e = s.z - s.z_hat                                                    # innovation
     F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)
     V_hat = s.V_hat - Ts_s * s.theta_hat * (F_a_hat + F_x_hat) + g.l_V * e   # (23)

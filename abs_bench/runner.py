@@ -268,13 +268,10 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
             raise ConfigError(f"{sc.source}: [[bus_fault]] needs two bus segments: give the "
                               "plant its own with --plant-interface/--plant-channel")
         plant_spec = BusSpec("udp_loopback", fresh_channel())
+    gw_args = None
     if sc.bus_faults:
         gw_args = [*(f"--ecu-{a[2:]}" if a.startswith("--") else a for a in spec.args()),
                    *(f"--plant-{a[2:]}" if a.startswith("--") else a for a in plant_spec.args())]
-        injector = Child("abs-sim inject", module_command("abs_bench.gateway",
-                                            sc_path, *dbc_args, *gw_args,
-                                            "--stats", str(out / "injector.json")), out / "injector.log",
-                         env=env)
     plant_spec = plant_spec or spec
     bus_args = spec.args()
     plant_bus_args = plant_spec.args()
@@ -285,7 +282,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
     # socket as well made the ECU's period jitter p99 ~0.5 ms instead of ~40 us on a 2-CPU
     # VM (benchmarks/bench_realtime.py)
     if ecu_cpu is not None and ecu_cpu != plant_cpu and interface == "udp_loopback" \
-            and resolved_interface(plant_spec) == "udp_loopback" and injector is None and not realtime:
+            and resolved_interface(plant_spec) == "udp_loopback" and gw_args is None and not realtime:
         bus_args = bus_args + ["--spin-us", str(SPIN_US)]   # each node has a CPU to spin on
         plant_bus_args = plant_bus_args + ["--spin-us", str(SPIN_US)]
     clock_args = []
@@ -296,41 +293,51 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
         # instead of 30-700 us. Not the plant as well: with both vCPUs busy all the time the
         # hypervisor preempted the ECU (p99 0.1-0.7 ms, 0.3-0.5 % deadline misses)
         clock_args = ["--clock-spin-us", repr(Codec(dbc).cycle_s("TorqueCommand") * 1e6)]
-    ecu = Child("abs-ecu", module_command("ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
-                            "--schedule", "clock" if realtime else "frame", *clock_args,
-                            "--stats", str(ecu_stats), "--secoc-state", str(state["ecu"])),
-                out / "ecu.log", ecu_cpu, env)
-    plant = None
+    ecu = plant = None
     failure: str | None = None
     interrupted: Interrupted | None = None
     try:
-        plant = Child("abs-plant", module_command("abs_bench.plant", *plant_bus_args, *dbc_args,
-                                    "--scenario", sc_path, "--out", str(out), "--quiet",
-                                    "--lockstep-timeout", repr(lockstep_timeout_s),
-                                    "--secoc-state", str(state["plant"]),
-                                    *(["--realtime"] if realtime else []), *plant_extra),
-                      out / "plant.log", plant_cpu, env)
-        while True:
-            code = plant.poll()
-            if code is not None:
-                if code not in results.VERDICT_EXIT.values():
-                    failure = f"abs-plant exited with code {code}: {plant.last_line()}"
-                break
-            code = ecu.poll()
-            if code is not None:
-                failure = f"abs-ecu died (exit code {code}): {ecu.last_line()}"
-                break
-            if injector is not None and injector.poll() is not None:
-                failure = f"abs-sim inject died (exit code {injector.poll()}): {injector.last_line()}"
-                break
-            check_interrupted()
-            time.sleep(0.02)
+        # signals are kept here and raised at the loop's check, never inside subprocess: an
+        # exception raised in Popen.poll between taking its wait lock and its ``try`` leaves
+        # the lock held, and stopping that child then waits for ever (a harness that did not
+        # exit on SIGTERM)
+        with shielded():
+            if gw_args is not None:
+                injector = Child("abs-sim inject", module_command("abs_bench.gateway",
+                                                    sc_path, *dbc_args, *gw_args,
+                                                    "--stats", str(out / "injector.json")),
+                                 out / "injector.log", env=env)
+            ecu = Child("abs-ecu", module_command("ecu", *bus_args, *dbc_args, *ecu_args(sc, controller),
+                                    "--schedule", "clock" if realtime else "frame", *clock_args,
+                                    "--stats", str(ecu_stats), "--secoc-state", str(state["ecu"])),
+                        out / "ecu.log", ecu_cpu, env)
+            plant = Child("abs-plant", module_command("abs_bench.plant", *plant_bus_args, *dbc_args,
+                                        "--scenario", sc_path, "--out", str(out), "--quiet",
+                                        "--lockstep-timeout", repr(lockstep_timeout_s),
+                                        "--secoc-state", str(state["plant"]),
+                                        *(["--realtime"] if realtime else []), *plant_extra),
+                          out / "plant.log", plant_cpu, env)
+            while True:
+                check_interrupted()
+                code = plant.poll()
+                if code is not None:
+                    if code not in results.VERDICT_EXIT.values():
+                        failure = f"abs-plant exited with code {code}: {plant.last_line()}"
+                    break
+                code = ecu.poll()
+                if code is not None:
+                    failure = f"abs-ecu died (exit code {code}): {ecu.last_line()}"
+                    break
+                if injector is not None and injector.poll() is not None:
+                    failure = f"abs-sim inject died (exit code {injector.poll()}): {injector.last_line()}"
+                    break
+                time.sleep(0.02)
     except Interrupted as signalled:
         interrupted = signalled
     with shielded():
         if plant is not None:
             plant.stop()       # SIGTERM: the plant writes its interrupted result and closes its logs
-        code = ecu.stop()
+        code = ecu.stop() if ecu is not None else 0
         if failure is None and interrupted is None and code not in (0, -signal.SIGTERM):
             failure = f"abs-ecu exited with code {code}: {ecu.last_line()}"
         if injector is not None:

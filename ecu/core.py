@@ -278,8 +278,13 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # A step with no new wheel-speed sample (the clock schedule, data late) is no evidence
     # either way: the count holds (reset, a loaded machine's late samples kept it from ever
     # reaching free_steps, and a car crawled at 0.6 m/s on a V_hat 0.2 m/s high)
+    # Free means no brake torque as well: a wheel sliding into lock on ice also reads no tyre
+    # force for a while (its brake torque spent on decelerating the wheel), and anchoring
+    # there took the slip for the sensor's offset (V_hat 6 m/s low, a wheel locked for 10 s)
     if sample_ok:
-        free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and V_hat_now > p.smc.v_floor_mps else 0
+        T_b_mid = 0.5 * (s.T_b_meas_nm + T_b_meas)
+        unbraked = abs(T_b_mid) * vehicle.theta_hat / (m.g_mps2 * m.R_m) < p.free_mu
+        free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and unbraked and V_hat_now > p.smc.v_floor_mps else 0
     else:
         free = s.free_steps if not fresh else 0
     if free >= p.free_steps and est:

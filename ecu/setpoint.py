@@ -11,7 +11,10 @@ curve family is eq (5) itself,
 with C4 the paper's. For a fixed C2 the curve is *linear* in (C1, C3), so for every C2 on a
 log-spaced grid an exponentially forgetting least-squares fit of (C1, C3) costs a 2x2 solve;
 the C2 with the smallest residual wins, and the set-point is the peak of that curve at the
-present speed. A mass error scales mu_obs but not the curve's shape, so the peak's slip does
+present speed. Where the samples cannot tell several C2 apart (residuals within ``flat_chi2``
+noise variances of the best: a flat road, ice or snow past its peak, whose curves fit with
+peaks anywhere from 0.02 to 0.1) the set-point is the slip whose worst share of its own peak
+over all of those curves is largest (max-min), not the peak of the one the noise favoured. A mass error scales mu_obs but not the curve's shape, so the peak's slip does
 not depend on it. Forgetting (tau 0.3 s) lets the fit follow a road that changes mid-stop; a
 small dither of the set-point (+-8 % of it, 5 Hz) keeps samples on both sides of the peak, so
 the curvature stays observable while the slip is held there. Until the fit has enough spread
@@ -77,6 +80,7 @@ class PeakParams:
     grip_ratio: float = 1.3
     lam_grip: float = 0.1
     c3_max_ratio: float = 1.0          # the fitted curve's C3 <= this C1 (see _fit)
+    flat_chi2: float = 4.0             # curves within this many noise variances of the best fit
     C2_grid: tuple[float, ...] = field(default=C2_GRID)
 
 
@@ -99,6 +103,8 @@ class PeakState:
     S_by: float = 0.0
     pending: tuple[tuple[float, float], ...] = ()   # samples (lam, y) not yet in S
 
+
+_LAM_GRID = np.geomspace(0.008, 0.3, 91)      # slips the robust set-point is chosen from (4 % apart)
 
 _GRIDS: dict[int, tuple[tuple[float, ...], np.ndarray]] = {}
 
@@ -192,7 +198,19 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     if not math.isfinite(float(resid[j])):
         return None
     C = (float(C1[j]), p.C2_grid[j], float(C3[j]))
-    return peak_of(C[0], C[1], C[2], C4V), C
+    # curves the samples cannot tell from the best (a residual within flat_chi2 noise
+    # variances of it): on a flat road (ice, snow past its peak) many C2 fit, with peaks
+    # from 0.02 to 0.1 and beyond. The set-point is then the slip whose worst share of its
+    # peak over all of them is largest, not the peak of whichever fitted best by chance
+    tol = float(resid[j]) + p.flat_chi2 * max(float(resid[j]), 0.0) / max(s.W - 3.0, 1.0)
+    near = np.flatnonzero(resid <= tol)
+    if near.size < 2:
+        return peak_of(C[0], C[1], C[2], C4V), C
+    lam = _LAM_GRID[:, None]
+    mu = (C1[near] * (1.0 - np.exp(np.multiply.outer(_LAM_GRID, _neg_grid(p.C2_grid)[near])))
+          - C3[near] * lam) * np.exp(-C4V * lam)
+    share = np.min(mu / np.maximum(mu.max(axis=0), 1e-12), axis=1)
+    return float(_LAM_GRID[int(np.argmax(share))]), C
 
 
 def _absorb(S: np.ndarray, S_bb: float, S_by: float, samples: tuple, beta: float,

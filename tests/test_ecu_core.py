@@ -125,3 +125,27 @@ def test_the_drivers_base_brake_is_not_learnt_as_an_actuator_fault():
 
     assert abs(learnt(True)) > 100.0       # an ECU in command does learn such a mismatch
     assert learnt(False) == 0.0
+
+
+@pytest.mark.parametrize("braked", [True, False])
+def test_a_braked_wheel_reading_no_tyre_force_is_not_taken_for_a_free_rolling_one(braked):
+    """A wheel sliding into lock on ice spends its brake torque decelerating the wheel: the
+    tyre force read over each step is near zero, as on a free-rolling wheel. Re-anchoring
+    V_hat on omega R there took the slip for a speed-sensor offset (a stop on ice from 27 m/s
+    with an intermittent speed bias on the clock schedule: V_hat 6 m/s low, the wheel locked
+    for 10 s, 1.11 x the limit). An unbraked wheel that reads no force is anchored: its omega R
+    is the car's speed, and the sensor's reading 1 m/s above it is the sensor's offset."""
+    params = EcuParams(controller="aftsmc")
+    gains = observers.design(params.Ts_s, params.model, params.T_b_max_nm)
+    R, J, Ts = params.model.R_m, params.model.J_kgm2, params.Ts_s
+    V = 19.3
+    omega, T_b = (0.8 * V / R, 150.0) if braked else ((V - 1.0) / R, 0.0)
+    s = core.initial_state(core.EcuInputs(omega, V, 0.0, T_b, 0.5), params)
+    for _ in range(40):
+        omega -= T_b / J * Ts               # all of the brake torque decelerates the wheel
+        s, out = core.step(s, core.EcuInputs(omega, V, 0.0, T_b, 0.5), params, gains)
+    if braked:
+        assert out.V_hat_mps == pytest.approx(V, abs=0.3)       # not omega R (about 12 m/s)
+    else:
+        assert out.V_hat_mps == pytest.approx(omega * R, abs=0.05)
+        assert out.f_sv_hat_mps == pytest.approx(1.0, abs=0.05)

@@ -162,6 +162,26 @@ def test_the_peak_search_finds_a_curve_it_is_shown():
         assert s.lam_fit == pytest.approx(lam_true, rel=0.1), road
 
 
+def test_on_a_flat_road_the_peak_search_takes_the_slip_every_fitting_curve_allows():
+    """Ice after the onset: the samples (0.2 down to 0.03, with force noise) lie where ice's
+    curve is flat, and every C2 from about 30 up fits them within the noise, with peaks from
+    0.01 to 0.13. Taking the best fit's peak picked one of those by the noise (0.012 on some
+    seeds, on the steep side; the two schedules of one wide point settled at 0.025 and 0.087);
+    the slip whose worst share of peak over all fitting curves is largest gives at least
+    0.985 of the true peak's force on every seed."""
+    pp = setpoint.PeakParams()
+    t, V = physics.ROAD_PRESETS["ice"], 12.0
+    lam_true = float(metrics.peak_mu(np.array([V]), t)[1][0])
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        s = setpoint.initial(pp)
+        for k in range(100):
+            lam = 0.2 - 0.17 * k / 99
+            s = setpoint.step(s, lam, physics.mu(lam, V, t) + rng.normal(0.0, 0.002), V, True, pp,
+                              0.03, 0.002)
+        assert physics.mu(s.lam_fit, V, t) / physics.mu(lam_true, V, t) >= 0.985, seed
+
+
 def _feed(s, pp, road, slips, V=8.0):
     t = physics.ROAD_PRESETS[road]
     bases = []

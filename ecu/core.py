@@ -288,7 +288,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     else:
         free = s.free_steps if not fresh else 0
     if free >= p.free_steps and est:
-        vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m)
+        vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m, gains.vehicle)
         observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
         free = 0
     lam_ref = setpoint.command(peak, p.peak, Ts) if p.adaptive_setpoint else p.smc.slip_setpoint

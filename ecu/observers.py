@@ -153,6 +153,8 @@ class VehicleGains:
     align_steps: int = 0       # after brake onset, V_hat follows the sensor this long
     jump_mps: float = math.inf  # a one-step change beyond the car's own and this is a sensor step
     step_holdoff_steps: int = 3  # after a sensor step, the mass estimator sits out this many samples
+    drift_min_s: float = 0.2     # anchors this far apart give a drift rate
+    drift_max_mps2: float = 2.0  # |d_sv_hat| at most
     F_ref_n: float = 1.0       # mass estimation gain scales with (F / F_ref)^2 below F_ref
     info_max: float = math.inf  # the mass is learnt for this many time constants, then held
     steady: float = math.inf   # after onset, a force this share (of at least F_ref) off its
@@ -173,6 +175,8 @@ class VehicleState:
     V_meas_prev: float = 0.0   # last measurement, carried by the estimate over lost ones (sensor steps)
     I_F: float = 0.0           # integral of (F_a_hat + F_x_hat) dt since V_hat was anchored
     info: float = 0.0          # what the mass estimator has learnt, in its time constants
+    d_sv_hat: float = 0.0      # the sensor's drift rate (m/s per s), from successive anchors
+    anchored_at: int = 0       # age at the last anchor (0: brake onset)
 
 
 def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: float = 0.002,
@@ -238,9 +242,11 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
         # WheelSpeed frame in ten kept it from ever learning: 350 kg held for a 444 kg car)
         # the last measurement moves on with the estimate, so that the sensor-step test
         # compares the next sample with where the sensor would read now
-        return VehicleState(z_hat, max(V_hat, 0.0), s.f_sv_hat, z_hat, s.theta_hat, s.F_filt,
-                            s.holdoff, s.age + 1, s.V_meas_prev + max(V_hat, 0.0) - s.V_hat,
-                            s.I_F + Ts_s * (model.c_a * s.V_hat * s.V_hat + F_x_hat), s.info)
+        return VehicleState(z_hat, max(V_hat, 0.0), s.f_sv_hat + Ts_s * s.d_sv_hat, z_hat, s.theta_hat,
+                            s.F_filt, s.holdoff, s.age + 1,
+                            s.V_meas_prev + max(V_hat, 0.0) - s.V_hat + Ts_s * s.d_sv_hat,
+                            s.I_F + Ts_s * (model.c_a * s.V_hat * s.V_hat + F_x_hat), s.info,
+                            s.d_sv_hat, s.anchored_at)
     step = speed_sensor_step(s, V_meas, F_x_hat, g, model)
     if step:
         # a sensor step (an intermittent bias switching on or off) goes to f_sv_hat at once,
@@ -253,7 +259,7 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     e = s.z - s.z_hat                                                    # innovation
     F_a_hat = model.c_a * s.V_hat * s.V_hat                              # (2)
     V_hat = s.V_hat - Ts_s * s.theta_hat * (F_a_hat + F_x_hat) + g.l_V * e   # (23)
-    f_sv_hat = s.f_sv_hat + g.l_f * e                                    # (24)
+    f_sv_hat = s.f_sv_hat + g.l_f * e + Ts_s * s.d_sv_hat                # (24), plus the drift
     z_hat = s.z_hat + g.alpha * (s.V_hat + s.f_sv_hat - s.z) + g.l_f * e  # (25) as printed
     z = s.z + g.alpha * (V_meas - s.z)                                   # augmented state
     F_filt = s.F_filt + g.alpha * (F_a_hat + F_x_hat - s.F_filt)
@@ -264,7 +270,7 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
         # the mass does not change during a stop: once learnt (info_max time constants of
         # excitation) it is held, so that a slowly drifting sensor cannot pass for a mass
         # change and must show in f_sv_hat
-        decel = g.alpha / Ts_s * (s.z - V_meas)          # -dV_meas/dt, filtered like z
+        decel = g.alpha / Ts_s * (s.z - V_meas) + s.d_sv_hat   # -dV_meas/dt less the drift, filtered like z
         if (abs(decel - theta * F_filt) > g.gate_mps2 + g.gate_rel * abs(theta * F_filt)
                 or (s.age >= g.align_steps
                     and abs(F_a_hat + F_x_hat - F_filt) > g.steady * max(F_filt, g.F_ref_n))):
@@ -282,20 +288,28 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     I_F = s.I_F + Ts_s * (F_a_hat + F_x_hat)
     V_hat -= (theta - s.theta_hat) * I_F
     if s.age < g.align_steps or track:                   # onset alignment: V_hat[k+1] from
-        f_sv_hat = s.f_sv_hat                            # V_meas[k], less any sensor step
+        f_sv_hat = s.f_sv_hat + Ts_s * s.d_sv_hat        # V_meas[k], less any sensor step
         V_clean = V_meas - f_sv_hat
         V_hat = V_clean - Ts_s * s.theta_hat * (model.c_a * V_clean * V_clean + F_x_hat)
         z_hat = z
         I_F = Ts_s * (model.c_a * V_clean * V_clean + F_x_hat)
     return VehicleState(z, max(V_hat, 0.0), f_sv_hat, z_hat, theta, F_filt, holdoff, s.age + 1,
-                        V_meas, I_F, info)
+                        V_meas, I_F, info, s.d_sv_hat, s.anchored_at)
 
 
-def anchor(s: VehicleState, V_meas: float, V_true: float) -> VehicleState:
+def anchor(s: VehicleState, V_meas: float, V_true: float, g: VehicleGains) -> VehicleState:
     """Re-anchor on a speed known to be the vehicle's (a free-rolling wheel's omega R): the
-    disagreement with the sensor is its offset; the integral restarts there."""
+    disagreement with the sensor is its offset; the integral restarts there. What the offset
+    estimate had missed since the last anchor, over the time between them, is a drift rate the
+    estimate did not follow (a drifting sensor, or a mass the drift made it learn wrong): from
+    now on f_sv_hat follows it."""
     f_sv = V_meas - V_true
-    return replace(s, z=V_meas, V_hat=V_true, f_sv_hat=f_sv, z_hat=V_meas, V_meas_prev=V_meas, I_F=0.0)
+    d_sv = s.d_sv_hat
+    dt_s = (s.age - s.anchored_at) * g.Ts_s
+    if dt_s >= g.drift_min_s:
+        d_sv = min(max(d_sv + (f_sv - s.f_sv_hat) / dt_s, -g.drift_max_mps2), g.drift_max_mps2)
+    return replace(s, z=V_meas, V_hat=V_true, f_sv_hat=f_sv, z_hat=V_meas, V_meas_prev=V_meas, I_F=0.0,
+                   d_sv_hat=d_sv, anchored_at=s.age)
 
 
 def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, V_mps: float) -> np.ndarray:

@@ -122,6 +122,17 @@ def test_ice_from_8_mps_stops_without_creeping():
     assert tr["t"][-1] < 20.0             # reached standstill (0.3 m/s) well inside the 40 s
 
 
+def test_a_drift_the_mass_took_in_is_followed_from_the_free_rolling_anchors():
+    """+1 m/s per s from 0.3 s on a 290 kg car on snow from 8 m/s: the mass is still being
+    learnt when the drift starts, takes it in, and f_sv_hat lags the drift (the robustness
+    grid's worst point, 1.12 x here). What each free-rolling anchor corrects, over the time
+    since the last one, is a drift rate f_sv_hat then follows (VehicleState.d_sv_hat), and the
+    mass estimator reads the deceleration less it."""
+    tr, final = drive("snow", V0=8.0, m=290.0, faults=[Fault("vehicle_speed_sensor", "drift", 0.3, None, 1.0)])
+    assert final.observers.vehicle.d_sv_hat > 0.5
+    assert tr["ratio"] is not None and tr["ratio"] < 1.10
+
+
 def test_failsafe_with_one_good_speed_signal_does_not_lock_the_wheel():
     tr, _ = drive(lose_wheel_from_s=0.5)
     assert tr["mode"][-1] == core.MODE_FAILSAFE

@@ -264,8 +264,9 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
                  and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2 and not track)
     mu_obs, lam_mid = 0.0, lam_hat
+    T_b_mid = 0.5 * (s.T_b_meas_nm + T_b_meas)       # the brake torque over the last step
     if sample_ok:
-        F_direct = (0.5 * (s.T_b_meas_nm + T_b_meas) + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
+        F_direct = (T_b_mid + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
         mu_obs = F_direct * vehicle.theta_hat / m.g_mps2
         omega_mid = 0.5 * (omega_now + s.omega_prev)
         V_mid = 0.5 * (V_hat_now + s.V_prev)
@@ -282,7 +283,6 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # force for a while (its brake torque spent on decelerating the wheel), and anchoring
     # there took the slip for the sensor's offset (V_hat 6 m/s low, a wheel locked for 10 s)
     if sample_ok:
-        T_b_mid = 0.5 * (s.T_b_meas_nm + T_b_meas)
         unbraked = abs(T_b_mid) * vehicle.theta_hat / (m.g_mps2 * m.R_m) < p.free_mu
         free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and unbraked and V_hat_now > p.smc.v_floor_mps else 0
     else:

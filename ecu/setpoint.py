@@ -14,8 +14,9 @@ the C2 with the smallest residual wins, and the set-point is the peak of that cu
 present speed. Where the samples cannot tell several C2 apart (residuals within ``flat_chi2``
 noise variances of the best: a flat road, ice or snow past its peak, whose curves fit with
 peaks anywhere from 0.02 to 0.1) the set-point is the slip whose worst share of its own peak
-over all of those curves is largest (max-min), not the peak of the one the noise favoured. A mass error scales mu_obs but not the curve's shape, so the peak's slip does
-not depend on it. Forgetting (tau 0.3 s) lets the fit follow a road that changes mid-stop; a
+over all of those curves is largest (max-min), not the peak of the one the noise favoured.
+A mass error scales mu_obs but not the curve's shape, so the peak's slip does not depend on
+it. Forgetting (tau 0.3 s) lets the fit follow a road that changes mid-stop; a
 small dither of the set-point (+-8 % of it, 5 Hz) keeps samples on both sides of the peak, so
 the curvature stays observable while the slip is held there. Until the fit has enough spread
 in slip, the set-point is ``lam_init``.
@@ -206,7 +207,7 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     near = np.flatnonzero(resid <= tol)
     if near.size < 2:
         return peak_of(C[0], C[1], C[2], C4V), C
-    lam = _LAM_GRID[:, None]
+    lam = _LAM_GRID[:, None]                 # eq (5) for every near curve over the slip grid
     mu = (C1[near] * (1.0 - np.exp(np.multiply.outer(_LAM_GRID, _neg_grid(p.C2_grid)[near])))
           - C3[near] * lam) * np.exp(-C4V * lam)
     share = np.min(mu / np.maximum(mu.max(axis=0), 1e-12), axis=1)

@@ -77,12 +77,18 @@ class shielded:
     press Ctrl-C twice) must not cut the cleanup short. They are raised after, at the next
     :func:`check_interrupted`."""
 
+    def __init__(self, only_raising: bool = False) -> None:
+        # only_raising: keep only the signals that would raise Interrupted here; one this
+        # process leaves to its default (a campaign worker: SIGTERM ends it) stays so
+        self.only_raising = only_raising
+
     def __enter__(self):
-        self.saved = [signal.signal(s, _keep) for s in (signal.SIGTERM, signal.SIGINT)]
+        self.saved = [(s, signal.signal(s, _keep)) for s in (signal.SIGTERM, signal.SIGINT)
+                      if not self.only_raising or signal.getsignal(s) is raise_interrupted]
         return self
 
     def __exit__(self, *exc) -> None:
-        for s, handler in zip((signal.SIGTERM, signal.SIGINT), self.saved):
+        for s, handler in self.saved:
             signal.signal(s, handler)
 
 
@@ -300,8 +306,8 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
         # signals are kept here and raised at the loop's check, never inside subprocess: an
         # exception raised in Popen.poll between taking its wait lock and its ``try`` leaves
         # the lock held, and stopping that child then waits for ever (a harness that did not
-        # exit on SIGTERM)
-        with shielded():
+        # exit on SIGTERM). A campaign worker's SIGTERM stays its default: it ends the worker
+        with shielded(only_raising=True):
             if gw_args is not None:
                 injector = Child("abs-sim inject", module_command("abs_bench.gateway",
                                                     sc_path, *dbc_args, *gw_args,

@@ -3,13 +3,15 @@
 from their descriptions (what the issue does not give is chosen here and named in each case),
 on both schedules, in-process; and node stalls in virtual time.
 
-    python benchmarks/issue_cases.py [--stalls]
+    python benchmarks/issue_cases.py [--intermittent N] [--drift N] [--stalls]
 
 Prints the distance ratio and verdict of each case, lockstep (frame schedule) and the clock
 schedule in simulated time (600 us send jitter, -150 ppm ECU clock, as the `wide` campaign).
 ``--intermittent N`` adds N seeded random points of the intermittent vehicle-speed class (any
 preset, 6-40 m/s, 250-450 kg, +-3 m/s, onset 0-1.5 s, on 20-200 ms, off 20-300 ms), both
-schedules, and counts those beyond 1.05 and 1.10. ``--stalls`` adds an ECU or plant stall
+schedules, and counts those beyond 1.05 and 1.10; ``--drift N`` the same for vehicle-speed
+drifts (either sign, 0.1-1.5 m/s per s, onset 0-1.5 s; a third of them with a hydraulic bias
+of -450..+150 N m and a third with a wheel-speed bias of +-4 rad/s, each from 0-1.5 s). ``--stalls`` adds an ECU or plant stall
 of 10 or 20 ms at 0.3 or 1.1 s on four presets from
 12 and 25 m/s (64 runs, clock schedule). Run it inside a private network namespace like any
 bench command (in-process runs open no socket, but the harness may).
@@ -79,29 +81,50 @@ def main() -> int:
     parser.add_argument("--stalls", action="store_true", help="also the 64 node-stall runs")
     parser.add_argument("--intermittent", type=int, default=0, metavar="N",
                         help="also N random intermittent vehicle-speed faults (seeded)")
+    parser.add_argument("--drift", type=int, default=0, metavar="N",
+                        help="also N random vehicle-speed drifts, half with a second fault (seeded)")
     ns = parser.parse_args()
     print("| case | frame | clock |\n|---|---|---|")
     for name, doc in cases():
         print(f"| {name} | {ratio(dict(doc, timing={'schedule': 'frame'}))} | {ratio(dict(doc, timing=CLOCK))} |", flush=True)
-    if ns.intermittent:
+    presets = ("paper-dry", "dry-asphalt", "wet-asphalt", "wet-cobblestone", "snow", "ice")
+
+    def intermittent(rng: random.Random) -> tuple[list[str], list[dict]]:
+        bias, onset = rng.uniform(-3.0, 3.0), rng.uniform(0.0, 1.5)
+        on_s, off_s = rng.uniform(0.02, 0.2), rng.uniform(0.02, 0.3)
+        return ([f"{bias:+.2f}", f"{onset:.2f}", f"{on_s * 1000:.0f}", f"{off_s * 1000:.0f}"],
+                [fault("vehicle_speed_sensor", onset, bias, on_s=on_s, off_s=off_s)])
+
+    def drift(rng: random.Random) -> tuple[list[str], list[dict]]:
+        rate, onset = rng.choice((-1.0, 1.0)) * rng.uniform(0.1, 1.5), rng.uniform(0.0, 1.5)
+        faults = [fault("vehicle_speed_sensor", onset, rate, kind="drift")]
+        other = rng.choice(("none", "hydraulic_actuator", "wheel_speed_sensor"))
+        if other == "hydraulic_actuator":
+            faults.append(fault(other, rng.uniform(0.0, 1.5), rng.uniform(-450.0, 150.0)))
+        elif other == "wheel_speed_sensor":
+            faults.append(fault(other, rng.uniform(0.0, 1.5), rng.uniform(-4.0, 4.0)))
+        second = "-" if other == "none" else f"{other} {faults[1]['value']:+.0f} from {faults[1]['start_s']:.2f}"
+        return [f"{rate:+.2f}", f"{onset:.2f}", second], faults
+
+    for label, n, draw, heads in (("intermittent", ns.intermittent, intermittent, ("bias", "onset", "on ms", "off ms")),
+                                  ("drift", ns.drift, drift, ("m/s per s", "onset", "second fault"))):
+        if not n:
+            continue
         rng = random.Random(2026)
-        presets = ("paper-dry", "dry-asphalt", "wet-asphalt", "wet-cobblestone", "snow", "ice")
         ratios = []
-        print("\n| road | speed | mass | bias | onset | on ms | off ms | frame | clock |\n|---|---|---|---|---|---|---|---|---|")
-        for _ in range(ns.intermittent):
+        cols = ("road", "speed", "mass") + heads + ("frame", "clock")
+        print("\n| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
+        for _ in range(n):
             road, speed, mass = rng.choice(presets), rng.uniform(6.0, 40.0), rng.uniform(250.0, 450.0)
-            bias, onset = rng.uniform(-3.0, 3.0), rng.uniform(0.0, 1.5)
-            on_s, off_s = rng.uniform(0.02, 0.2), rng.uniform(0.02, 0.3)
-            _, doc = case("intermittent", {"preset": road}, speed, mass,
-                          [fault("vehicle_speed_sensor", onset, bias, on_s=on_s, off_s=off_s)])
+            cells, faults = draw(rng)
+            _, doc = case(label, {"preset": road}, speed, mass, faults)
             row = []
             for timing in ({"schedule": "frame"}, CLOCK):
-                result = api.run(dict(doc, timing=timing), out=tempfile.mkdtemp(prefix="issue-int-")).result
+                result = api.run(dict(doc, timing=timing), out=tempfile.mkdtemp(prefix=f"issue-{label}-")).result
                 ratios.append(result["distance_ratio"] or float("inf"))
                 row.append(f"{ratios[-1]:.4f}")
-            print(f"| {road} | {speed:.1f} | {mass:.0f} | {bias:+.2f} | {onset:.2f} | {on_s * 1000:.0f} | {off_s * 1000:.0f} | "
-                  f"{row[0]} | {row[1]} |", flush=True)
-        print(f"\nintermittent: {len(ratios)} runs, mean {statistics.fmean(ratios):.4f}, beyond 1.05 "
+            print(f"| {road} | {speed:.1f} | {mass:.0f} | " + " | ".join(cells + row) + " |", flush=True)
+        print(f"\n{label}: {len(ratios)} runs, mean {statistics.fmean(ratios):.4f}, beyond 1.05 "
               f"{sum(r > 1.05 for r in ratios)}, beyond 1.10 {sum(r > 1.10 for r in ratios)}, max {max(ratios):.4f}")
     if ns.stalls:
         ratios = []

@@ -108,6 +108,8 @@ class EcuState:
     sw_quiet: int = 0          # steps since the wheel observer last saw a sensor step (suspected
                                # or confirmed): the road's samples skip the steps around one
     unlocked: int = 1 << 30    # steps since the wheel last read locked (EcuParams.lock_*)
+    probe_steps: int = 0       # steps into a reference-speed probe (0: none running)
+    probes: int = 0            # probes this stop
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
@@ -130,7 +132,7 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
         vehicle = replace(vehicle, z=u.V_meas_mps, V_hat=max(u.V_meas_mps - vehicle.f_sv_hat, 0.0),
                           z_hat=u.V_meas_mps, holdoff=gains.vehicle.holdoff_steps,
                           age=max(vehicle.age, gains.vehicle.align_steps),
-                          V_meas_prev=u.V_meas_mps, I_F=0.0)
+                          V_meas_prev=u.V_meas_mps, I_F=0.0, V_anchor=math.nan)
     if u.brake_ok:
         hydraulic = obs.HydraulicState(u.T_h_meas_nm, hydraulic.f_ah_hat)
         motor = obs.HydraulicState(u.T_m_meas_nm, motor.f_ah_hat)
@@ -282,15 +284,17 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # Free means no brake torque as well: a wheel sliding into lock on ice also reads no tyre
     # force for a while (its brake torque spent on decelerating the wheel), and anchoring
     # there took the slip for the sensor's offset (V_hat 6 m/s low, a wheel locked for 10 s)
+    unbraked = abs(T_b_mid) * vehicle.theta_hat / (m.g_mps2 * m.R_m) < p.free_mu
     if sample_ok:
-        unbraked = abs(T_b_mid) * vehicle.theta_hat / (m.g_mps2 * m.R_m) < p.free_mu
         free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and unbraked and V_hat_now > p.smc.v_floor_mps else 0
     else:
         free = s.free_steps if not fresh else 0
-    if free >= p.free_steps and est:
-        vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m, gains.vehicle)
+    anchored = free >= p.free_steps and est
+    if anchored:
+        vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m, gains.vehicle, m)
         observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
         free = 0
+    probe_steps, probes = _probe(s, observers, u, p, V_hat_now, anchored, track, unbraked)
     lam_ref = setpoint.command(peak, p.peak, Ts) if p.adaptive_setpoint else p.smc.slip_setpoint
 
     T_mavail = available_regen_torque_nm(wheel.omega_hat if est else u.omega_meas_radps,
@@ -328,6 +332,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
             T_breq = 0.0
         if V < p.smc.v_floor_mps:              # walking pace: slip is undefined, finish the stop
             T_breq = max(T_breq, p.stop_torque_nm, min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm))
+    if probe_steps:
+        T_breq = 0.0                           # the wheel is let roll free (_probe)
     T_mf, T_hf = _actuate(T_breq, T_mavail, f_am, f_ah, p, motor.T_h_hat, hydraulic.T_h_hat)
     out = EcuOutputs(T_mf_nm=T_mf, T_hf_nm=T_hf, T_breq_nm=T_breq, mode=mode, lam=lam, F_x_hat_n=F_x,
                      f_ah_hat_nm=hydraulic.f_ah_hat, f_sv_hat_mps=vehicle.f_sv_hat,
@@ -342,8 +348,34 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
                      omega_prev=omega_now if fresh else s.omega_prev,
                      V_prev=V_hat_now if fresh else s.V_prev,
                      free_steps=free, prev_ticks=raw.sample_lag if fresh else s.prev_ticks + 1,
-                     sw_quiet=sw_quiet, unlocked=unlocked)
+                     sw_quiet=sw_quiet, unlocked=unlocked, probe_steps=probe_steps, probes=probes)
     return state, out
+
+
+def _probe(s: EcuState, o: obs.ObserverState, u: EcuInputs, p: EcuParams, V_hat_mps: float,
+           anchored: bool, track: bool, unbraked: bool) -> tuple[int, int]:
+    """A reference-speed probe: the brake released until the wheel rolls freely and is
+    anchored (its omega R is the vehicle's speed), as an ABS without a vehicle-speed sensor
+    finds its reference speed. Run only once a drift has shown (the mass estimate at a bound:
+    the sensor's deceleration cannot be told from the car's), first ``probe_after_s`` after
+    the last anchor (brake onset), then at twice the interval each time; two anchors give the
+    mass and the drift rate (obs.anchor). Not started while an actuator is estimated to brake
+    at a zero request (a positive bias: the wheel could not roll free); given up when the
+    brake is still on ``probe_release_s`` into it, or no free-rolling wheel is found in
+    ``probe_max_s``. Returns (probe_steps, probes)."""
+    free_nm = p.free_mu * p.model.g_mps2 * p.model.R_m / o.vehicle.theta_hat
+    if s.probe_steps:
+        t_s = s.probe_steps * p.Ts_s
+        if anchored or t_s >= p.probe_max_s or (t_s >= p.probe_release_s and not unbraked):
+            return 0, s.probes + 1
+        return s.probe_steps + 1, s.probes
+    v = o.vehicle
+    if (p.controller.uses_estimates and v.drift and u.degraded == NORMAL and u.V_ok and not track
+            and V_hat_mps > p.probe_min_mps and not anchored
+            and max(o.hydraulic.f_ah_hat, 0.0) + max(o.motor.f_ah_hat, 0.0) < free_nm
+            and (v.age - v.anchored_at) * p.Ts_s >= p.probe_after_s * 2.0 ** s.probes):
+        return 1, s.probes
+    return 0, s.probes
 
 
 def _peak_force_n(peak: setpoint.PeakState, vehicle: obs.VehicleState, V_mps: float,

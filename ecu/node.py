@@ -364,7 +364,7 @@ class EcuNode:
             out, {n: self.gate.usable(n) for n in SENSOR_FRAMES},
             {n: s.stuck for n, s in self._stuck.items()}, self._implausible,
             auth > self._auth_failures, out.mode, out.V_hat_mps > self.standstill_mps, t,
-            observers.mass_at_bound(self.state.observers.vehicle.theta_hat, self.params.model))
+            observers.drift_found(self.state.observers.vehicle, self.params.model))
         self._auth_failures = auth
         if self._implausible:
             self._implausible = {}

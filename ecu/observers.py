@@ -155,6 +155,7 @@ class VehicleGains:
     step_holdoff_steps: int = 3  # after a sensor step, the mass estimator sits out this many samples
     drift_min_s: float = 0.2     # anchors this far apart give a drift rate
     drift_max_mps2: float = 2.0  # |d_sv_hat| at most
+    anchor_dv_mps: float = 0.3   # a drift's anchors give the mass when the speed fell this much between them
     F_ref_n: float = 1.0       # mass estimation gain scales with (F / F_ref)^2 below F_ref
     info_max: float = math.inf  # the mass is learnt for this many time constants, then held
     steady: float = math.inf   # after onset, a force this share (of at least F_ref) off its
@@ -177,6 +178,11 @@ class VehicleState:
     info: float = 0.0          # what the mass estimator has learnt, in its time constants
     d_sv_hat: float = 0.0      # the sensor's drift rate (m/s per s), from successive anchors
     anchored_at: int = 0       # age at the last anchor (0: brake onset)
+    drift: bool = False        # the mass estimate reached a bound this stop: the sensor's
+                               # deceleration is off, and the anchors give mass and drift
+    V_anchor: float = math.nan  # the speed at the last anchor (or onset), NaN once a lock or a
+                               # resync has re-based V_hat on the sensor since; I_F runs from it
+    f_anchor: float = 0.0      # the sensor's offset found there
 
 
 def vehicle_design(Ts_s: float, model: VehicleModel, tau_s: float = 0.008, rho: float = 0.002,
@@ -246,7 +252,7 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
                             s.F_filt, s.holdoff, s.age + 1,
                             s.V_meas_prev + max(V_hat, 0.0) - s.V_hat + Ts_s * s.d_sv_hat,
                             s.I_F + Ts_s * (model.c_a * s.V_hat * s.V_hat + F_x_hat), s.info,
-                            s.d_sv_hat, s.anchored_at)
+                            s.d_sv_hat, s.anchored_at, s.drift, s.V_anchor, s.f_anchor)
     step = speed_sensor_step(s, V_meas, F_x_hat, g, model)
     if step:
         # a sensor step (an intermittent bias switching on or off) goes to f_sv_hat at once,
@@ -287,29 +293,58 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
     # (and, through the innovation, in f_sv_hat) for the rest of the stop
     I_F = s.I_F + Ts_s * (F_a_hat + F_x_hat)
     V_hat -= (theta - s.theta_hat) * I_F
+    V_anchor, f_anchor = s.V_anchor, s.f_anchor
     if s.age < g.align_steps or track:                   # onset alignment: V_hat[k+1] from
         f_sv_hat = s.f_sv_hat + Ts_s * s.d_sv_hat        # V_meas[k], less any sensor step
         V_clean = V_meas - f_sv_hat
         V_hat = V_clean - Ts_s * s.theta_hat * (model.c_a * V_clean * V_clean + F_x_hat)
         z_hat = z
         I_F = Ts_s * (model.c_a * V_clean * V_clean + F_x_hat)
+        # onset is an anchor (the wheel rolled freely); a lock re-bases V_hat on the sensor
+        V_anchor, f_anchor = (math.nan, f_anchor) if track else (V_clean, f_sv_hat)
+    drift = s.drift or (s.age >= g.align_steps and mass_at_bound(theta, model))
     return VehicleState(z, max(V_hat, 0.0), f_sv_hat, z_hat, theta, F_filt, holdoff, s.age + 1,
-                        V_meas, I_F, info, s.d_sv_hat, s.anchored_at)
+                        V_meas, I_F, info, s.d_sv_hat, s.anchored_at, drift, V_anchor, f_anchor)
 
 
-def anchor(s: VehicleState, V_meas: float, V_true: float, g: VehicleGains) -> VehicleState:
+def anchor(s: VehicleState, V_meas: float, V_true: float, g: VehicleGains,
+           model: VehicleModel) -> VehicleState:
     """Re-anchor on a speed known to be the vehicle's (a free-rolling wheel's omega R): the
     disagreement with the sensor is its offset; the integral restarts there. What the offset
     estimate had missed since the last anchor, over the time between them, is a drift rate the
     estimate did not follow (a drifting sensor, or a mass the drift made it learn wrong): from
-    now on f_sv_hat follows it."""
+    now on f_sv_hat follows it.
+
+    Once a drift has shown (``s.drift``: the mass estimate reached a bound, so the sensor's
+    deceleration cannot give the mass), two anchors give both unknowns the sensor cannot
+    separate: the mass from the speed lost between them against the force integrated over
+    that time, eq (3) (theta = (V_anchor - V_true) / I_F, then held), and the drift rate from
+    the two offsets (replacing the estimate: the mass error no longer hides in it). A reading
+    of 0 (a drift run down to the bottom of the sensor's range) gives neither."""
     f_sv = V_meas - V_true
-    d_sv = s.d_sv_hat
+    d_sv, theta, info = s.d_sv_hat, s.theta_hat, s.info
     dt_s = (s.age - s.anchored_at) * g.Ts_s
-    if dt_s >= g.drift_min_s:
+    if V_meas <= 0.0:
+        pass                # the sensor at the bottom of its range: its offset is not seen
+    elif (s.drift and dt_s >= g.drift_min_s and math.isfinite(s.V_anchor)
+            and s.theta_hat * s.I_F >= g.anchor_dv_mps and s.V_anchor > V_true):
+        theta = min(max((s.V_anchor - V_true) / s.I_F, 0.8 / model.m_max_kg), 1.25 / model.m_min_kg)
+        d_sv = min(max((f_sv - s.f_anchor) / dt_s, -g.drift_max_mps2), g.drift_max_mps2)
+        info = g.info_max
+    elif dt_s >= g.drift_min_s:
         d_sv = min(max(d_sv + (f_sv - s.f_sv_hat) / dt_s, -g.drift_max_mps2), g.drift_max_mps2)
     return replace(s, z=V_meas, V_hat=V_true, f_sv_hat=f_sv, z_hat=V_meas, V_meas_prev=V_meas, I_F=0.0,
-                   d_sv_hat=d_sv, anchored_at=s.age)
+                   d_sv_hat=d_sv, anchored_at=s.age, theta_hat=theta, info=info, V_anchor=V_true,
+                   f_anchor=f_sv)
+
+
+DRIFT_FOUND_MPS2 = 0.05    # a drift rate the anchors measured that the monitor reports
+
+
+def drift_found(s: VehicleState, model: VehicleModel) -> bool:
+    """The vehicle-speed drift monitor (C1003-29): the mass estimate pinned at a bound, or,
+    once the anchors have given the mass, a drift rate they measured."""
+    return mass_at_bound(s.theta_hat, model) or (s.drift and abs(s.d_sv_hat) >= DRIFT_FOUND_MPS2)
 
 
 def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, V_mps: float) -> np.ndarray:

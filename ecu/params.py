@@ -82,6 +82,14 @@ class EcuParams:
     stop_torque_nm: float = 1500.0  # below v_floor: at least this (holds the car on any road)
     free_mu: float = 0.02         # |tyre force| / (m g) below this: the wheel rolls freely
     free_steps: int = 10          # ... for this many steps: re-anchor V_hat on omega R
+    # reference-speed probes once a vehicle-speed drift has shown (ecu.core._probe): the first
+    # this long after the last anchor, then at twice the interval; each gives up after
+    # probe_max_s, or when the brake is still on probe_release_s into it; none below
+    # probe_min_mps (what is left of the stop is short)
+    probe_after_s: float = 1.0
+    probe_max_s: float = 0.8
+    probe_release_s: float = 0.08
+    probe_min_mps: float = 3.0
     lag_speedup: float = 4.0      # actuator lead: >1 drives each lag that much faster (pre-fill)
     # a locked wheel (omega R below lock_slip_margin of V) carries no information on the tyre
     # force (a static brake holds it with whatever the tyre gives): V_hat then follows the

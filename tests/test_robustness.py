@@ -24,7 +24,8 @@ def window(tr, t0, t1):
                                        ("wet-asphalt", 0.03), ("wet-cobblestone", 0.03),
                                        ("snow", 0.015), ("ice", 0.02)])
 def test_the_set_point_finds_the_peak_of_every_road(road, tol):
-    tr, _ = drive(road, V0=16.7 if road != "ice" else 8.0)
+    tr, final = drive(road, V0=16.7 if road != "ice" else 8.0)
+    assert final.probes == 0                      # no drift: the brake is never let off to probe
     mask = window(tr, 0.3, 60.0)
     err = np.mean(np.abs(tr["lam_ref"][mask] - tr["lam_star"][mask]))
     assert err < tol, f"mean |lam_ref - lam*| {err:.4f}"
@@ -131,6 +132,20 @@ def test_a_drift_the_mass_took_in_is_followed_from_the_free_rolling_anchors():
     tr, final = drive("snow", V0=8.0, m=290.0, faults=[Fault("vehicle_speed_sensor", "drift", 0.3, None, 1.0)])
     assert final.observers.vehicle.d_sv_hat > 0.5
     assert tr["ratio"] is not None and tr["ratio"] < 1.10
+
+
+def test_a_drift_on_a_wheel_that_never_rolls_free_is_measured_by_reference_speed_probes():
+    """-0.9 m/s per s on ice from 12 m/s, a 350 kg car: the sensor's deceleration reads as a
+    240 kg car (the mass estimate at its bound), and the wheel, held near the peak slip, never
+    rolls free for an anchor. Reference-speed probes (the brake released until the wheel rolls
+    free, ecu.core._probe) give two anchors: the mass from the speed lost between them, the
+    drift from the two offsets: 1.007 x the limit; without them 1.048, the mass held at 240 kg."""
+    tr, final = drive("ice", V0=12.0, m=350.0, faults=[Fault("vehicle_speed_sensor", "drift", 0.3, None, -0.9)])
+    v = final.observers.vehicle
+    assert 1 <= final.probes <= 5
+    assert 1.0 / v.theta_hat == pytest.approx(350.0, rel=0.03)
+    assert v.d_sv_hat == pytest.approx(-0.9, abs=0.05)
+    assert tr["ratio"] is not None and tr["ratio"] < 1.03
 
 
 def test_failsafe_with_one_good_speed_signal_does_not_lock_the_wheel():

@@ -2,6 +2,7 @@
 sample time we support, and each observer alone converging on a step bias."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -211,3 +212,26 @@ def test_a_road_that_gains_grip_at_once_is_not_a_wheel_speed_sensor_step():
         s = obs.wheel_step(s, omega, 0.0, g, MODEL)
         assert s.f_sw_hat == 0.0
     assert s.F_x_hat == pytest.approx(5000.0, rel=0.01)
+
+
+def test_two_anchors_after_a_drift_give_the_mass_and_the_drift_rate():
+    """Once the mass estimate has reached its bound (``drift``), an anchor compares the speed
+    lost since the last one with the force integrated meanwhile (eq (3)) and the two sensor
+    offsets: a 350 kg car that lost 2 m/s under 700 N s, a sensor whose offset went from 0 to
+    -1.8 m/s in 2 s. Without a drift shown, the mass is left to its own estimator."""
+    g = obs.vehicle_design(0.002, VehicleModel(), tau_theta_s=0.03)
+    model = VehicleModel()
+    s = obs.VehicleState(z=0.0, V_hat=18.0, f_sv_hat=-1.0, z_hat=0.0, theta_hat=1.0 / 240.0,
+                         F_filt=0.0, holdoff=0, age=1000, I_F=700.0, anchored_at=0, drift=True,
+                         V_anchor=20.0, f_anchor=0.0)
+    a = obs.anchor(s, V_meas=18.0 - 1.8, V_true=18.0, g=g, model=model)
+    assert 1.0 / a.theta_hat == pytest.approx(350.0, rel=1e-9)
+    assert a.d_sv_hat == pytest.approx(-0.9, rel=1e-9)
+    assert (a.V_hat, a.f_sv_hat, a.V_anchor, a.I_F) == (18.0, pytest.approx(-1.8), 18.0, 0.0)
+    assert a.info >= g.info_max                              # held from now on
+    plain = obs.anchor(replace(s, drift=False), V_meas=18.0 - 1.8, V_true=18.0, g=g, model=model)
+    assert plain.theta_hat == s.theta_hat
+    lost = obs.anchor(replace(s, V_anchor=math.nan), V_meas=18.0 - 1.8, V_true=18.0, g=g, model=model)
+    assert lost.theta_hat == s.theta_hat                     # a lock re-based V_hat since: no mass
+    clamped = obs.anchor(s, V_meas=0.0, V_true=18.0, g=g, model=model)
+    assert (clamped.theta_hat, clamped.d_sv_hat) == (s.theta_hat, s.d_sv_hat)   # a reading of 0

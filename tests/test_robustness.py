@@ -148,6 +148,16 @@ def test_a_drift_on_a_wheel_that_never_rolls_free_is_measured_by_reference_speed
     assert tr["ratio"] is not None and tr["ratio"] < 1.03
 
 
+def test_no_probe_is_tried_on_a_brake_that_cannot_release():
+    """The same drift on snow with the hydraulic unit braking 150 N m above every request: a
+    zero request still brakes the wheel, it cannot roll free, and a probe would only cost the
+    stop its modulation. The hydraulic observer knows the bias (f_ah_hat), so none starts."""
+    _, final = drive("snow", V0=8.0, m=350.0, faults=[Fault("vehicle_speed_sensor", "drift", 0.3, None, -0.9),
+                                                      Fault("hydraulic_actuator", "bias", 0.0, None, 150.0)])
+    assert final.observers.vehicle.drift and final.observers.hydraulic.f_ah_hat > 100.0
+    assert final.probes == 0
+
+
 def test_failsafe_with_one_good_speed_signal_does_not_lock_the_wheel():
     tr, _ = drive(lose_wheel_from_s=0.5)
     assert tr["mode"][-1] == core.MODE_FAILSAFE

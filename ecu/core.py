@@ -284,7 +284,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # Free means no brake torque as well: a wheel sliding into lock on ice also reads no tyre
     # force for a while (its brake torque spent on decelerating the wheel), and anchoring
     # there took the slip for the sensor's offset (V_hat 6 m/s low, a wheel locked for 10 s)
-    unbraked = abs(T_b_mid) * vehicle.theta_hat / (m.g_mps2 * m.R_m) < p.free_mu
+    free_nm = p.free_mu * m.g_mps2 * m.R_m / vehicle.theta_hat   # brake torque of a free wheel
+    unbraked = abs(T_b_mid) < free_nm
     if sample_ok:
         free = s.free_steps + 1 if abs(mu_obs) < p.free_mu and unbraked and V_hat_now > p.smc.v_floor_mps else 0
     else:
@@ -294,7 +295,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         vehicle = obs.anchor(vehicle, u.V_meas_mps, omega_now * m.R_m, gains.vehicle, m)
         observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
         free = 0
-    probe_steps, probes = _probe(s, observers, u, p, V_hat_now, anchored, track, unbraked)
+    probe_steps, probes = _probe(s, observers, u, p, V_hat_now, anchored, track, unbraked, free_nm)
     lam_ref = setpoint.command(peak, p.peak, Ts) if p.adaptive_setpoint else p.smc.slip_setpoint
 
     T_mavail = available_regen_torque_nm(wheel.omega_hat if est else u.omega_meas_radps,
@@ -353,7 +354,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
 
 
 def _probe(s: EcuState, o: obs.ObserverState, u: EcuInputs, p: EcuParams, V_hat_mps: float,
-           anchored: bool, track: bool, unbraked: bool) -> tuple[int, int]:
+           anchored: bool, track: bool, unbraked: bool, free_nm: float) -> tuple[int, int]:
     """A reference-speed probe: the brake released until the wheel rolls freely and is
     anchored (its omega R is the vehicle's speed), as an ABS without a vehicle-speed sensor
     finds its reference speed. Run only once a drift has shown (the mass estimate at a bound:
@@ -363,7 +364,6 @@ def _probe(s: EcuState, o: obs.ObserverState, u: EcuInputs, p: EcuParams, V_hat_
     at a zero request (a positive bias: the wheel could not roll free); given up when the
     brake is still on ``probe_release_s`` into it, or no free-rolling wheel is found in
     ``probe_max_s``. Returns (probe_steps, probes)."""
-    free_nm = p.free_mu * p.model.g_mps2 * p.model.R_m / o.vehicle.theta_hat
     if s.probe_steps:
         t_s = s.probe_steps * p.Ts_s
         if anchored or t_s >= p.probe_max_s or (t_s >= p.probe_release_s and not unbraked):
@@ -371,7 +371,7 @@ def _probe(s: EcuState, o: obs.ObserverState, u: EcuInputs, p: EcuParams, V_hat_
         return s.probe_steps + 1, s.probes
     v = o.vehicle
     if (p.controller.uses_estimates and v.drift and u.degraded == NORMAL and u.V_ok and not track
-            and V_hat_mps > p.probe_min_mps and not anchored
+            and V_hat_mps > p.probe_min_mps
             and max(o.hydraulic.f_ah_hat, 0.0) + max(o.motor.f_ah_hat, 0.0) < free_nm
             and (v.age - v.anchored_at) * p.Ts_s >= p.probe_after_s * 2.0 ** s.probes):
         return 1, s.probes

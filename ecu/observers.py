@@ -287,7 +287,7 @@ def vehicle_step(s: VehicleState, V_meas: float | None, F_x_hat: float, g: Vehic
             weight = min(1.0, (F_filt / g.F_ref_n) ** 2)
             theta += g.gamma_theta * weight * (decel / F_filt - theta)
             info += g.gamma_theta * weight
-            theta = min(max(theta, 0.8 / model.m_max_kg), 1.25 / model.m_min_kg)
+            theta = _clip_theta(theta, model)
     # (23) integrated the force with the old 1/m since V_hat was anchored: a new mass
     # estimate applies to all of it, or the transient of the mass estimate stays in V_hat
     # (and, through the innovation, in f_sv_hat) for the rest of the stop
@@ -328,7 +328,7 @@ def anchor(s: VehicleState, V_meas: float, V_true: float, g: VehicleGains,
         pass                # the sensor at the bottom of its range: its offset is not seen
     elif (s.drift and dt_s >= g.drift_min_s and math.isfinite(s.V_anchor)
             and s.theta_hat * s.I_F >= g.anchor_dv_mps and s.V_anchor > V_true):
-        theta = min(max((s.V_anchor - V_true) / s.I_F, 0.8 / model.m_max_kg), 1.25 / model.m_min_kg)
+        theta = _clip_theta((s.V_anchor - V_true) / s.I_F, model)
         d_sv = min(max((f_sv - s.f_anchor) / dt_s, -g.drift_max_mps2), g.drift_max_mps2)
         info = g.info_max
     elif dt_s >= g.drift_min_s:
@@ -463,11 +463,22 @@ def design(Ts_s: float, model: VehicleModel, T_b_max_nm: float = 0.0) -> Observe
                          hydraulic_design(Ts_s, model), lag_design(Ts_s, model.tau_m_s))
 
 
+def _theta_range(model: VehicleModel) -> tuple[float, float]:
+    """The inverse masses an estimate may take: m_max / 0.8 to m_min / 1.25, 500 to 240 kg."""
+    return 0.8 / model.m_max_kg, 1.25 / model.m_min_kg
+
+
+def _clip_theta(theta: float, model: VehicleModel) -> float:
+    lo, hi = _theta_range(model)
+    return min(max(theta, lo), hi)
+
+
 def mass_at_bound(theta_hat: float, model: VehicleModel) -> bool:
     """The mass estimate pinned at a bound of what vehicle_step lets it take (m_min / 1.25 to
     m_max / 0.8, 240 to 500 kg): no car of the class is there, the speed signal's deceleration is off (a
     drift the estimator tried to take for mass)."""
-    return theta_hat <= 0.8 / model.m_max_kg * 1.0001 or theta_hat >= 1.25 / model.m_min_kg * 0.9999
+    lo, hi = _theta_range(model)
+    return theta_hat <= lo * 1.0001 or theta_hat >= hi * 0.9999
 
 
 def onset_offset_mps(omega_meas: float, V_meas: float, model: VehicleModel) -> float:

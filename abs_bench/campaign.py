@@ -51,7 +51,7 @@ from ecu import controllers
 
 from . import scenario as scenario_mod
 from . import storage as storage_mod
-from .report import campaign_report, fdi
+from .report import campaign_report, fdi, results
 from .runner import RunRequest, check_interrupted, execute as execute_run
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
@@ -346,8 +346,14 @@ def store(out: Path, task: Task, files: dict) -> dict:
 
 # --- outputs -----------------------------------------------------------------------------------
 METRICS = ("status", "verdict", "stopping_distance_m", "limit_distance_m", "distance_ratio",
-           "slip_mae", "recovery_time_s", "degraded_modes", "modes_entered", "rejected_frames",
+           "bound_ratio", "slip_mae", "recovery_time_s", "degraded_modes", "modes_entered", "rejected_frames",
            "reason")
+
+
+def bound_ratio(result: dict) -> float | None:
+    """runs.csv's ``bound_ratio``: the locked-wheel bound of a run at a named physical bound
+    (results.at_physical_bound), empty for every other run."""
+    return result["physical_bound"]["locked_ratio"] if results.at_physical_bound(result) else None
 
 
 def row(task: Task, result: dict) -> dict:
@@ -357,7 +363,8 @@ def row(task: Task, result: dict) -> dict:
     out = {"key": task.key, "controller": task.controller}
     out.update({axis: json.dumps(v) if isinstance(v, (list, dict)) else v for axis, v in task.values.items()})
     for metric in METRICS:
-        value = {"modes_entered": entered, "rejected_frames": rejected}.get(metric, result.get(metric))
+        value = {"modes_entered": entered, "rejected_frames": rejected,
+                 "bound_ratio": bound_ratio(result)}.get(metric, result.get(metric))
         out[metric] = ";".join("" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
                                for v in value) if isinstance(value, list) else value
     out.update(fdi.row_values(result))      # fault detection and isolation (abs_bench.report.fdi)

@@ -6,8 +6,9 @@ clock schedule (virtual real time), from the campaign's runs.csv.
 
 Per schedule: runs, did not stop, mean and median distance ratio of the runs that stopped,
 share within 1.05, worst; then the pairs (the same point on both schedules): the share with
-|clock - frame| <= 0.01 and the worst pairs. Runs whose physical bound is above 1.10 (a brake
-stuck above the tyre's torque) are listed apart with their bound when result.json names one.
+|clock - frame| <= 0.01 and the worst pairs. The worst leaves out the runs at a physical bound
+(a brake stuck above the tyre's torque: runs.csv's ``bound_ratio``, result.json's
+``physical_bound``), which are counted and listed apart with their bound.
 """
 
 from __future__ import annotations
@@ -61,9 +62,10 @@ def main() -> int:
     if read is None:
         return 2
     ns, rows = read
-    lines = ["| schedule | runs | did not stop | failed | mean ratio | median | within 1.05 | worst |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| schedule | runs | did not stop | failed | mean ratio | median | within 1.05 | worst | at a physical bound |",
+             "|---|---|---|---|---|---|---|---|---|"]
     by_schedule: dict[str, list[dict]] = {}
+    bounded: list[tuple[str, dict]] = []
     for row in rows:
         by_schedule.setdefault(schedule_of(row), []).append(row)
     for schedule, group in sorted(by_schedule.items()):
@@ -71,9 +73,13 @@ def main() -> int:
         not_stopped = sum(r["verdict"] == "not-stopped" for r in group)
         failed = sum(r["status"] != "completed" for r in group)
         within = sum(x <= 1.05 for x in ratios) / len(ratios) if ratios else 0.0
+        free = [float(r["distance_ratio"]) for r in group if r["distance_ratio"] and r["status"] == "completed"
+                and not r.get("bound_ratio")]
+        bounded += [(schedule, r) for r in group if r.get("bound_ratio")]
         lines.append(f"| {schedule} | {len(group)} | {not_stopped} | {failed} | "
                      f"{statistics.fmean(ratios):.4f} | {statistics.median(ratios):.4f} | "
-                     f"{within:.1%} | {max(ratios):.3f} |" if ratios else f"| {schedule} | {len(group)} | - |")
+                     f"{within:.1%} | {max(free, default=float('nan')):.3f} | "
+                     f"{sum(s == schedule for s, _ in bounded)} |" if ratios else f"| {schedule} | {len(group)} | - |")
     pairs = {}
     for row in rows:
         pairs.setdefault(point_of(row), {})[schedule_of(row)] = row
@@ -82,6 +88,10 @@ def main() -> int:
         if "frame" in twins and "clock" in twins and twins["frame"]["distance_ratio"] and twins["clock"]["distance_ratio"]:
             diffs.append((float(twins["clock"]["distance_ratio"]) - float(twins["frame"]["distance_ratio"]),
                           twins["frame"]["key"], twins["clock"]["key"]))
+    if bounded:
+        lines += ["", "At a physical bound (left out of the worst; the locked-wheel bound of each):", ""]
+        lines += [f"- {s}: {float(r['distance_ratio']):.3f} against {float(r['bound_ratio']):.3f}, "
+                  f"runs/{r['key']}/" for s, r in sorted(bounded, key=lambda sr: -float(sr[1]["distance_ratio"]))]
     text = "\n".join(lines)
     if diffs:
         close = sum(abs(d) <= 0.01 for d, _, _ in diffs) / len(diffs)

@@ -64,7 +64,10 @@ def test_ecu_keeps_control_when_plant_frames_jitter(tmp_path):
     result = load(tmp_path)
     check_timing(result)
     assert result["timing"]["ecu"]["period_jitter_s"]["p50"] < 2e-4
-    assert result["distance_ratio"] < 1.1 and result["slip_mae"] < 0.02
+    # quiet, 0.0005-0.001 (lockstep 0.0011); the same room as above for a stall on a loaded
+    # machine (a fresh-clone CI run gave 1.041 and 0.043 through BaseBraking); a lost slip
+    # loop is 0.1-0.25
+    assert result["distance_ratio"] < 1.1 and result["slip_mae"] < 0.05
     assert result["estimates_at_window_end"]["f_ah_hat_nm"] == pytest.approx(-200.0, rel=0.1)
 
 

@@ -4,13 +4,17 @@ command), a command stream that never arrives. In-process lockstep runs: the sam
 gates and protocol as the two-process run (tests/test_campaign.py checks they agree)."""
 
 import csv
+from dataclasses import replace
 
 import pytest
 
 from abs_bench import inprocess
-from abs_bench.report import results
+from abs_bench.report import campaign_report, metrics, results
 from abs_bench.scenario import from_dict
 from abs_common.codec import Codec
+from plant_emulator import physics
+from plant_emulator.config import PlantConfig
+from plant_emulator.faults import Fault
 
 CODEC = Codec()
 BASE = {"duration_s": 6.0, "vehicle": {"initial_speed_mps": 16.7}, "road": {"preset": "paper-dry"}}
@@ -73,6 +77,7 @@ def test_clean_runs_start_without_a_degraded_mode(tmp_path, name):
         trace = [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
     check_against_trace(result, trace, sc.end_speed_mps)
     assert result["verdict"] == "stopped"
+    assert result["physical_bound"] is None      # paper-fig8's -200 N m: a brake that releases
 
 
 def test_a_run_too_short_for_its_road_says_so(tmp_path):
@@ -99,3 +104,47 @@ def test_a_controller_that_does_not_stop_in_time_enough_gets_no_hint(tmp_path):
     result = inprocess.run(sc, "smc", tmp_path / "smc")
     assert result["verdict"] == "not-stopped" and result["hint"] is None
     assert "raise duration_s" not in results.one_line(result)
+
+
+def test_a_brake_stuck_above_the_tyres_torque_is_named_with_its_bound(tmp_path):
+    """+400 N m of hydraulic bias on snow (the tyre's peak about 205 N m): result.json names
+    the physical bound, with the locked wheel's stop (1.90 x, as a slide from the onset gives)
+    and the best any controller could do; the run is within the locked bound, and a campaign
+    leaves it out of its worst. Every claim checked against the trace."""
+    result, trace = run(tmp_path, "stuck", duration_s=40.0, road={"preset": "snow"},
+                        fault=[{"target": "hydraulic_actuator", "kind": "bias", "start_s": 0.3, "value": 400.0}])
+    bound = result["physical_bound"]
+    assert bound is not None and bound["cause"].startswith("hydraulic_actuator bias +400 N m")
+    assert bound["from_s"] == pytest.approx(0.3) and bound["brake_floor_nm"] == pytest.approx(400.0)
+    assert 190.0 < bound["tyre_peak_nm"] < 215.0 and bound["tyre_locked_nm"] < bound["tyre_peak_nm"]
+    assert bound["locked_ratio"] == pytest.approx(1.90, abs=0.02)
+    assert 1.0 < bound["best_ratio"] <= bound["locked_ratio"]
+    assert result["verdict"] == "stopped" and result["distance_ratio"] > 1.10
+    assert result["distance_ratio"] <= bound["locked_ratio"] and results.at_physical_bound(result)
+    # the trace: the brake never went below its floor, and the wheel slid locked as claimed
+    after = [r for r in trace if r["t_s"] >= 0.35 and r["V_mps"] > 0.5]
+    assert min(r["T_h_nm"] for r in after) > 395.0
+    dt = trace[1]["t_s"] - trace[0]["t_s"]
+    locked = dt * sum(r["omega_radps"] <= 0.0 for r in after)
+    assert bound["run_locked_s"] == pytest.approx(locked, abs=2 * dt) and locked > 10.0
+    assert "physical bound: hydraulic_actuator" in results.one_line(result)
+    s = campaign_report.stats([1.02, result["distance_ratio"]], [False, results.at_physical_bound(result)])
+    assert s["max"] == 1.02 and s["at_bound"] == 1
+
+
+def cfg(road, *faults, V0=20.0):
+    return PlantConfig(replace(physics.PlantParams(), tyre=physics.ROAD_PRESETS[road]),
+                       initial_speed_mps=V0, faults=faults)
+
+
+def test_a_bound_is_named_only_above_the_tyres_torque_and_a_pulse_costs_a_knowing_controller_little():
+    # +150 N m on dry asphalt: the tyre carries 1,400; -450 N m anywhere: a request makes it up
+    assert metrics.stuck_brake_bound(cfg("dry-asphalt", Fault("hydraulic_actuator", "bias", 0.3, None, 150.0))) is None
+    assert metrics.stuck_brake_bound(cfg("ice", Fault("hydraulic_actuator", "bias", 0.3, None, -450.0))) is None
+    # +150 N m on ice in 0.1 s pulses: above ice's 55 N m, so named, but the wheel needs
+    # seconds to lock and rolls back between pulses: a controller that knows can stay near
+    # the limit, while a wheel locked at each pulse barely spins up on ice
+    c = cfg("ice", Fault("hydraulic_actuator", "bias", 0.3, None, 150.0, on_s=0.1, off_s=0.2))
+    bound, limit = metrics.stuck_brake_bound(c), metrics.limit_distance_along_m(c)
+    assert bound["brake_floor_nm"] == 150.0 and 50.0 < bound["tyre_peak_nm"] < 60.0
+    assert bound["best_distance_m"] / limit < 1.02 < 1.3 < bound["locked_distance_m"] / limit

@@ -9,6 +9,8 @@ import json
 import math
 from pathlib import Path
 
+from . import results
+
 try:                                   # the optional [plots] extra
     import matplotlib
     matplotlib.use("Agg")
@@ -31,12 +33,16 @@ def _label(value) -> str:
     return str(value)
 
 
-def stats(ratios: list[float | None]) -> dict:
+def stats(ratios: list[float | None], bounded: list[bool] | None = None) -> dict:
+    """Over every run: mean, share within 1.05; ``max`` leaves out the runs at a named
+    physical bound (``bounded``, results.at_physical_bound), counted in ``at_bound``."""
+    bounded = bounded or [False] * len(ratios)
     done = [r for r in ratios if r is not None]
+    free = [r for r, b in zip(ratios, bounded) if r is not None and not b]
     return {"runs": len(ratios), "not_stopped": len(ratios) - len(done),
             "mean": sum(done) / len(done) if done else None,
             "within_1.05": sum(r <= 1.05 for r in done) / len(ratios) if ratios else None,
-            "max": max(done) if done else None}
+            "max": max(free) if free else None, "at_bound": sum(bounded)}
 
 
 def _fmt(value, spec=".3f") -> str:
@@ -51,13 +57,16 @@ def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
              f"From `{source}` on base `{camp.base}`: {len(tasks)} runs "
              f"({len(runs)} recorded, {len(runs) - len(ok)} failed). Distance ratio = stopping "
              "distance / the physical limit of the road (1.000 is the best any controller can do).", "",
-             "| controller | runs | did not stop | mean ratio | <= 1.05 | worst |", "|---|---|---|---|---|---|"]
+             "| controller | runs | did not stop | mean ratio | <= 1.05 | worst | at a physical bound |",
+             "|---|---|---|---|---|---|---|"]
     for c in controllers:
-        s = stats([_ratio(r) for t, r in ok if t.controller == c])
+        mine = [r for t, r in ok if t.controller == c]
+        s = stats([_ratio(r) for r in mine], [results.at_physical_bound(r) for r in mine])
         lines.append(f"| {c} | {s['runs']} | {s['not_stopped']} | {_fmt(s['mean'])} | "
                      f"{_fmt(None if s['within_1.05'] is None else 100 * s['within_1.05'], '.0f')} % | "
-                     f"{_fmt(s['max'])} |")
+                     f"{_fmt(s['max'])} | {s['at_bound']} |")
     lines.append("")
+    lines += _bounded(out, ok)
     axes = list(camp.axes)
     if plt is not None:
         for axis in axes:
@@ -74,8 +83,11 @@ def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
     else:
         lines += ["(plots skipped: install the `plots` extra)", ""]
     lines += _detection(out, ok)
-    stopped = sorted(((t, r) for t, r in ok if _ratio(r) is not None), key=lambda tr: -_ratio(tr[1]))
-    lines += ["## Worst runs", "", "| ratio | controller | values | reproduce |", "|---|---|---|---|"]
+    stopped = sorted(((t, r) for t, r in ok if _ratio(r) is not None and not results.at_physical_bound(r)),
+                     key=lambda tr: -_ratio(tr[1]))
+    note = (["The runs at a physical bound are in their own section above.", ""]
+            if any(results.at_physical_bound(r) for _, r in ok) else [])
+    lines += ["## Worst runs", "", *note, "| ratio | controller | values | reproduce |", "|---|---|---|---|"]
     for t, r in stopped[:10]:
         lines.append(f"| {_ratio(r):.3f} | {t.controller} | {_values(t)} | `{_command(out, t)}` |")
     bad = [(t, r) for t, r in runs if r.get("status") != "completed" or _ratio(r) is None]
@@ -91,6 +103,23 @@ def write(out: Path, camp, tasks: list, found: dict, source: str) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _bounded(out: Path, ok: list) -> list[str]:
+    """The runs at a named physical bound (a brake stuck above the tyre's torque), with it."""
+    found = [(t, r) for t, r in ok if results.at_physical_bound(r)]
+    if not found:
+        return []
+    lines = ["## At a physical bound", "",
+             "A brake stuck above the tyre's torque (result.json `physical_bound`): these runs are "
+             "left out of the worst above. Locked: the wheel locked from the moment the brake's floor "
+             "exceeded the tyre's peak torque; best: a controller that knew the fault from its onset.", "",
+             "| ratio | locked | best | controller | cause | reproduce |", "|---|---|---|---|---|---|"]
+    for t, r in sorted(found, key=lambda tr: -_ratio(tr[1])):
+        b = r["physical_bound"]
+        lines.append(f"| {_ratio(r):.3f} | {b['locked_ratio']:.3f} | {b['best_ratio']:.3f} | {t.controller} | "
+                     f"{b['cause']} | `{_command(out, t)}` |")
+    return lines + [""]
 
 
 def _detection(out: Path, ok: list) -> list[str]:

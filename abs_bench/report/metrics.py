@@ -8,8 +8,10 @@ from dataclasses import replace
 
 import numpy as np
 
+from abs_common.regen import available_regen_torque_nm
 from plant_emulator.config import PlantConfig
-from plant_emulator.physics import PlantParams, TyreParams
+from plant_emulator.faults import FaultVector, active
+from plant_emulator.physics import PlantParams, PlantState, TyreParams, mu, slip, step
 
 STOP_SPEED_MPS = 0.5        # "stopped" for distance and time
 SLIP_WINDOW_END_MPS = 2.0   # slip is scored until the car first falls below this
@@ -120,16 +122,21 @@ def limit_distance_along_m(cfg: PlantConfig, v_stop_mps: float = STOP_SPEED_MPS,
         return -(p.c_a * V_mps * V_mps / p.m_kg + mu_star * p.g_mps2)
 
     while V > v_stop_mps:
-        k1v, k1x = dV(t, x, V), V
-        k2v, k2x = dV(t + dt_s / 2, x + dt_s / 2 * k1x, V + dt_s / 2 * k1v), V + dt_s / 2 * k1v
-        k3v, k3x = dV(t + dt_s / 2, x + dt_s / 2 * k2x, V + dt_s / 2 * k2v), V + dt_s / 2 * k2v
-        k4v, k4x = dV(t + dt_s, x + dt_s * k3x, V + dt_s * k3v), V + dt_s * k3v
-        V_next = V + dt_s / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-        x_next = x + dt_s / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        x_next, V_next = _rk4(dV, t, x, V, dt_s)
         if V_next <= v_stop_mps:          # interpolate the last step to V = v_stop
             return float(x + (x_next - x) * (V - v_stop_mps) / (V - V_next))
         x, V, t = x_next, V_next, t + dt_s
     return float(x)
+
+
+def _rk4(dV, t: float, x: float, V: float, dt_s: float) -> tuple[float, float]:
+    """One classical RK4 step of the car x' = V, V' = dV(t, x, V): (x, V) after dt_s."""
+    k1v, k1x = dV(t, x, V), V
+    k2v, k2x = dV(t + dt_s / 2, x + dt_s / 2 * k1x, V + dt_s / 2 * k1v), V + dt_s / 2 * k1v
+    k3v, k3x = dV(t + dt_s / 2, x + dt_s / 2 * k2x, V + dt_s / 2 * k2v), V + dt_s / 2 * k2v
+    k4v, k4x = dV(t + dt_s, x + dt_s * k3x, V + dt_s * k3v), V + dt_s * k3v
+    return (x + dt_s / 6 * (k1x + 2 * k2x + 2 * k3x + k4x),
+            V + dt_s / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
 
 
 def peak_slip_series(t: np.ndarray, V: np.ndarray, x: np.ndarray, cfg: PlantConfig) -> np.ndarray:
@@ -141,3 +148,91 @@ def peak_slip_series(t: np.ndarray, V: np.ndarray, x: np.ndarray, cfg: PlantConf
         mask = np.array([ty == tyre for ty in tyres])
         out[mask] = peak_mu(np.asarray(V, dtype=float)[mask], tyre)[1]
     return out
+
+
+
+ACTUATOR_TARGETS = ("hydraulic_actuator", "motor_actuator")
+
+
+def _brake_floor_nm(f: FaultVector, omega_radps: float, p: PlantParams) -> float:
+    """The brake torque the actuators apply at zero requests: a positive bias that no request
+    can take back (the requests are unsigned; the saturations of physics.step)."""
+    hydraulic = min(max(f.hydraulic_actuator, 0.0), p.T_hmax_nm)
+    motor = min(max(f.motor_actuator, 0.0), available_regen_torque_nm(omega_radps, p.soc, p.motor))
+    return hydraulic + motor
+
+
+def stuck_brake_bound(cfg: PlantConfig, v_stop_mps: float = STOP_SPEED_MPS,
+                      dt_s: float = 2e-3) -> dict | None:
+    """A brake stuck above the tyre's torque: the stop's physical bound, or None where no
+    actuator fault ever leaves more brake torque at zero requests (its *floor*) than the
+    tyre carries at its peak, R mu*(V) m g (eqs (3), (5)).
+
+    Two distances from brake onset to ``v_stop_mps``, each the tyre at its peak (the limit)
+    except where the floor rules, where the requests are zero and the plant's own step
+    (eqs (1)-(12)) moves the wheel until its slip is back at the peak and the floor below
+    the torque that holds it there:
+
+    - ``locked_distance_m``: the wheel locks the moment the floor exceeds the tyre's peak
+      torque (a wheel whose brake exceeds what the tyre carries passes the peak and locks;
+      a hydraulic floor above the locked tyre's torque, R mu(1, V) m g, keeps it locked).
+    - ``best_distance_m``: what a controller that knew the fault from its onset could do:
+      the floor rules only above the torque that holds the peak slip, the tyre's peak torque
+      plus what the decelerating wheel's inertia carries (eq (4)). Ice's peak of about 54 N m
+      holds a 60 N m floor at 0.012 slip, in principle: with 1-2 N m to spare.
+    """
+    if not any(f.target in ACTUATOR_TARGETS and f.value > 0 for f in cfg.faults):
+        return None
+    grid = np.linspace(0.0, cfg.initial_speed_mps + 1.0, 801)
+    tables = {tyre: peak_mu(grid, tyre) for tyre in {s.tyre for s in cfg.road} | {cfg.params.tyre}}
+    p = cfg.params
+    most = sum(f.value for f in cfg.faults if f.target in ACTUATOR_TARGETS and f.value > 0)
+    if all(f.kind == "bias" for f in cfg.faults if f.target in ACTUATOR_TARGETS) \
+            and most <= p.m_kg * p.g_mps2 * p.R_m * min(float(mu_star.min()) for mu_star, _ in tables.values()):
+        return None                      # every road carries every floor these biases can add
+    first: dict = {}
+
+    def peak(t_s, x_m, V_mps):
+        mu_star, lam_star = tables[cfg.params_at(t_s, x_m).tyre]
+        return float(np.interp(V_mps, grid, mu_star)), float(np.interp(V_mps, grid, lam_star))
+
+    def at_peak(t_s, x_m, V_mps):
+        p = cfg.params
+        return -(p.c_a * V_mps * V_mps / p.m_kg + peak(t_s, x_m, V_mps)[0] * p.g_mps2)
+
+    def distance(lock: bool) -> tuple[float, float]:
+        x, V, k, wheel, locked_s = 0.0, cfg.initial_speed_mps, 0, None, 0.0
+        while True:
+            t = k * dt_s
+            p = cfg.params_at(t, x)
+            mu_star, lam_star = peak(t, x, V)
+            omega = V * (1.0 - lam_star) / p.R_m if wheel is None else wheel.omega_radps
+            floor = _brake_floor_nm(active(cfg.faults, t), omega, p)
+            peak_nm = p.m_kg * p.g_mps2 * p.R_m * mu_star
+            hold_nm = peak_nm + p.J_kgm2 * (1.0 - lam_star) / p.R_m * -at_peak(t, x, V)   # (4)
+            if wheel is None and floor > (peak_nm if lock else hold_nm):
+                wheel = PlantState(x, V, 0.0 if lock else omega, T_h_nm=hold_nm)
+                if not first:
+                    first.update(from_s=t, speed_mps=V, brake_floor_nm=floor, tyre_peak_nm=peak_nm,
+                                 tyre_locked_nm=p.m_kg * p.g_mps2 * p.R_m * mu(1.0, V, p.tyre),
+                                 faults=[i for i, fault in enumerate(cfg.faults)
+                                         if fault.target in ACTUATOR_TARGETS and fault.offset(t) > 0])
+            elif wheel is not None and floor <= hold_nm and slip(V, wheel.omega_radps, p) <= lam_star:
+                wheel = None
+            if wheel is None:
+                x_next, V_next = _rk4(at_peak, t, x, V, dt_s)
+            else:
+                f = active(cfg.faults, t)
+                wheel = step(replace(wheel, x_m=x, V_mps=V), 0.0, 0.0, p, dt_s,
+                             f_am_nm=f.motor_actuator, f_ah_nm=f.hydraulic_actuator)
+                x_next, V_next = wheel.x_m, wheel.V_mps
+                locked_s += dt_s if wheel.omega_radps <= 0.0 else 0.0
+            if V_next <= v_stop_mps:
+                return float(x + (x_next - x) * (V - v_stop_mps) / (V - V_next)), locked_s
+            x, V, k = x_next, V_next, k + 1
+
+    locked_distance, locked_s = distance(lock=True)
+    if not first:
+        return None
+    return {**first, "locked_distance_m": locked_distance, "locked_s": locked_s,
+            "best_distance_m": distance(lock=False)[0]}

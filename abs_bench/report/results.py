@@ -57,6 +57,7 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
         hint = (f"the run ended at duration_s = {scenario.duration_s:g} s with the car still at "
                 f"{end_speed:.2f} m/s; a stop at the limit takes about {ideal_s:.1f} s on this road: "
                 f"raise duration_s")
+    bound = physical_bound(scenario, cfg, limit, distance, t, v, np.asarray(trace["omega_radps"], dtype=float))
     return {
         "scenario": scenario.name,
         "controller": controller,
@@ -71,6 +72,7 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
         "stopping_time_s": stop_time,
         "limit_distance_m": limit,
         "distance_ratio": None if distance is None else distance / limit,
+        "physical_bound": bound,
         "slip_mae": mae,
         "recovery_time_s": [metrics.recovery_time(t, v, lam, target, f.start_s) if t.size else None
                             for f in scenario.faults],
@@ -89,6 +91,41 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
     }
+
+
+def physical_bound(scenario: Scenario, cfg, limit_m: float, distance_m: float | None,
+                   t: np.ndarray, V: np.ndarray, omega: np.ndarray) -> dict | None:
+    """A brake stuck above the tyre's torque, named with its bound (metrics.stuck_brake_bound),
+    or None. ``locked_ratio`` is the stop with the wheel locked from the moment the floor
+    exceeded the tyre's peak torque; ``best_ratio`` what a controller that knew the fault
+    could do; ``run_locked_s`` how long this run's wheel was locked while the car moved."""
+    bound = metrics.stuck_brake_bound(cfg)
+    if bound is None:
+        return None
+    faults = [scenario.faults[i] for i in bound["faults"]]
+    what = " and ".join(f"{f.target} {f.kind} {f.value:+g} N m{'/s' if f.kind == 'drift' else ''}"
+                        f"{' (intermittent)' if f.on_s is not None else ''}" for f in faults)
+    moving = V > metrics.STOP_SPEED_MPS
+    return {
+        "cause": (f"{what}: at zero requests the brake applies {bound['brake_floor_nm']:.1f} N m from "
+                  f"{bound['from_s']:.3f} s, above the tyre's peak torque there ({bound['tyre_peak_nm']:.1f} N m "
+                  f"at {bound['speed_mps']:.1f} m/s; locked, it carries {bound['tyre_locked_nm']:.1f} N m)"),
+        **{k: bound[k] for k in ("from_s", "speed_mps", "brake_floor_nm", "tyre_peak_nm", "tyre_locked_nm")},
+        "locked_ratio": bound["locked_distance_m"] / limit_m,
+        "best_ratio": max(1.0, bound["best_distance_m"] / limit_m),   # its RK4 at 2 ms, the limit's at 1 ms
+        "run_locked_s": float(np.sum(np.diff(t)[(omega[:-1] <= 0.0) & moving[:-1]])) if t.size > 1 else 0.0,
+        "run_over_locked": None if distance_m is None else distance_m / bound["locked_distance_m"],
+    }
+
+
+BOUND_SLACK = 0.01       # the onset's lag on top of a locked-wheel bound (docs/robustness.md)
+
+
+def at_physical_bound(result: dict) -> bool:
+    """The run stopped no worse than the locked-wheel bound of a brake stuck above the tyre's
+    torque (``physical_bound``): a campaign's worst leaves it out and lists it with its bound."""
+    bound, ratio = result.get("physical_bound"), result.get("distance_ratio")
+    return bool(bound) and isinstance(ratio, (int, float)) and ratio <= bound["locked_ratio"] + BOUND_SLACK
 
 
 STARTUP_CYCLES = 4     # the plant's command deadline (3 cycles) and the cycle it is noticed in
@@ -210,6 +247,10 @@ def one_line(result: dict) -> str:
     else:
         head = ""
     rt = result.get("realtime_factor")
+    bound = result.get("physical_bound")
+    if bound:
+        modes += (f"; physical bound: {bound['cause']}: locked wheel {bound['locked_ratio']:.3f} x, "
+                  f"best {bound['best_ratio']:.3f} x")
     return (f"{result['scenario']} [{result['controller']}]: {head}stop "
             f"{f(result['stopping_distance_m'], '.2f')} m in {f(result['stopping_time_s'], '.3f')} s "
             f"({f(result['distance_ratio'], '.3f')} x limit {result['limit_distance_m']:.2f} m), "

@@ -73,6 +73,12 @@ class Run:
         return self.result.get("limit_distance_m")
 
     @property
+    def physical_bound(self) -> dict | None:
+        """A brake stuck above the tyre's torque, named with its bounds (``locked_ratio``,
+        ``best_ratio``, ``cause``; docs/robustness.md), or None: the limit is the bound."""
+        return self.result.get("physical_bound")
+
+    @property
     def modes(self) -> list[dict]:
         """Mode changes of both nodes: [{t_s, node, mode}, ...]."""
         return self.result.get("modes", [])

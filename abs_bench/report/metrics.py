@@ -150,7 +150,6 @@ def peak_slip_series(t: np.ndarray, V: np.ndarray, x: np.ndarray, cfg: PlantConf
     return out
 
 
-
 ACTUATOR_TARGETS = ("hydraulic_actuator", "motor_actuator")
 
 

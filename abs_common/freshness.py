@@ -104,6 +104,16 @@ def _decode(codec: Codec, msg: can.Message, name: str) -> dict | None:
     return values
 
 
+def synchronise(node, trip: int, now_s: float) -> None:
+    """Take a node (its ``fvm`` a :class:`Slave`, its ``handle`` the receive path) through the
+    handshake with a master at ``trip``: its FreshnessRequest, the master's answer bound to its
+    nonce, as :class:`Master` gives it. For a bench that holds the key and plays the master
+    (a replay of recorded frames into a fresh node, a test)."""
+    node.fvm.poll(now_s)                       # the request, with a fresh nonce
+    node.handle(node.codec.encode(SYNC, {"Reply": 1, "TripCounter": trip, "MasterStart": 0},
+                                  join(trip, node.fvm.nonce)), now_s)
+
+
 class Master:
     """The freshness master's trip counter (the plant). ``poll`` once per cycle gives the sync
     frames to send first in that cycle and whether the trip changed."""

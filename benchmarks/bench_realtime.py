@@ -38,6 +38,7 @@ import can  # noqa: E402
 import numpy as np  # noqa: E402
 
 from abs_common.codec import Codec, bus_load, dbc_with_cycle  # noqa: E402
+from abs_common import freshness  # noqa: E402
 from abs_common.secoc import new_key  # noqa: E402
 from abs_common.loopback import UdpLoopbackBus, fresh_channel  # noqa: E402
 from abs_bench import inprocess, replay, scenario as scenario_mod  # noqa: E402
@@ -148,12 +149,14 @@ def ecu_step_compute(folder: Path, repeats: int = 5) -> np.ndarray:
         codec = Codec(key=key)
         node = EcuNode(NullBus(), codec, inprocess.ecu_params(sc, "aftsmc", codec))
         now = 1000.0
+        freshness.synchronise(node, replay.recorded_trip(codec, cycles, "the recorded run"), now)
         for cycle in cycles:
             now += node.params.Ts_s
             t0 = time.perf_counter()
             for msg in cycle:
                 node.handle(msg, now)
             times.append(time.perf_counter() - t0)
+        node.bus.shutdown()
         if node.stats.as_dict() != {**recorded["nodes"]["ecu"], "sent": node.stats.sent}:
             raise SystemExit(f"bench: the replayed ECU did not do what the recorded one did: "
                              f"{node.stats.as_dict()} against {recorded['nodes']['ecu']}")

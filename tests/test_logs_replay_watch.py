@@ -137,3 +137,14 @@ def test_watch_shows_a_live_run_and_exits_cleanly(tmp_path, secoc_key):
         assert "Traceback" not in after
     finally:
         subprocess.run(["tmux", "kill-session", "-t", session], capture_output=True)
+
+
+def test_recorded_frames_into_a_fresh_node_do_what_the_recorded_ecu_did(tmp_path):
+    """benchmarks/bench_realtime.py's ECU step on recorded data: a fresh node, synchronised
+    with the recorded trip as the plant would (abs_common.freshness.synchronise), accepts and
+    rejects every frame as the run's ECU did and answers every cycle (it raised SystemExit
+    while the fresh node was left unsynchronised: every frame 'unsynchronised')."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_realtime
+    times = bench_realtime.ecu_step_compute(tmp_path, repeats=1)
+    assert times.size > 900 and (times > 0).all()

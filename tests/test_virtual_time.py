@@ -97,3 +97,22 @@ controllers = ["aftsmc"]
     by = {(r["timing.schedule"], r["vehicle.initial_speed_mps"]): float(r["distance_ratio"]) for r in rows}
     for speed in ("10.0", "16.7"):    # the clock schedule's command acts a cycle later
         assert abs(by[("clock", speed)] - by[("frame", speed)]) <= 0.015
+
+
+
+@pytest.mark.xfail(strict=True, reason="known gap (docs/campaigns.md): on fault-free ice from 10-16 m/s "
+                   "the clock schedule's first fit holds the set-point at 0.14 (1.031 at 14 m/s)")
+def test_fault_free_ice_stops_alike_on_both_schedules(tmp_path):
+    """One ECU on both schedules, on the plainest case: ice without a fault, 14 m/s. The clock
+    schedule's first friction samples read low over the brake's onset; a first fit on them
+    holds the set-point at 0.14 for the whole stop (1.031, against 1.0015 on the frame
+    schedule). Strict: when the gap is closed this passes, and the marker must go."""
+    sc = {"duration_s": 60.0, "vehicle": {"initial_speed_mps": 14.0}, "road": {"preset": "ice"}}
+    frame, _ = run(tmp_path, "frame", {"schedule": "frame"}, **sc)
+    clock, trace = run(tmp_path, "clock", {"schedule": "clock"}, **sc)
+    assert frame["verdict"] == clock["verdict"] == "stopped"
+    assert abs(clock["distance_ratio"] - frame["distance_ratio"]) <= 0.005
+    assert clock["distance_ratio"] < 1.01
+    # ice peaks near 0.02 slip: past the onset the wheel should be held near it, not at 0.13
+    held = [float(r["slip"]) for r in trace if 2.0 <= float(r["t_s"]) <= 4.0]
+    assert sum(held) / len(held) < 0.06

@@ -33,7 +33,7 @@ from pathlib import Path
 import can
 
 from abs_common.codec import COUNTER_MODULO, Codec
-from abs_common.contract import COMMAND_MODES, PLANT_MODES, mode_number
+from abs_common.contract import COMMAND_MODES, ECU_MODES, PLANT_MODES, mode_number
 from abs_common.errors import NodeError
 from abs_common.freshness import FvmStats, Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
@@ -54,6 +54,7 @@ TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm
                  "fault_ah_nm", "fault_sv_mps", "plant_mode")
 PLANT_NORMAL, PLANT_BASE_BRAKING = mode_number("Normal", PLANT_MODES), mode_number("BaseBraking", PLANT_MODES)
 STANDBY = mode_number("Standby", COMMAND_MODES)    # the ECU hands the brake back
+ECU_STANDBY = mode_number("Standby", ECU_MODES)    # an EcuStatus between drives (a heartbeat)
 
 
 
@@ -263,6 +264,7 @@ class PlantNode:
         self.command_deadline = self.gate.monitors["TorqueCommand"].timeout_cycles
         self.command_age = 0                 # cycles the applied command is behind the sensors
         self.ecu_status: dict = {}
+        self._commanded = False         # a TorqueCommand of this drive heard
         self.sink_errors = SinkErrors()
         self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors)
         self.trace = Trace(out_dir / "trace.csv" if out_dir else None, self.sink_errors)
@@ -315,8 +317,14 @@ class PlantNode:
                 if decoded is not None:
                     self._last_heard = time.monotonic()
                     if decoded.name != "EcuStatus":
+                        self._commanded = True
                         return decoded
                     self.ecu_status = decoded.values
+                    if not self._commanded and decoded.values.get("EcuMode") == ECU_STANDBY:
+                        # a heartbeat the waiting ECU sent before it heard the drive's first
+                        # frames: how many land here depends on the two processes' timing,
+                        # and the ECU counts them apart from the drive's too (bus.asc has them)
+                        self.stats.received -= 1
             if time.monotonic() > hard_deadline:   # a flood must not hold the loop
                 return None
 
@@ -452,6 +460,7 @@ class PlantNode:
             self.wait_for_ecu(should_stop, getattr(driver, "pump", None))
             self._last_heard = time.monotonic()
             self.stats = FrameStats()          # count the run itself, not the handshake
+            self._commanded = False
             self.fvm.stats = FvmStats(new_trips=0)
             self.gate = ReceiveGate(self.codec, "PLANT", Ts, self.stats, freshness=self.rx_freshness)
             with no_cyclic_gc():

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """The stuck-brake cases of docs/campaigns.md against their physical bounds, and the
-fault-free ice band where the two schedules part (the gap docs/campaigns.md names):
+fault-free ice band where the two schedules parted until 2026-12-20 (docs/campaigns.md):
 
     python benchmarks/bound_cases.py [--ice-band]
 

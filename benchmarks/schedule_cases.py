@@ -2,7 +2,7 @@
 """The cases of the issue "One ECU on both schedules", as numbers: lockstep against wall-clock
 real time on its table, and lost or late sensor frames on both schedules.
 
-    python benchmarks/schedule_cases.py [--no-realtime]
+    python benchmarks/schedule_cases.py [--no-realtime] [--out DIR]
 
 Part 1 (skipped with --no-realtime): each case of the issue's table, AFTSMC, adaptive
 set-point, as `abs-sim run FILE` (lockstep) and `abs-sim run FILE --realtime` (two processes on
@@ -10,6 +10,8 @@ the wall clock; one sample each: run it on a quiet machine, inside a private net
 namespace). Part 2: bus faults on the paper's road (10 % loss of each sensor frame, a
 WheelSpeed one cycle late, a 20 ms WheelSpeed burst), in-process, lockstep and the clock
 schedule in simulated time (500 us jitter). Prints distance ratio and slip MAE per run.
+``--out DIR`` keeps every run's folder (trace.csv, result.json, bus.asc, the nodes' logs):
+a wall-clock outlier is one sample, gone unless kept.
 """
 
 from __future__ import annotations
@@ -65,9 +67,12 @@ def fmt(result: dict) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--no-realtime", action="store_true", help="part 2 only (no wall clock)")
+    parser.add_argument("--out", help="keep every run's folder here (default: a temporary one)")
     ns = parser.parse_args()
     codec = Codec()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = ns.out or scratch
+        Path(tmp).mkdir(parents=True, exist_ok=True)
         if not ns.no_realtime:
             print("| case | lockstep | --realtime |\n|---|---|---|")
             for name, doc in TABLE.items():
@@ -85,7 +90,7 @@ def main() -> int:
             for timing in ({}, {"schedule": "clock", "sensor_jitter_us": 500.0, "seed": 1}):
                 sc = scenario_mod.from_dict({**ROAD, "name": name, "duration_s": 6.0, "bus_fault": rules,
                                              "timing": timing}, name, codec)
-                out.append(fmt(inprocess.run(sc, "aftsmc", Path(tmp) / "bus" / name)))
+                out.append(fmt(inprocess.run(sc, "aftsmc", Path(tmp) / "bus" / name / (timing.get("schedule") or "frame"))))
             print(f"| {name} | {out[0]} | {out[1]} |", flush=True)
     return 0
 

@@ -38,6 +38,7 @@ MODE_STANDBY, MODE_SMC, MODE_AFTSMC, MODE_BRIDGE, MODE_FAILSAFE, MODE_CUSTOM = (
     mode_number(n) for n in ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe", "Custom"))
 MODE_NAMES = ECU_MODES
 _NORMAL_MODE = {"smc": MODE_SMC, "aftsmc": MODE_AFTSMC}     # a plug-in's: Custom
+_T_B_CYCLES = 6       # plant cycles of brake torque kept for the road's samples (EcuState.T_b_cycles)
 
 
 def normal_mode(p: EcuParams) -> int:
@@ -70,6 +71,10 @@ class EcuInputs:
                                    # instant (the one its command is applied from)
     V_lag: int = 0                 # ... the vehicle speed
     brake_lag: int = 0             # ... the torque feedback
+    brake_lead: int = 0            # plant cycles the torque feedback is newer than the step's
+                                   # instant (a wheel speed late, the others not): it is taken
+                                   # as at the instant, but the road's samples pair the wheel's
+                                   # speed with the torque of its own cycles
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,6 +115,9 @@ class EcuState:
     unlocked: int = 1 << 30    # steps since the wheel last read locked (EcuParams.lock_*)
     probe_steps: int = 0       # steps into a reference-speed probe (0: none running)
     probes: int = 0            # probes this stop
+    T_b_cycles: tuple[float, ...] = ()   # the brake torque's mean over each of the last plant
+                               # cycles, newest last (the road's samples: a late wheel speed
+                               # spans older cycles than this step's)
 
 
 def initial_state(u: EcuInputs, p: EcuParams) -> EcuState:
@@ -141,7 +149,7 @@ def resync(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) ->
     locked = u.omega_ok and _locked(u.omega_meas_radps - wheel.f_sw_hat, V_ref, T_b, wheel.F_x_hat, p)
     return replace(s, observers=obs.ObserverState(wheel, vehicle, hydraulic, motor), T_b_meas_nm=T_b,
                    omega_prev=None, V_prev=vehicle.V_hat, free_steps=0, prev_ticks=0, sw_quiet=0,
-                   unlocked=0 if locked else s.unlocked)
+                   unlocked=0 if locked else s.unlocked, T_b_cycles=())
 
 
 def _locked(omega_radps: float, V_mps: float, T_b_nm: float, F_x_n: float, p: EcuParams) -> bool:
@@ -165,7 +173,8 @@ def _predict(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains, 
         motor = obs.hydraulic_step(motor, None, s.T_mf_nm, gains.motor, s.T_mavail_nm,
                                    s.T_mavail_nm, u.commanded)
     return replace(s, observers=obs.ObserverState(wheel, vehicle, hydraulic, motor),
-                   V_prev=vehicle.V_hat, prev_ticks=s.prev_ticks + ticks, unlocked=s.unlocked + ticks)
+                   V_prev=vehicle.V_hat, prev_ticks=s.prev_ticks + ticks, unlocked=s.unlocked + ticks,
+                   T_b_cycles=())      # the cycles between were not measured: no road sample spans them
 
 
 def _limit_tolerance(omega_radps: float, soc: float, T_mavail_nm: float, p: EcuParams) -> float:
@@ -237,14 +246,15 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # first cycle on the base brake: the drive's first request has not acted on this sample,
     # and the actuator observers follow the measurement and learn no bias from it
     applied = u.commanded and not (s.k == 1 and not u.plant_waits)
+    split_obs = u.command_split if p.command_timing else 0.0
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
                                    s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=applied,
-                                   T_hf_before=s.T_hf_before_nm, split=u.command_split)
+                                   T_hf_before=s.T_hf_before_nm, split=split_obs)
     omega_avail = max(u.omega_meas_radps - wheel.f_sw_hat, 0.0) if u.omega_ok else wheel.omega_hat
     T_mavail_now = available_regen_torque_nm(omega_avail, u.soc, p.motor)
     motor = obs.hydraulic_step(o.motor, u.T_m_meas_nm if u.brake_ok else None,       # (11)
                                s.T_mf_nm, gains.motor, s.T_mavail_nm, T_mavail_now, applied,
-                               s.T_mf_before_nm, u.command_split,
+                               s.T_mf_before_nm, split_obs,
                                _limit_tolerance(omega_avail, u.soc, T_mavail_now, p))
     observers = obs.ObserverState(wheel, vehicle, hydraulic, motor)
     V_hat_now = o.vehicle.V_hat     # (23) predicted for this instant last step
@@ -259,22 +269,53 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     omega_now = raw.omega_meas_radps - wheel.f_sw_hat
     # cycles between this sample and the previous one (1, unless frames were lost or late)
     gap = s.prev_ticks + 1 - raw.sample_lag
+    # the brake torque over the last cycle: the trapezoid of its two samples, and what the
+    # actuators' lags (11), (12) put between them (their curvature, and on the clock schedule
+    # the kink where the request took effect part of the way into the period): at brake
+    # onset, where the torque moves by 500 N m a step, the trapezoid alone read ice's tyre
+    # force a third of the truth on the clock schedule, and the road's first fit went wrong
+    T_b_cycle = 0.5 * (s.T_b_meas_nm + T_b_meas)
+    if applied and s.k > 1:
+        oh, om = o.hydraulic, o.motor
+        T_b_cycle += obs.lag_mean_excess(
+            oh.T_h_hat, min(max(s.T_hf_before_nm + oh.f_ah_hat, 0.0), p.T_hmax_nm),
+            min(max(s.T_hf_nm + oh.f_ah_hat, 0.0), p.T_hmax_nm), u.command_split, Ts, m.tau_h_s)
+        T_b_cycle += obs.lag_mean_excess(
+            om.T_h_hat, min(max(s.T_mf_before_nm + om.f_ah_hat, 0.0), s.T_mavail_nm),
+            min(max(s.T_mf_nm + om.f_ah_hat, 0.0), s.T_mavail_nm), u.command_split, Ts, m.tau_m_s)
+    T_b_cycles = (*s.T_b_cycles[1 - _T_B_CYCLES:], T_b_cycle)
+    # the cycles the wheel's two samples span: ``sample_lag`` cycles before this step's
+    # instant, whose torque is ``brake_lead`` cycles on from it
+    span = len(T_b_cycles) - raw.sample_lag - u.brake_lead
     # a wheel-speed sensor step is confirmed one sample late (obs.wheel_step): the samples
     # whose speed difference spans it would read as a tyre force of several g
     step_seen = wheel.pending != 0.0 or wheel.f_sw_hat != o.wheel.f_sw_hat
     sw_quiet = 0 if step_seen else s.sw_quiet + 1
     sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
-                 and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2 and not track)
+                 and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2 and not track
+                 and span - gap >= 0)
     mu_obs, lam_mid = 0.0, lam_hat
-    T_b_mid = 0.5 * (s.T_b_meas_nm + T_b_meas)       # the brake torque over the last step
+    # the brake torque over the cycles the sample spans (this one's, where nothing is missing)
+    T_b_mid = sum(T_b_cycles[span - gap:span]) / gap if sample_ok else T_b_cycle
+    mu_road = 0.0
     if sample_ok:
         F_direct = (T_b_mid + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
         mu_obs = F_direct * vehicle.theta_hat / m.g_mps2
+        # the road's sample over the nominal weight (18), not the learnt one: a mass error
+        # scales the curve and leaves its peak's slip alone, but a mass being learnt over the
+        # onset (30 ms) bends the first samples up, and the first fit put a wet road's peak
+        # at 0.2 (a 261 kg car on 350 kg)
+        mu_road = F_direct / (m.m_hat_kg * m.g_mps2)
         omega_mid = 0.5 * (omega_now + s.omega_prev)
         V_mid = 0.5 * (V_hat_now + s.V_prev)
         lam_mid = (V_mid - omega_mid * m.R_m) / max(V_mid, p.smc.v_floor_mps)
     peak = s.peak or setpoint.initial(p.peak)
-    peak = setpoint.step(peak, lam_mid, mu_obs, V_hat_now, sample_ok, p.peak, m.C4_s_per_m, Ts)
+    if not s.probe_steps:
+        # a reference-speed probe (the brake let off until the wheel rolls free) holds the
+        # road where it was: its samples are of the slip it is there to correct (a drifting
+        # speed sensor put a free-rolling wheel at 0.04 slip on snow, the local slope climbed
+        # the set-point to 0.25 in the 40 ms of the release, and it held 0.19 for a second)
+        peak = setpoint.step(peak, lam_mid, mu_road, V_hat_now, sample_ok, p.peak, m.C4_s_per_m, Ts)
     # a free-rolling wheel (no tyre force for a while) has no slip: omega R is the vehicle's
     # speed, and a V_hat that disagrees carries a sensor offset (as at onset). Without this a
     # V_hat a little high near standstill makes the ECU hold a slip on a rolling wheel.
@@ -306,7 +347,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
         if u.omega_ok or u.V_ok:
             # ABS off, but one speed signal remains: brake at what the identified road carries
             # (the wheel settles on the stable side of the curve), never locking it
-            F_peak = _peak_force_n(peak, vehicle, V_hat_now, p)
+            F_peak = _peak_force_n(peak, V_hat_now, p)
             T_breq = p.failsafe_fraction * m.R_m * F_peak
         else:
             T_breq = min(max(u.driver_demand_nm, 0.0), p.T_hmax_nm)   # the driver's base brake
@@ -349,7 +390,8 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
                      omega_prev=omega_now if fresh else s.omega_prev,
                      V_prev=V_hat_now if fresh else s.V_prev,
                      free_steps=free, prev_ticks=raw.sample_lag if fresh else s.prev_ticks + 1,
-                     sw_quiet=sw_quiet, unlocked=unlocked, probe_steps=probe_steps, probes=probes)
+                     sw_quiet=sw_quiet, unlocked=unlocked, probe_steps=probe_steps, probes=probes,
+                     T_b_cycles=T_b_cycles)
     return state, out
 
 
@@ -378,16 +420,15 @@ def _probe(s: EcuState, o: obs.ObserverState, u: EcuInputs, p: EcuParams, V_hat_
     return 0, s.probes
 
 
-def _peak_force_n(peak: setpoint.PeakState, vehicle: obs.VehicleState, V_mps: float,
-                  p: EcuParams) -> float:
+def _peak_force_n(peak: setpoint.PeakState, V_mps: float, p: EcuParams) -> float:
     """The tyre force at the identified road's peak (the mean-parameter (18) before the road
-    is known)."""
+    is known). The road's curve is of the force over the nominal weight m_hat g."""
     C1, C2, C3 = peak.C
     if C1 <= 0.0:
         return mean_friction_force_n(p.model)
     C4V = p.model.C4_s_per_m * V_mps
     mu = setpoint.curve(C1, C2, C3, C4V, setpoint.peak_of(C1, C2, C3, C4V))
-    return max(mu, 0.0) * p.model.g_mps2 / vehicle.theta_hat
+    return max(mu, 0.0) * p.model.g_mps2 * p.model.m_hat_kg
 
 
 def _lead(T_des: float, T_hat: float, tau_lag_s: float, p: EcuParams) -> float:

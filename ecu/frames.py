@@ -90,12 +90,14 @@ def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], sk
     if lag > MAX_SAMPLE_LAG:       # the clock ran ahead of the samples: anchor on them again
         instant, lag = target, command_delay_cycles
 
-    def lag_of(name: str) -> int:  # each frame's own sample (a lost one: the one before)
-        other = latest_fv.get(name)
+    def lag_of(name: str) -> int:  # each frame's own sample (a lost one: the one before);
+        other = latest_fv.get(name)  # negative: newer than the instant (the wheel speed late)
         if other is None or trip_of(other) != trip_of(ws_fv):
             return lag
-        return min(max(instant - msg_of(other), 0), MAX_SAMPLE_LAG)
+        return min(max(instant - msg_of(other), -MAX_SAMPLE_LAG), MAX_SAMPLE_LAG)
 
+    brake_lag = lag_of("BrakeFeedback")
     return Instant(instant, trip_of(ws_fv)), {
         "advance": max(advance, 1), "sample_lag": lag,
-        "V_lag": lag_of("VehicleSpeed"), "brake_lag": lag_of("BrakeFeedback")}
+        "V_lag": max(lag_of("VehicleSpeed"), 0), "brake_lag": max(brake_lag, 0),
+        "brake_lead": max(-brake_lag, 0)}

@@ -351,7 +351,7 @@ class EcuNode:
         sample this step reads: on the clock schedule the data's age at its release (the plant
         takes a command when it arrives); 0 in lockstep, where the plant waits for it."""
         age, self._command_age_s = self._command_age_s, self.release_age_s
-        if not self.clock_schedule or not self.params.command_timing:
+        if not self.clock_schedule:
             return 0.0
         return min(max(age / self.params.Ts_s, 0.0), 1.0)
 

@@ -433,6 +433,22 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
     return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + learn * e)  # (26), (27)
 
 
+def lag_mean_excess(T0_nm: float, u_before_nm: float, u_nm: float, split: float, Ts_s: float,
+                    tau_lag_s: float) -> float:
+    """The mean torque of lag (12) (or (11)) over one period less the trapezoid of its two
+    ends: from ``T0_nm`` towards ``u_before_nm`` until ``split`` x Ts, then towards ``u_nm``.
+    What a torque integrated from its two samples misses: the curvature of the lag, and the
+    kink where a request took effect part of the way into the period (a plant that takes a
+    command when it arrives). Exact for the model; 0 for a torque at rest."""
+    def leg(T: float, u: float, d: float) -> tuple[float, float]:     # (integral, end)
+        e = math.exp(-d / tau_lag_s)
+        return u * d + (T - u) * tau_lag_s * (1.0 - e), u + (T - u) * e
+    d1 = min(max(split, 0.0), 1.0) * Ts_s
+    I1, T_mid = leg(T0_nm, u_before_nm, d1) if d1 > 0.0 else (0.0, T0_nm)
+    I2, T1 = leg(T_mid, u_nm, Ts_s - d1)
+    return (I1 + I2) / Ts_s - 0.5 * (T0_nm + T1)
+
+
 def hydraulic_error_matrix(g: HydraulicGains) -> np.ndarray:
     A = np.array([[g.phi, 1.0 - g.phi], [0.0, 1.0]])
     L = np.array([[g.l_T], [g.l_f]])

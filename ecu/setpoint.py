@@ -3,7 +3,9 @@
 The paper holds slip at a fixed 0.2, the peak of its own road only (docs/paper-notes.md: the peak is
 near 0.17 on dry asphalt, 0.11 wet, 0.05 snow, 0.02 ice, and moves with speed). This ECU
 identifies the road from its own estimates while it brakes: each step gives a sample of the
-friction curve, slip lam (from omega_hat, V_hat) against mu_obs = F_x_hat / (m_hat g). The
+friction curve, slip lam (from omega_hat, V_hat) against mu_obs = F_x / (m_hat g): F_x from
+the wheel equation (4) over the cycles between two wheel-speed samples, with the brake torque's
+mean over those cycles (ecu.core), and m_hat the nominal mass of (18), not the learnt one. The
 curve family is eq (5) itself,
 
     mu(lam) = (C1 (1 - exp(-C2 lam)) - C3 lam) exp(-C4 lam V),

@@ -70,6 +70,30 @@ def test_hydraulic_observer_finds_a_step_actuator_bias_within_25_ms():
     assert errors[-1] == pytest.approx(0.0, abs=1e-6)
 
 
+@pytest.mark.parametrize("split", [0.0, 0.3, 0.8])
+def test_the_brake_torque_over_a_step_is_its_mean_not_the_trapezoid_of_its_samples(split):
+    """The road's sample takes the tyre force over a step from the torque's mean over it. The
+    plant (its own step, in 200 slices) brakes towards one request, then from ``split`` of the
+    period towards the next, as a plant that takes a command when it arrives does at brake
+    onset: the trapezoid of the two samples misses the kink by tens of N m, the lag's
+    mean excess puts it back."""
+    from plant_emulator import physics
+    Ts, p = 0.002, physics.PlantParams()
+    s0 = physics.PlantState(0.0, 14.0, 14.0 / p.R_m, T_h_nm=755.0)
+    before, after, n = 2911.0, 1729.0, 200
+    s, torques = s0, [s0.T_h_nm]
+    for i in range(n):
+        request = before if i < round(split * n) else after
+        s = physics.step(s, 0.0, request, p, Ts / n)
+        torques.append(s.T_h_nm)
+    mean = (sum(torques) - 0.5 * (torques[0] + torques[-1])) / n       # fine trapezoid
+    trapezoid = 0.5 * (torques[0] + torques[-1])
+    excess = obs.lag_mean_excess(755.0, before, after, split, Ts, p.tau_h_s)
+    assert trapezoid + excess == pytest.approx(mean, abs=0.5)
+    if split == 0.3:
+        assert abs(mean - trapezoid) > 20.0
+
+
 def test_wheel_observer_finds_the_tyre_force_within_25_ms():
     Ts = 0.002
     g = obs.wheel_design(Ts, MODEL)

@@ -32,6 +32,20 @@ def test_the_set_point_finds_the_peak_of_every_road(road, tol):
     assert tr["ratio"] is not None and tr["ratio"] < 1.025
 
 
+@pytest.mark.parametrize("m", [260.0, 440.0])
+def test_the_set_point_does_not_depend_on_the_cars_mass(m):
+    """Wet asphalt from 10 m/s, a 260 kg and a 440 kg car on an ECU whose nominal mass (18) is
+    350 kg. A mass error scales the friction samples and leaves the curve's peak where it
+    is, so the road's samples are the tyre force over the nominal weight. Over the learnt
+    mass, which settles in the 30 ms of the brake's onset, the first samples were bent up and
+    the first fit put the light car's peak high: 0.048 off the true peak, 1.034 x the limit."""
+    tr, _ = drive("wet-asphalt", V0=10.0, m=m)
+    mask = window(tr, 0.3, 60.0)
+    err = np.mean(np.abs(tr["lam_ref"][mask] - tr["lam_star"][mask]))
+    assert err < 0.012, f"mean |lam_ref - lam*| {err:.4f}"
+    assert tr["ratio"] is not None and tr["ratio"] < 1.02
+
+
 def test_a_road_that_changes_is_followed_within_half_a_second():
     tr, _ = drive("dry-asphalt", V0=25.0, changes=[RoadSegment(physics.ROAD_PRESETS["snow"], at_m=8.0)])
     change_t = tr["t"][np.argmax(tr["x"] >= 8.0)]

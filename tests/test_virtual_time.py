@@ -100,13 +100,14 @@ controllers = ["aftsmc"]
 
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (docs/campaigns.md): on fault-free ice from 10-16 m/s "
-                   "the clock schedule's first fit holds the set-point at 0.14 (1.031 at 14 m/s)")
 def test_fault_free_ice_stops_alike_on_both_schedules(tmp_path):
     """One ECU on both schedules, on the plainest case: ice without a fault, 14 m/s. The clock
-    schedule's first friction samples read low over the brake's onset; a first fit on them
-    holds the set-point at 0.14 for the whole stop (1.031, against 1.0015 on the frame
-    schedule). Strict: when the gap is closed this passes, and the marker must go."""
+    schedule's plant takes a request when it arrives, part of the way into its period, so the
+    brake torque kinks between two samples; the trapezoid of the two read ice's tyre force a
+    third of the truth over the brake's onset, the road's first fit on those samples held the
+    set-point at 0.14 for the whole stop (1.031, against 1.0015 on the frame schedule). The
+    road's sample now takes the torque's mean over the step from the actuators' lags
+    (ecu.observers.lag_mean_excess)."""
     sc = {"duration_s": 60.0, "vehicle": {"initial_speed_mps": 14.0}, "road": {"preset": "ice"}}
     frame, _ = run(tmp_path, "frame", {"schedule": "frame"}, **sc)
     clock, trace = run(tmp_path, "clock", {"schedule": "clock"}, **sc)
@@ -116,3 +117,18 @@ def test_fault_free_ice_stops_alike_on_both_schedules(tmp_path):
     # ice peaks near 0.02 slip: past the onset the wheel should be held near it, not at 0.13
     held = [float(r["slip"]) for r in trace if 2.0 <= float(r["t_s"]) <= 4.0]
     assert sum(held) / len(held) < 0.06
+
+
+def test_a_wheel_speed_a_cycle_late_stops_alike_on_both_schedules(tmp_path):
+    """WheelSpeed one cycle late, the other frames on time (a bus fault of the injector): the
+    torque feedback is a cycle newer than the wheel's speed. The road's samples pair the
+    speed's change with the torque of its own cycle (``EcuInputs.brake_lead``); taken as the
+    wheel's, the next cycle's torque read the road's first samples wrong, and the clock
+    schedule held the paper's road 0.08 below its peak for 0.3 s (1.036 against 1.016)."""
+    bus = [{"frame": "WheelSpeed", "action": "delay", "delay_cycles": 1}]
+    frame, _ = run(tmp_path, "frame", {"schedule": "frame"}, bus_fault=bus, duration_s=6.0)
+    clock, _ = run(tmp_path, "clock", {"schedule": "clock", "sensor_jitter_us": 500.0, "seed": 1},
+                   bus_fault=bus, duration_s=6.0)
+    assert frame["verdict"] == clock["verdict"] == "stopped"
+    assert frame["distance_ratio"] < 1.02 and clock["distance_ratio"] < 1.02
+    assert abs(clock["distance_ratio"] - frame["distance_ratio"]) <= 0.005

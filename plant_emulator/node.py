@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import math
 import random
 import time
 from collections.abc import Callable
@@ -256,6 +257,11 @@ class PlantNode:
         self.out_dir = out_dir
         self.startup_timeout_s = startup_timeout_s
         self.silent_abort_s = silent_abort_s
+        # a read of what is queued stops after this much wall time, so a flood cannot hold the
+        # loop; None in one thread with the ECU (abs_bench.inprocess), where nothing arrives
+        # while the plant reads and a descheduled process must not cut a read short (it made
+        # an in-process lockstep run differ: the command left queued, the plant base-braked)
+        self.flood_bound_s: float | None = 0.01
         self._last_heard = time.monotonic()
         self.stats = FrameStats()
         self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats, freshness=self.rx_freshness)
@@ -292,7 +298,8 @@ class PlantNode:
         """One decoded TorqueCommand, or None on timeout (0: only what is queued); EcuStatus
         frames are taken on the way; bad frames are counted and skipped."""
         deadline = time.monotonic() + timeout_s
-        hard_deadline = deadline + 0.01       # what is queued, under a flood: 10 ms of it
+        bound = self.flood_bound_s
+        hard_deadline = deadline + bound if bound is not None else math.inf   # under a flood
         while True:
             remaining = max(0.0, deadline - time.monotonic())
             try:
@@ -325,7 +332,7 @@ class PlantNode:
                         # frames: how many land here depends on the two processes' timing,
                         # and the ECU counts them apart from the drive's too (bus.asc has them)
                         self.stats.received -= 1
-            if time.monotonic() > hard_deadline:   # a flood must not hold the loop
+            if bound is not None and time.monotonic() > hard_deadline:   # a flood must not hold the loop
                 return None
 
     def _flush_row(self) -> None:

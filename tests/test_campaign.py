@@ -124,6 +124,45 @@ def test_in_process_equals_the_two_process_lockstep_run(tmp_path):
         assert ra == rb
 
 
+@pytest.mark.parametrize("timing", [None, {"schedule": "clock", "sensor_jitter_us": 500.0, "seed": 3}],
+                         ids=["lockstep", "virtual-time"])
+def test_an_in_process_run_is_the_same_however_long_its_process_is_descheduled(tmp_path, monkeypatch, timing):
+    """A campaign worker shares 2 CPUs with another and the parent: now and then the wall clock
+    jumps while it reads the bus. Every 40th reading of the plant's clock here jumps 15 ms (more
+    than its 10 ms flood bound): the in-process runs are bit for bit those of a quiet machine.
+    (A CI run's in-process lockstep run once differed: a read cut short left the command
+    queued, and the plant took the brake.)"""
+    import plant_emulator.node as plant_node
+
+    doc = {"name": "descheduled", "duration_s": 2.0, "vehicle": {"initial_speed_mps": 12.0},
+           "fault": [{"target": "hydraulic_actuator", "start_s": 0.3, "value": -150.0}]}
+    if timing:
+        doc["timing"] = timing
+    sc = scenario.from_dict(doc, "descheduled", Codec())
+    quiet = inprocess.run(sc, "aftsmc", tmp_path / "quiet")
+
+    class Descheduled:
+        def __init__(self) -> None:
+            self.calls, self.offset = 0, 0.0
+
+        def monotonic(self) -> float:
+            self.calls += 1
+            if self.calls % 40 == 0:
+                self.offset += 0.015
+            return time.monotonic() + self.offset
+
+        def __getattr__(self, name):
+            return getattr(time, name)
+
+    clock = Descheduled()
+    monkeypatch.setattr(plant_node, "time", clock)
+    loaded = inprocess.run(sc, "aftsmc", tmp_path / "loaded")
+    assert clock.calls > 1000                                   # the plant did read its clock
+    assert (tmp_path / "loaded" / "trace.csv").read_bytes() == (tmp_path / "quiet" / "trace.csv").read_bytes()
+    assert quiet["status"] == loaded["status"] == "completed" and quiet["nodes"]["plant"]["timeouts"] == 0
+    assert deterministic_part(loaded) == deterministic_part(quiet)
+
+
 def test_a_dask_cluster_gives_the_same_runs_csv_as_the_local_pool(tmp_path, small):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",

@@ -224,3 +224,32 @@ def test_a_campaign_keeps_traces_columnar_when_asked_and_reads_them_back(tmp_pat
     assert npz_run.executed == csv_run.executed == 8
     with pytest.raises(ConfigError, match="--trace-format"):
         campaign.run_campaign(str(small), tmp_path / "x", trace_format="mf4", progress=False)
+
+
+def test_a_heartbeat_that_lands_before_the_drive_is_not_one_of_its_frames(tmp_path, monkeypatch):
+    """The ECU sends EcuStatus heartbeats while it waits for a drive; one that lands after the
+    plant heard the ECU and before the drive's first command (the two processes' timing
+    decides: a loaded suite run counted 1195 frames received, its twin 1196) is not one of the
+    drive's frames: the plant counts it apart, as the ECU does."""
+    from ecu.node import EcuNode
+    from plant_emulator.node import PlantNode
+
+    sc = scenario.load("nominal")
+    quiet = inprocess.run(sc, "aftsmc", tmp_path / "quiet")
+    ecus = []
+    real_init, real_loop = EcuNode.__init__, PlantNode._loop
+
+    def init(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        ecus.append(self)
+
+    def loop(self, *args, **kwargs):
+        ecus[-1].idle(time.monotonic() + 100.0)     # still waiting: its next heartbeat, now
+        return real_loop(self, *args, **kwargs)
+
+    monkeypatch.setattr(EcuNode, "__init__", init)
+    monkeypatch.setattr(PlantNode, "_loop", loop)
+    late = inprocess.run(sc, "aftsmc", tmp_path / "late")
+    assert ecus[-1].heartbeats >= 2                              # the extra one was sent
+    assert (tmp_path / "late" / "trace.csv").read_bytes() == (tmp_path / "quiet" / "trace.csv").read_bytes()
+    assert late["nodes"]["plant"]["received"] == quiet["nodes"]["plant"]["received"]

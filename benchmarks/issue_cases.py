@@ -3,7 +3,7 @@
 from their descriptions (what the issue does not give is chosen here and named in each case),
 on both schedules, in-process; and node stalls in virtual time.
 
-    python benchmarks/issue_cases.py [--intermittent N] [--drift N] [--stalls]
+    python benchmarks/issue_cases.py [--intermittent N] [--drift N] [--stalls] [--stall-trains N]
 
 Prints the distance ratio and verdict of each case, lockstep (frame schedule) and the clock
 schedule in simulated time (600 us send jitter, -150 ppm ECU clock, as the `wide` campaign).
@@ -13,7 +13,9 @@ schedules, and counts those beyond 1.05 and 1.10; ``--drift N`` the same for veh
 drifts (either sign, 0.1-1.5 m/s per s, onset 0-1.5 s; a third of them with a hydraulic bias
 of -450..+150 N m and a third with a wheel-speed bias of +-4 rad/s, each from 0-1.5 s). ``--stalls`` adds an ECU or plant stall
 of 10 or 20 ms at 0.3 or 1.1 s on four presets from
-12 and 25 m/s (64 runs, clock schedule). Run it inside a private network namespace like any
+12 and 25 m/s (64 runs, clock schedule). ``--stall-trains N``: N seeded stops (any preset,
+8-30 m/s) with a stall every 0.5-3 s for the whole stop (5-20 ms, either node, as the wall clock
+of a busy VM stalls the two processes), clock schedule, against the same stop with none. Run it inside a private network namespace like any
 bench command (in-process runs open no socket, but the harness may).
 """
 
@@ -81,6 +83,8 @@ def main() -> int:
     parser.add_argument("--stalls", action="store_true", help="also the 64 node-stall runs")
     parser.add_argument("--intermittent", type=int, default=0, metavar="N",
                         help="also N random intermittent vehicle-speed faults (seeded)")
+    parser.add_argument("--stall-trains", type=int, default=0, metavar="N",
+                        help="also N random stops with a stall every 0.5-3 s (seeded)")
     parser.add_argument("--drift", type=int, default=0, metavar="N",
                         help="also N random vehicle-speed drifts, half with a second fault (seeded)")
     ns = parser.parse_args()
@@ -138,6 +142,24 @@ def main() -> int:
             print(f"| {road} | {speed:g} | {node} | {at_s} | {ms:g} | {result['distance_ratio']:.4f} ({result['verdict']}) |",
                   flush=True)
         print(f"\nstalls: mean {statistics.fmean(ratios):.4f}, max {max(ratios):.4f}")
+    if ns.stall_trains:
+        rng, costs = random.Random(2027), []
+        print("\n| road | speed | stalls | none | stalled | cost |\n|---|---|---|---|---|---|")
+        for _ in range(ns.stall_trains):
+            road, speed = rng.choice(presets), rng.uniform(8.0, 30.0)
+            stalls, t = [], 0.2
+            while t < 2.0 * speed / 1.0:            # past any stop of these speeds (at >= 0.5 m/s/s)
+                t += rng.uniform(0.5, 3.0)
+                stalls.append({"node": rng.choice(("ecu", "plant")), "at_s": round(t, 4),
+                               "duration_ms": round(rng.uniform(5.0, 20.0), 2)})
+            _, doc = case("stall-train", {"preset": road}, speed, 350.0, [])
+            quiet, stalled = (api.run(dict(doc, timing=dict(CLOCK, **extra)),
+                                      out=tempfile.mkdtemp(prefix="issue-train-")).result["distance_ratio"]
+                              for extra in ({}, {"stall": stalls}))
+            costs.append(stalled - quiet)
+            print(f"| {road} | {speed:.1f} | {len(stalls)} | {quiet:.4f} | {stalled:.4f} | {stalled - quiet:+.4f} |",
+                  flush=True)
+        print(f"\nstall trains: mean cost {statistics.fmean(costs):+.4f}, max {max(costs):+.4f}")
     return 0
 
 

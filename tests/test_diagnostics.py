@@ -278,7 +278,7 @@ def test_a_tester_polling_at_its_fastest_does_not_change_a_lockstep_run(channel,
         stop, answered = threading.Event(), [0]
 
         def poll(stop=stop, answered=answered):
-            with UdpLoopbackBus(channel=channel) as bus, Tester(bus, timeout_s=1.0) as tester:
+            with UdpLoopbackBus(channel=channel) as bus, Tester(bus, timeout_s=0.2) as tester:
                 while not stop.is_set():
                     try:
                         tester.read("V_hat_mps", "slip", "f_ah_hat_nm")
@@ -294,6 +294,8 @@ def test_a_tester_polling_at_its_fastest_does_not_change_a_lockstep_run(channel,
         stop.set()
         if thread:
             thread.join(10)
+            # 180-230 answered; with a 1 s timeout a request sent before the ECU was up held
+            # the tester a second of the run's two, and some runs answered none (CI: 22)
             assert answered[0] > 50
         runs[polled] = ((out / "trace.csv").read_bytes(), result)
     assert runs[True][0] == runs[False][0]

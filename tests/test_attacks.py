@@ -109,6 +109,7 @@ def test_after_the_ecu_is_killed_no_other_node_commands_the_brakes(tmp_path, cha
     assert rejected.get("bad_mac", 0) + rejected.get("replayed", 0) > 200   # heard, and dropped
 
 
+@pytest.mark.quiet       # wall clock under a flood: 1.06-1.27 beside one busy process (docs/maintainers.md)
 def test_a_garbage_flood_in_real_time_does_not_deny_the_abs(tmp_path):
     channel = fresh_channel()
     evil = attacker(channel, tmp_path / "attacker.json", "--frames", "WheelSpeed", "--rate", "1",

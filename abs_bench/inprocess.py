@@ -105,8 +105,7 @@ def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None
     ecu_bus, plant_bus = wire.ends
     ecu = EcuNode(ecu_bus, codec, ecu_params(sc, controller, codec, "clock"))
     driver = virtual.VirtualClock(sc.timing, ecu, wire, codec.cycle_s("WheelSpeed"))
-    node = PlantNode(plant_bus, codec, sc.plant_config(), out)
-    node.flood_bound_s = None        # one thread: a read takes all that is queued, whatever the wall clock
+    node = PlantNode(plant_bus, codec, sc.plant_config(), out, flood_bound_s=None)   # one thread
     status, reason = "completed", None
     try:
         node.run(driver)
@@ -171,8 +170,7 @@ def run_lockstep(sc: Scenario, controller: str, out: Path, dbc: str | None = Non
     else:
         pump = ecu_take
 
-    node = PlantNode(plant_side, codec, sc.plant_config(), out)
-    node.flood_bound_s = None        # one thread: a read takes all that is queued, whatever the wall clock
+    node = PlantNode(plant_side, codec, sc.plant_config(), out, flood_bound_s=None)  # one thread
     status, reason = "completed", None
     try:
         node.run(Lockstep(0.0, pump=pump))

@@ -203,7 +203,7 @@ def _bring_forward(s: EcuState, u: EcuInputs, p: EcuParams) -> EcuInputs:
     V = max(u.V_meas_mps - L_V * o.vehicle.theta_hat * (m.c_a * u.V_meas_mps ** 2 + o.wheel.F_x_hat), 0.0)
     a_h, a_m = math.exp(-L_b / m.tau_h_s), math.exp(-L_b / m.tau_m_s)
     T_h_to = max(s.T_hf_nm + o.hydraulic.f_ah_hat, 0.0)
-    T_m_to = min(max(s.T_mf_nm + o.motor.f_ah_hat, 0.0), s.T_mavail_nm)
+    T_m_to = obs.actuator_input(s.T_mf_nm, o.motor.f_ah_hat, s.T_mavail_nm)
     T_h = T_h_to + (u.T_h_meas_nm - T_h_to) * a_h
     T_m = T_m_to + (u.T_m_meas_nm - T_m_to) * a_m
     return replace(u, omega_meas_radps=omega, V_meas_mps=V, T_h_meas_nm=T_h, T_m_meas_nm=T_m)
@@ -278,11 +278,11 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     if applied and s.k > 1:
         oh, om = o.hydraulic, o.motor
         T_b_cycle += obs.lag_mean_excess(
-            oh.T_h_hat, min(max(s.T_hf_before_nm + oh.f_ah_hat, 0.0), p.T_hmax_nm),
-            min(max(s.T_hf_nm + oh.f_ah_hat, 0.0), p.T_hmax_nm), u.command_split, Ts, m.tau_h_s)
+            oh.T_h_hat, obs.actuator_input(s.T_hf_before_nm, oh.f_ah_hat, p.T_hmax_nm),
+            obs.actuator_input(s.T_hf_nm, oh.f_ah_hat, p.T_hmax_nm), u.command_split, Ts, m.tau_h_s)
         T_b_cycle += obs.lag_mean_excess(
-            om.T_h_hat, min(max(s.T_mf_before_nm + om.f_ah_hat, 0.0), s.T_mavail_nm),
-            min(max(s.T_mf_nm + om.f_ah_hat, 0.0), s.T_mavail_nm), u.command_split, Ts, m.tau_m_s)
+            om.T_h_hat, obs.actuator_input(s.T_mf_before_nm, om.f_ah_hat, s.T_mavail_nm),
+            obs.actuator_input(s.T_mf_nm, om.f_ah_hat, s.T_mavail_nm), u.command_split, Ts, m.tau_m_s)
     T_b_cycles = (*s.T_b_cycles[1 - _T_B_CYCLES:], T_b_cycle)
     # the cycles the wheel's two samples span: ``sample_lag`` cycles before this step's
     # instant, whose torque is ``brake_lead`` cycles on from it

@@ -404,12 +404,12 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
         return HydraulicState(s.T_h_hat if T_h_meas is None else T_h_meas, s.f_ah_hat)
     # prediction: the actuator follows request + fault through its lag; a brake cannot push
     raw = T_hf_sent_prev + s.f_ah_hat
-    u = min(max(raw, 0.0), T_hmax_nm)
+    u = actuator_input(T_hf_sent_prev, s.f_ah_hat, T_hmax_nm)
     if split > 0.0 and T_hf_before is not None:
         # the request took effect ``split`` of the period in (a plant that takes a command
         # when it arrives, not at its tick): the one before held until then. Exact ZOH of
         # (12) with the switch: phi T + (a - phi) u_before + (1 - a) u, a = exp(-(1-split) Ts/tau)
-        u_before = min(max(T_hf_before + s.f_ah_hat, 0.0), T_hmax_nm)
+        u_before = actuator_input(T_hf_before, s.f_ah_hat, T_hmax_nm)
         a = math.exp(-(1.0 - split) * g.Ts_s / g.tau_lag_s)
         T_bar = g.phi * s.T_h_hat + (a - g.phi) * u_before + (1.0 - a) * u
     else:
@@ -431,6 +431,12 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
     else:
         learn = g.l_f
     return HydraulicState(T_bar + g.l_T * e, s.f_ah_hat + learn * e)  # (26), (27)
+
+
+def actuator_input(T_sent_nm: float, f_ah_hat_nm: float, T_max_nm: float) -> float:
+    """What the actuator's lag (11) or (12) is driven towards: the request plus the bias
+    estimate, within 0 (a brake cannot push) and the actuator's limit."""
+    return min(max(T_sent_nm + f_ah_hat_nm, 0.0), T_max_nm)
 
 
 def lag_mean_excess(T0_nm: float, u_before_nm: float, u_nm: float, split: float, Ts_s: float,

@@ -245,7 +245,7 @@ class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, cfg: PlantConfig,
                  out_dir: Path | None = None, startup_timeout_s: float = 30.0,
                  silent_abort_s: float = 10.0, log_path: Path | None = None,
-                 store: FreshnessStore | None = None) -> None:
+                 store: FreshnessStore | None = None, flood_bound_s: float | None = 0.01) -> None:
         self.bus, self.codec, self.cfg = bus, codec, cfg
         self.Ts = codec.cycle_s("WheelSpeed")
         self.store = store or FreshnessStore(None, freshness_slots(codec, "PLANT"), "")
@@ -261,7 +261,7 @@ class PlantNode:
         # loop; None in one thread with the ECU (abs_bench.inprocess), where nothing arrives
         # while the plant reads and a descheduled process must not cut a read short (it made
         # an in-process lockstep run differ: the command left queued, the plant base-braked)
-        self.flood_bound_s: float | None = 0.01
+        self.flood_bound_s = flood_bound_s
         self._last_heard = time.monotonic()
         self.stats = FrameStats()
         self.gate = ReceiveGate(codec, "PLANT", self.Ts, self.stats, freshness=self.rx_freshness)

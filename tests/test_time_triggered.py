@@ -16,29 +16,41 @@ from testkeys import TEST_KEY as KEY, synchronise
 TS = 0.002
 
 
+class SimClock:
+    """The ECU's clock as a number the test sets (EcuNode.clock: perf_counter, time,
+    monotonic), so a release runs at exactly the time the schedule gave it, or later by a
+    stall the test chooses: the schedule's logic, free of this machine's load."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    time = monotonic = perf_counter
+
+
 class ScriptedBus(can.BusABC):
     """A bus whose frames 'arrive' on a schedule: a cycle of sensor frames every Ts, stamped
-    with their arrival, queued until read. It records every recv call and its timeout."""
+    with their arrival, queued until read. It records every recv call (clock time, timeout)."""
 
-    def __init__(self, codec: Codec, offset_s: float, late_every: int = 0) -> None:
+    def __init__(self, codec: Codec, clock: SimClock, offset_s: float, late_every: int = 0) -> None:
         super().__init__(channel="scripted")
         self.channel_info = "scripted"
         self.queues_arrivals = True       # like a socket: queued, stamped with arrival
-        self.codec, self.offset_s, self.late_every = codec, offset_s, late_every
-        self.t0 = None                    # the schedule starts at the first read
+        self.codec, self.clock = codec, clock
+        self.offset_s, self.late_every = offset_s, late_every
         self.k = 0
         self.queue: list[can.Message] = []
-        self.calls: list[tuple[float, float | None]] = []   # (perf_counter, timeout)
+        self.calls: list[tuple[float, float | None]] = []
         self.sent: list[float] = []
 
     def _arrive(self) -> None:
         """Every cycle whose arrival time has passed joins the queue (one in ``late_every``
         comes 1.5 Ts late)."""
-        now = time.time()
-        if self.t0 is None:
-            self.t0 = now
+        now = self.clock.time()
         while True:
-            due = self.t0 + self.offset_s + self.k * TS
+            due = self.offset_s + self.k * TS
             if self.late_every and self.k % self.late_every == 0:
                 due += 1.5 * TS
             if due > now:
@@ -54,74 +66,73 @@ class ScriptedBus(can.BusABC):
             self.k += 1
 
     def _recv_internal(self, timeout):
-        self.calls.append((time.perf_counter(), timeout))
+        self.calls.append((self.clock.now, timeout))
         self._arrive()
         return (self.queue.pop(0) if self.queue else None), False
 
     def send(self, msg, timeout=None):
         if msg.arbitration_id == self.codec.frames["TorqueCommand"].frame_id:
-            self.sent.append(time.perf_counter())
-
-    def shutdown(self):
-        super().shutdown()
+            self.sent.append(self.clock.now)
 
 
-def run_clock(bus: ScriptedBus, seconds: float) -> EcuNode:
-    """The clock loop for ``seconds`` worth of releases (counted from its first: its start-up
-    garbage collection can take a while in a big test process)."""
+def run_releases(offset_s: float, seconds: float, late_every: int = 0,
+                 stalls: dict[int, float] | None = None):
+    """The clock schedule's releases (ecu.schedule.ClockSchedule.releases, the generator the
+    wall-clock loop and virtual real time both run) for ``seconds``, each run at its release
+    time or, for release i in ``stalls``, that many seconds late. Returns the node, the bus and
+    the times the releases ran."""
+    clock = SimClock()
+    bus = ScriptedBus(Codec(key=KEY), clock, offset_s, late_every)
     node = EcuNode(bus, bus.codec, EcuParams(controller="aftsmc", Ts_s=TS))
+    node.clock = clock
     synchronise(node)
-    releases = iter(range(round(seconds / TS)))
-    node.run_clock(lambda: next(releases, None) is None, spin_s=0.0005)
-    return node
-
-
-@pytest.mark.timing
-def test_frames_are_handled_only_at_the_releases_and_all_of_them():
-    codec = Codec(key=KEY)
-    bus = ScriptedBus(codec, offset_s=0.0013)
-    node = run_clock(bus, 0.6)
+    node.idle(clock.now)
+    releases = node.start_clock_schedule().releases(lambda: False, first_release=TS)
+    release, ran = next(releases), []
+    for i in range(round(seconds / TS)):
+        clock.now = release + (stalls or {}).get(i, 0.0)
+        ran.append(clock.now)
+        release = releases.send(None)
     bus.shutdown()
+    return node, bus, ran
+
+
+def test_frames_are_handled_only_at_the_releases_and_all_of_them():
+    # release 150 runs 5 ms late (the ECU was preempted): its backlog is taken then, none lost
+    node, bus, ran = run_releases(0.0013, 0.6, stalls={150: 0.005})
     timing = node.timing()
     # no read ever waits: the ECU waits for its release, not for frames
-    assert all(timeout == 0.0 for _, timeout in bus.calls)
-    # reads come in bursts, one per release (the burst ends with the read that finds none); a
-    # release late after a stall can run into the next one's burst on a loaded machine
-    bursts = 1 + sum(1 for (a, _), (b, _) in zip(bus.calls, bus.calls[1:]) if b - a > 0.5 * TS)
-    releases = timing["frames_per_release"]["n"]
-    assert abs(bursts - releases) <= 0.05 * releases + 2
+    assert bus.calls and all(timeout == 0.0 for _, timeout in bus.calls)
+    # every read is at a release, and every release reads until it finds none
+    assert {t for t, _ in bus.calls} == set(ran)
+    assert timing["frames_per_release"]["n"] == len(ran)
     # every cycle's frames were taken, and used: one step (one command) per release
-    assert node.stats.received >= 4 * (bus.k - 2) and node.stats.rejected == 0
-    assert timing["steps"] >= 0.9 * releases and len(bus.sent) == timing["steps"]
+    assert node.stats.received == 4 * bus.k and node.stats.rejected == 0
+    assert len(bus.sent) == timing["steps"] >= len(ran) - 3
     assert timing["frames_per_release"]["p50"] == 4
+    assert timing["frames_per_release"]["max"] >= 8        # the stall's backlog, at once
+    assert timing["deadline_misses"] >= 1                  # and the stall said so
 
 
-@pytest.mark.timing
-def test_the_release_locks_a_quarter_period_after_the_sensors_whatever_their_phase():
-    for offset in (0.0001, 0.0009, 0.0017):
-        bus = ScriptedBus(Codec(key=KEY), offset_s=offset)
-        node = run_clock(bus, 0.5)
-        bus.shutdown()
-        timing = node.timing()
-        age = timing["data_age_s"]
-        assert timing["rephases"] >= 1 and timing["data_age_from"] == "arrival"
-        assert age["p50"] == pytest.approx(node.schedule.phase * TS, abs=0.2 * TS), offset
-        assert timing["stale_steps"] <= 0.05 * timing["steps"]    # a stall on a loaded machine
+@pytest.mark.parametrize("offset_s", [0.0001, 0.0009, 0.0017])
+def test_the_release_locks_a_quarter_period_after_the_sensors_whatever_their_phase(offset_s):
+    node, bus, ran = run_releases(offset_s, 0.5)
+    timing = node.timing()
+    age = timing["data_age_s"]
+    assert timing["rephases"] >= 1 and timing["data_age_from"] == ""   # no wall-clock loop
+    assert age["p50"] == pytest.approx(node.schedule.phase * TS, abs=0.05 * TS)
+    assert timing["stale_steps"] <= 1 and age["max"] <= TS + 1e-9
 
 
-@pytest.mark.timing
 def test_a_wheel_speed_older_than_one_period_is_not_used():
-    # one cycle in 20 arrives 1.5 Ts late: its release finds only the previous cycle's frame,
-    # now older than Ts; that step runs on prediction and is counted
-    bus = ScriptedBus(Codec(key=KEY), offset_s=0.0005, late_every=20)
-    node = run_clock(bus, 0.8)
-    bus.shutdown()
+    # one cycle in 20 arrives 1.5 Ts late and holds the next behind it (a bus delivers in
+    # order): two releases find only an older cycle's frame, older than Ts; those steps run
+    # on prediction and are counted, and no other is
+    node, bus, ran = run_releases(0.0005, 0.8, late_every=20)
     timing = node.timing()
     late_cycles = bus.k // 20
     assert late_cycles >= 10
-    # at most twice the late cycles, and the 5 % of steps a stall on a loaded machine can add
-    # (as above; a fresh-clone CI run counted 44 against 2 x 20 + 3)
-    assert 0.5 * late_cycles <= timing["stale_steps"] <= 2 * late_cycles + 0.05 * timing["steps"] + 3
+    assert 2 * late_cycles - 2 <= timing["stale_steps"] <= 2 * late_cycles
     assert timing["data_age_s"]["max"] > TS          # reported as it was, not hidden
 
 

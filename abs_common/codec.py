@@ -317,13 +317,27 @@ def _contract(path: Path, raw: bytes) -> dict:
     except (KeyError, AttributeError, TypeError, ValueError):
         raise ConfigError(f"{path}: no Baudrate attribute") from None
     check_value_tables(db, path)
-    for name in ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus",
-                 "EcuStatus"):
+    for name, needed in CONTRACT_SIGNALS.items():
         if name not in frames:
             raise ConfigError(f"{path}: frame {name} is missing (the bus contract needs it)")
+        have = {sig.name for sig in messages[name].signals}
+        for signal in needed:
+            if signal not in have:
+                raise ConfigError(f"{path}: signal {name}.{signal} is missing (the bus contract needs it)")
     return {"db": db, "frames": frames, "_by_id": by_id, "_layouts": layouts,
             "_messages": messages, "_ranges": all_ranges, "diagnostic": diagnostic,
             "bitrate": bitrate}
+
+
+# the frames the nodes exchange and the signals they read (a --dbc may add, never drop them)
+CONTRACT_SIGNALS: dict[str, tuple[str, ...]] = {
+    "TorqueCommand": ("SyncCounter", "CommandMode", "HydraulicTorqueRequest", "MotorTorqueRequest"),
+    "WheelSpeed": ("WheelOmega",),
+    "VehicleSpeed": ("VehicleSpeed",),
+    "BrakeFeedback": ("HydraulicTorque", "MotorTorque", "CommandApplied"),
+    "VehicleStatus": ("PlantMode", "StateOfCharge", "DriverBrakeDemand"),
+    "EcuStatus": ("EcuMode", "SlipEstimate", "HydraulicFaultEstimate", "SpeedSensorFaultEstimate"),
+}
 
 
 def _frame_spec(path: Path, message, attrs: dict, cycle_ms: int) -> FrameSpec:

@@ -71,6 +71,17 @@ def cases() -> list[tuple[str, dict]]:
     return out
 
 
+def stall_train(rng: random.Random, until_s: float) -> list[dict]:
+    """A stall every 0.5-3 s from 0.2 s to ``until_s``: 5-20 ms, of either node (as the wall
+    clock of a busy VM stalls the two processes)."""
+    stalls, t = [], 0.2
+    while t < until_s:
+        t += rng.uniform(0.5, 3.0)
+        stalls.append({"node": rng.choice(("ecu", "plant")), "at_s": round(t, 4),
+                       "duration_ms": round(rng.uniform(5.0, 20.0), 2)})
+    return stalls
+
+
 def ratio(doc: dict) -> str:
     result = api.run(doc, out=tempfile.mkdtemp(prefix="issue-case-")).result
     if result.get("distance_ratio") is None:
@@ -85,6 +96,8 @@ def main() -> int:
                         help="also N random intermittent vehicle-speed faults (seeded)")
     parser.add_argument("--stall-trains", type=int, default=0, metavar="N",
                         help="also N random stops with a stall every 0.5-3 s (seeded)")
+    parser.add_argument("--ice-trains", type=int, default=0, metavar="N",
+                        help="also the issue's wall-clock ice case under N stall trains (seeded)")
     parser.add_argument("--drift", type=int, default=0, metavar="N",
                         help="also N random vehicle-speed drifts, half with a second fault (seeded)")
     ns = parser.parse_args()
@@ -147,11 +160,7 @@ def main() -> int:
         print("\n| road | speed | stalls | none | stalled | cost |\n|---|---|---|---|---|---|")
         for _ in range(ns.stall_trains):
             road, speed = rng.choice(presets), rng.uniform(8.0, 30.0)
-            stalls, t = [], 0.2
-            while t < 2.0 * speed / 1.0:            # past any stop of these speeds (at >= 0.5 m/s/s)
-                t += rng.uniform(0.5, 3.0)
-                stalls.append({"node": rng.choice(("ecu", "plant")), "at_s": round(t, 4),
-                               "duration_ms": round(rng.uniform(5.0, 20.0), 2)})
+            stalls = stall_train(rng, 2.0 * speed / 1.0)   # past any stop of these speeds (>= 0.5 m/s/s)
             _, doc = case("stall-train", {"preset": road}, speed, 350.0, [])
             quiet, stalled = (api.run(dict(doc, timing=dict(CLOCK, **extra)),
                                       out=tempfile.mkdtemp(prefix="issue-train-")).result["distance_ratio"]
@@ -160,6 +169,26 @@ def main() -> int:
             print(f"| {road} | {speed:.1f} | {len(stalls)} | {quiet:.4f} | {stalled:.4f} | {stalled - quiet:+.4f} |",
                   flush=True)
         print(f"\nstall trains: mean cost {statistics.fmean(costs):+.4f}, max {max(costs):+.4f}")
+    if ns.ice_trains:
+        # the issue's wall-clock ice case (hydraulic -100 N m, speed +1 m/s, hydraulic again,
+        # 290 kg, 16.7 m/s), under seeded stall trains
+        rng, ratios = random.Random(2028), []
+        _, doc = case("three-in-turn-ice-trains", {"preset": "ice"}, 16.7, 290.0,
+                      [fault("hydraulic_actuator", 0.3, -100.0, end_s=1.5),
+                       fault("vehicle_speed_sensor", 1.5, 1.0, end_s=3.0),
+                       fault("hydraulic_actuator", 3.0, -100.0)])
+        print("\n| seed | stalls | ratio | slip MAE | base-braking cycles | max error of f_ah_hat from 3.2 s (N m) |\n|---|---|---|---|---|---|")
+        for seed in range(ns.ice_trains):
+            stalls = stall_train(rng, 40.0)
+            run = api.run(dict(doc, timing=dict(CLOCK, stall=stalls)), out=tempfile.mkdtemp(prefix="issue-ice-"))
+            trace = run.trace
+            base = int((trace["plant_mode"] != 0).sum())
+            t = trace["t_s"]            # the last 0.05 s: the hold at standstill, not a bias
+            learnt = float(abs(trace["f_ah_hat_nm"][(t > 3.2) & (t < t[-1] - 0.05)] + 100.0).max())
+            ratios.append(run.result["distance_ratio"])
+            print(f"| {seed} | {len(stalls)} | {ratios[-1]:.4f} | {run.result['slip_mae']:.4f} | {base} | {learnt:.0f} |",
+                  flush=True)
+        print(f"\nice case under stall trains: mean {statistics.fmean(ratios):.4f}, max {max(ratios):.4f}")
     return 0
 
 

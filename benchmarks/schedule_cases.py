@@ -2,7 +2,7 @@
 """The cases of the issue "One ECU on both schedules", as numbers: lockstep against wall-clock
 real time on its table, and lost or late sensor frames on both schedules.
 
-    python benchmarks/schedule_cases.py [--no-realtime] [--out DIR]
+    python benchmarks/schedule_cases.py [--no-realtime] [--out DIR] [--case NAME --repeat N]
 
 Part 1 (skipped with --no-realtime): each case of the issue's table, AFTSMC, adaptive
 set-point, as `abs-sim run FILE` (lockstep) and `abs-sim run FILE --realtime` (two processes on
@@ -11,7 +11,8 @@ namespace). Part 2: bus faults on the paper's road (10 % loss of each sensor fra
 WheelSpeed one cycle late, a 20 ms WheelSpeed burst), in-process, lockstep and the clock
 schedule in simulated time (500 us jitter). Prints distance ratio and slip MAE per run.
 ``--out DIR`` keeps every run's folder (trace.csv, result.json, bus.asc, the nodes' logs):
-a wall-clock outlier is one sample, gone unless kept.
+a wall-clock outlier is one sample, gone unless kept. ``--case NAME`` (repeatable) runs only
+that case of part 1, ``--repeat N`` times on the wall clock.
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--no-realtime", action="store_true", help="part 2 only (no wall clock)")
     parser.add_argument("--out", help="keep every run's folder here (default: a temporary one)")
+    parser.add_argument("--case", choices=sorted(TABLE), action="append",
+                        help="part 1 only, this case of the table (repeatable)")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="N wall-clock samples of each case of part 1 (one lockstep run)")
     ns = parser.parse_args()
     codec = Codec()
     with tempfile.TemporaryDirectory() as scratch:
@@ -76,14 +81,19 @@ def main() -> int:
         if not ns.no_realtime:
             print("| case | lockstep | --realtime |\n|---|---|---|")
             for name, doc in TABLE.items():
+                if ns.case and name not in ns.case:
+                    continue
                 path = Path(tmp) / f"{name}.toml"
                 path.write_text(tomli_w.dumps({**doc, "name": name}))
                 sc = scenario_mod.load(str(path), codec)
                 lock = run_one(RunRequest(sc, "aftsmc", Path(tmp) / "lock" / name, scenario_path=str(path)))
-                wall = run_one(RunRequest(sc, "aftsmc", Path(tmp) / "wall" / name, scenario_path=str(path),
-                                          realtime=True))
-                print(f"| {name} | {fmt(lock)} | {fmt(wall)} |", flush=True)
+                walls = [fmt(run_one(RunRequest(sc, "aftsmc", Path(tmp) / "wall" / name / str(i),
+                                                scenario_path=str(path), realtime=True)))
+                         for i in range(ns.repeat)]
+                print(f"| {name} | {fmt(lock)} | {', '.join(walls)} |", flush=True)
             print()
+            if ns.case:
+                return 0
         print("| bus fault | lockstep | clock (virtual, 500 us jitter) |\n|---|---|---|")
         for name, rules in BUS.items():
             out = []

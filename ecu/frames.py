@@ -40,6 +40,18 @@ def inputs_of(latest: dict[str, dict], health: degrade.Health, degraded: str,
         commanded=vst["PlantMode"] == PLANT_NORMAL)
 
 
+def feedback_unknown(previous_fv: int | None, fv: int, values: dict, fv_step: int) -> bool:
+    """True when a BrakeFeedback closes a cycle the actuators may not have followed this ECU's
+    requests in: the plant says the cycle ran on no new command (``CommandApplied`` 0: the
+    command came late or not at all, or the base brake), or cycles went unseen since this
+    drive's frame before (lost, or dropped unread after a stall: the plant may have held a
+    command or taken the brake in them). Its torques are then no evidence of a bias."""
+    if not values["CommandApplied"]:
+        return True
+    return previous_fv is not None and (trip_of(fv) != trip_of(previous_fv)
+                                        or msg_of(fv) - msg_of(previous_fv) != fv_step)
+
+
 def command_values(out: core.EcuOutputs | None, ws_counter: int) -> dict:
     """TorqueCommand: the requests, echoing the WheelSpeed counter they answer; with no
     output, zero torque and Standby (the brakes back to the base system)."""

@@ -101,6 +101,8 @@ class EcuNode:
         self._command_age_s = 0.0          # ... and the last step's (when its request acted)
         self.schedule: ClockSchedule | None = None   # the clock schedule, once started
         self._latest_fv: dict[str, int] = {}   # the FV of each frame's newest accepted sample
+        self._feedback_fv: int | None = None   # this drive's newest accepted BrakeFeedback FV
+        self._actuators_unknown = False        # since the last step's torques (frames.feedback_unknown)
         self.skipped_since_step = 0       # clock schedule: releases skipped since the last step
         self.resumes = 0                   # outages mid-stop the ECU came back from
         self._step_counter: int | None = None
@@ -187,6 +189,10 @@ class EcuNode:
             return
         self.latest[decoded.name] = decoded.values
         self._latest_fv[decoded.name] = decoded.counter
+        if decoded.name == "BrakeFeedback":
+            self._actuators_unknown |= frames.feedback_unknown(
+                self._feedback_fv, decoded.counter, decoded.values, self.gate.fv_step["BrakeFeedback"])
+            self._feedback_fv = decoded.counter
         self._last_sensor_wall = now
         if decoded.name in self._stuck:
             signal = "WheelOmega" if decoded.name == "WheelSpeed" else "VehicleSpeed"
@@ -291,6 +297,7 @@ class EcuNode:
         self._step_counter = None
         self._resync = False
         self.latest.clear()
+        self._feedback_fv, self._actuators_unknown = None, False
         self._samples = dict.fromkeys(SPEED_SIGNALS)
         self.gate = self._new_gate()
         self.degrade_state = degrade.DegradeState()
@@ -333,8 +340,15 @@ class EcuNode:
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        inputs = replace(inputs, **self._cycles(resynced), command_split=self._command_split(),
+        cycles = self._cycles(resynced)
+        inputs = replace(inputs, **cycles, command_split=self._command_split(),
                          plant_waits=not self.clock_schedule)
+        if health.brake_feedback:
+            # the torques closed a cycle the actuators may not have followed this ECU in (the
+            # plant's base brake, or cycles whose feedback was never seen): no evidence of a bias
+            if self._actuators_unknown:
+                inputs = replace(inputs, commanded=False)
+            self._actuators_unknown = False
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._diagnose(out)

@@ -447,11 +447,14 @@ class PlantNode:
                 log.warning("plant: send FreshnessSync failed: %s", error)
         return syncs
 
-    def send_sensors(self, m: Measurements, plant_mode: int, k: int) -> tuple[can.Message, ...]:
-        """Step k's sensor frames, all with this cycle's FV."""
+    def send_sensors(self, m: Measurements, plant_mode: int, k: int,
+                     command_applied: bool = True) -> tuple[can.Message, ...]:
+        """Step k's sensor frames, all with this cycle's FV. ``command_applied``: the cycle
+        before ran on a new command of the ECU (BrakeFeedback CommandApplied)."""
         fv = join(self.fvm.trip, self.tx_msg)
         sent = [self._send("VehicleSpeed", {"VehicleSpeed": m.V_mps}, fv),
-                self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm, "MotorTorque": m.T_m_nm}, fv)]
+                self._send("BrakeFeedback", {"HydraulicTorque": m.T_h_nm, "MotorTorque": m.T_m_nm,
+                                             "CommandApplied": int(command_applied)}, fv)]
         if k % self.status_every == 0:
             sent.append(self._send("VehicleStatus", {"StateOfCharge": m.soc, "PlantMode": plant_mode,
                                                      "DriverBrakeDemand": self.cfg.driver_demand_nm}, fv))
@@ -493,9 +496,15 @@ class PlantNode:
         wall0 = time.perf_counter()
         try:
             for k in range(n_steps + 1):
+                applied = False                  # the cycle before ran on a new command
                 if pending is not None:
                     # the cycle before, now that the commands that arrived during it are known
-                    self.state = self._advance(*pending, arrivals(self, k) if arrivals else ())
+                    arrived = arrivals(self, k) if arrivals else ()
+                    self.state = self._advance(*pending, arrived)
+                    # a new command: one that arrived during the cycle (real time), or the one
+                    # awaited at its tick (lockstep); never on the base brake
+                    applied = not pending[2] and (any(v["CommandMode"] != STANDBY for _, v in arrived)
+                                                  if arrivals else cmd_ok == 1)
                     pending = None
                 state = self.state
                 self._t_s = t = k * Ts
@@ -509,7 +518,7 @@ class PlantNode:
                     mode_now = plant_mode
 
                     def send() -> None:
-                        sent = (*syncs, *self.send_sensors(m, mode_now, k))
+                        sent = (*syncs, *self.send_sensors(m, mode_now, k, applied))
                         self._flush_heard()  # book-keeping while the ECU computes
                         for msg in sent:
                             self.buslog.record(msg, t, is_rx=False)

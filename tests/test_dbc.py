@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from abs_common.codec import Codec, bus_load, frame_bits_worst_case
-from abs_common.errors import FrameError
+from abs_common.errors import ConfigError, FrameError
 from dbc import DBC_PATH
 from testkeys import TEST_KEY
 
@@ -23,7 +23,7 @@ SAMPLES = {
     "FreshnessRequest": {"Reason": 2, "Nonce": 3_999_999_999},
     "WheelSpeed": {"WheelOmega": 50.6060606},
     "VehicleSpeed": {"VehicleSpeed": 16.7},
-    "BrakeFeedback": {"HydraulicTorque": 1234.56, "MotorTorque": 647.36},
+    "BrakeFeedback": {"HydraulicTorque": 1234.56, "MotorTorque": 647.36, "CommandApplied": 1},
     "VehicleStatus": {"PlantMode": 1, "StateOfCharge": 0.5, "DriverBrakeDemand": 1500.0},
     "TorqueCommand": {"SyncCounter": 7, "MotorTorqueRequest": 321.23,
                       "HydraulicTorqueRequest": 987.65, "CommandMode": 2},
@@ -177,3 +177,13 @@ def test_a_dbc_is_parsed_once_a_process_and_again_when_its_bytes_change(tmp_path
     path.write_text(text.replace("BA_ \"GenMsgCycleTime\" BO_ 289 10;", "BA_ \"GenMsgCycleTime\" BO_ 289 30;"))
     changed = Codec(path)
     assert len(parses) == 2 and changed.cycle_s("VehicleStatus") != first.cycle_s("VehicleStatus")
+
+
+def test_a_dbc_without_a_signal_the_nodes_read_is_refused_with_one_line(tmp_path):
+    # the ECU learns an actuator bias only from cycles the plant says ran on its command: a
+    # contract that drops the signal must not load and leave the nodes reading nothing
+    path = tmp_path / "old.dbc"
+    path.write_text(DBC_PATH.read_text().replace(
+        ' SG_ CommandApplied : 39|1@1+ (1,0) [0|1] "" ABS_ECU\n', ""))
+    with pytest.raises(ConfigError, match=r"signal BrakeFeedback.CommandApplied is missing"):
+        Codec(path)

@@ -127,6 +127,20 @@ def test_the_drivers_base_brake_is_not_learnt_as_an_actuator_fault():
     assert learnt(False) == 0.0
 
 
+def test_torques_are_evidence_of_a_bias_only_after_a_cycle_seen_to_run_on_this_ecus_command():
+    """BrakeFeedback's CommandApplied says whether the cycle its torques close ran on a new
+    command of the ECU; a cycle whose feedback never came (lost, or dropped after a stall)
+    may have held an old command or the driver's brake."""
+    from abs_common.freshness import join
+    from ecu.frames import feedback_unknown
+    ok, held = {"CommandApplied": 1}, {"CommandApplied": 0}
+    assert not feedback_unknown(None, join(3, 10), ok, 1)          # a drive's first
+    assert not feedback_unknown(join(3, 10), join(3, 11), ok, 1)   # the next cycle
+    assert feedback_unknown(join(3, 10), join(3, 11), held, 1)     # a late command held
+    assert feedback_unknown(join(3, 10), join(3, 12), ok, 1)       # one cycle unseen
+    assert feedback_unknown(join(3, 10), join(4, 0), ok, 1)        # a new trip
+
+
 @pytest.mark.parametrize("braked", [True, False])
 def test_a_braked_wheel_reading_no_tyre_force_is_not_taken_for_a_free_rolling_one(braked):
     """A wheel sliding into lock on ice spends its brake torque decelerating the wheel: the

@@ -64,6 +64,22 @@ def test_a_wheel_the_drivers_brake_locked_during_a_stall_leaves_no_phantom_fault
     assert max(abs(float(r["ecu_slip"]) - float(r["slip"])) for r in rolling) < 0.05
 
 
+@pytest.mark.parametrize("road", ["paper-dry", "ice"])
+@pytest.mark.parametrize("node", ["plant", "ecu"])
+def test_a_takeover_the_ecu_did_not_see_is_not_learnt_as_an_actuator_fault(tmp_path, road, node):
+    # an 8 ms stall: the plant takes the brake for 3-4 cycles. The ECU sees those cycles'
+    # feedback late, unusable (the receive gate recovering) or not at all, and then the base
+    # brake's torque decaying. It used to learn that as a hydraulic bias of +200 to +700 N m
+    # (on the wall clock the slip then swung from 0.05 to 0.35 on ice); the feedback's
+    # PlantMode, every cycle, and the cycles it did not see now say the torque was not its own
+    stall = {"node": node, "at_s": 0.5, "duration_ms": 8.0}
+    _, trace = run(tmp_path, "takeover", {**CLOCK, "seed": 7, "stall": [stall]},
+                   road={"preset": road}, duration_s=1.0)
+    assert any(r["plant_mode"] == "1" for r in trace if float(r["t_s"]) > 0.5)     # it took over
+    after = [abs(float(r["f_ah_hat_nm"])) for r in trace if 0.5 < float(r["t_s"]) < 0.8]
+    assert max(after) < 50.0            # EcuStatus's threshold of an actuator fault (the DBC)
+
+
 def test_a_plant_stall_is_caught_up_and_the_ecu_resumes(tmp_path):
     timing = {**CLOCK, "stall": [{"node": "plant", "at_s": 0.6, "duration_ms": 20.0}]}
     result, _ = run(tmp_path, "plant-stall", timing)

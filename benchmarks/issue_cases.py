@@ -31,6 +31,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from abs_bench import api  # noqa: E402
 
@@ -170,15 +171,15 @@ def main() -> int:
                   flush=True)
         print(f"\nstall trains: mean cost {statistics.fmean(costs):+.4f}, max {max(costs):+.4f}")
     if ns.ice_trains:
-        # the issue's wall-clock ice case (hydraulic -100 N m, speed +1 m/s, hydraulic again,
-        # 290 kg, 16.7 m/s), under seeded stall trains
+        # the issue's wall-clock ice case (benchmarks/schedule_cases.py: hydraulic -100 N m,
+        # speed +1 m/s, hydraulic again, 290 kg, 16.7 m/s), under seeded stall trains
+        from schedule_cases import TABLE
         rng, ratios = random.Random(2028), []
-        _, doc = case("three-in-turn-ice-trains", {"preset": "ice"}, 16.7, 290.0,
-                      [fault("hydraulic_actuator", 0.3, -100.0, end_s=1.5),
-                       fault("vehicle_speed_sensor", 1.5, 1.0, end_s=3.0),
-                       fault("hydraulic_actuator", 3.0, -100.0)])
-        print("\n| seed | stalls | ratio | slip MAE | base-braking cycles | max error of f_ah_hat from 3.2 s (N m) |\n|---|---|---|---|---|---|")
-        for seed in range(ns.ice_trains):
+        ice = TABLE["three-in-turn-ice"]
+        _, doc = case("three-in-turn-ice-trains", ice["road"], ice["vehicle"]["initial_speed_mps"],
+                      ice["vehicle"]["mass_kg"], ice["fault"])
+        print("\n| train | stalls | ratio | slip MAE | base-braking cycles | max error of f_ah_hat from 3.2 s (N m) |\n|---|---|---|---|---|---|")
+        for train in range(ns.ice_trains):
             stalls = stall_train(rng, 40.0)
             run = api.run(dict(doc, timing=dict(CLOCK, stall=stalls)), out=tempfile.mkdtemp(prefix="issue-ice-"))
             trace = run.trace
@@ -186,7 +187,7 @@ def main() -> int:
             t = trace["t_s"]            # the last 0.05 s: the hold at standstill, not a bias
             learnt = float(abs(trace["f_ah_hat_nm"][(t > 3.2) & (t < t[-1] - 0.05)] + 100.0).max())
             ratios.append(run.result["distance_ratio"])
-            print(f"| {seed} | {len(stalls)} | {ratios[-1]:.4f} | {run.result['slip_mae']:.4f} | {base} | {learnt:.0f} |",
+            print(f"| {train} | {len(stalls)} | {ratios[-1]:.4f} | {run.result['slip_mae']:.4f} | {base} | {learnt:.0f} |",
                   flush=True)
         print(f"\nice case under stall trains: mean {statistics.fmean(ratios):.4f}, max {max(ratios):.4f}")
     return 0

@@ -340,12 +340,12 @@ class EcuNode:
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        cycles = self._cycles(resynced)
-        inputs = replace(inputs, **cycles, command_split=self._command_split(),
+        inputs = replace(inputs, **self._cycles(resynced), command_split=self._command_split(),
                          plant_waits=not self.clock_schedule)
         if health.brake_feedback:
-            # the torques closed a cycle the actuators may not have followed this ECU in (the
-            # plant's base brake, or cycles whose feedback was never seen): no evidence of a bias
+            # the torques closed a cycle the actuators may not have run on this ECU's request in
+            # (an old command held, the base brake, or cycles whose feedback was never seen):
+            # no evidence of a bias
             if self._actuators_unknown:
                 inputs = replace(inputs, commanded=False)
             self._actuators_unknown = False

@@ -448,7 +448,7 @@ class PlantNode:
         return syncs
 
     def send_sensors(self, m: Measurements, plant_mode: int, k: int,
-                     command_applied: bool = True) -> tuple[can.Message, ...]:
+                     command_applied: bool) -> tuple[can.Message, ...]:
         """Step k's sensor frames, all with this cycle's FV. ``command_applied``: the cycle
         before ran on a new command of the ECU (BrakeFeedback CommandApplied)."""
         fv = join(self.fvm.trip, self.tx_msg)

@@ -178,14 +178,17 @@ def main() -> int:
         ice = TABLE["three-in-turn-ice"]
         _, doc = case("three-in-turn-ice-trains", ice["road"], ice["vehicle"]["initial_speed_mps"],
                       ice["vehicle"]["mass_kg"], ice["fault"])
-        print("\n| train | stalls | ratio | slip MAE | base-braking cycles | max error of f_ah_hat from 3.2 s (N m) |\n|---|---|---|---|---|---|")
+        print("\n| train | stalls | ratio | slip MAE | base-braking cycles | phantom f_ah_hat from 3 s (N m) |\n|---|---|---|---|---|---|")
         for train in range(ns.ice_trains):
             stalls = stall_train(rng, 40.0)
             run = api.run(dict(doc, timing=dict(CLOCK, stall=stalls)), out=tempfile.mkdtemp(prefix="issue-ice-"))
             trace = run.trace
             base = int((trace["plant_mode"] != 0).sum())
-            t = trace["t_s"]            # the last 0.05 s: the hold at standstill, not a bias
-            learnt = float(abs(trace["f_ah_hat_nm"][(t > 3.2) & (t < t[-1] - 0.05)] + 100.0).max())
+            # a phantom: the estimate beyond what the true bias can be from 3 s (-100 N m, or 0
+            # while a zero request hides it), short of the last 0.05 s (the hold at standstill)
+            t = trace["t_s"]
+            f = trace["f_ah_hat_nm"][(t > 3.0) & (t < t[-1] - 0.05)]
+            learnt = max(float(f.max()), -100.0 - float(f.min()), 0.0)
             ratios.append(run.result["distance_ratio"])
             print(f"| {train} | {len(stalls)} | {ratios[-1]:.4f} | {run.result['slip_mae']:.4f} | {base} | {learnt:.0f} |",
                   flush=True)

@@ -62,6 +62,9 @@ class EcuInputs:
                                    # schedule can step on a frame it already used)
     commanded: bool = True         # the plant applies this ECU's requests (VehicleStatus
                                    # PlantMode Normal), not the driver's base brake
+    requests_applied: bool = True  # the torque feedback closes cycles seen to run on a new
+                                   # request of this ECU (BrakeFeedback CommandApplied; none
+                                   # unseen): else no evidence of an actuator bias
     advance: int = 1               # plant cycles since the last step (> 1: cycles to predict)
     command_split: float = 0.0     # the last request took effect this fraction of a period
                                    # after the sample (clock schedule: its release's data age)
@@ -245,7 +248,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # a plant that does not wait for the command (it takes one when it arrives) brakes its
     # first cycle on the base brake: the drive's first request has not acted on this sample,
     # and the actuator observers follow the measurement and learn no bias from it
-    applied = u.commanded and not (s.k == 1 and not u.plant_waits)
+    applied = u.commanded and u.requests_applied and not (s.k == 1 and not u.plant_waits)
     split_obs = u.command_split if p.command_timing else 0.0
     hydraulic = obs.hydraulic_step(o.hydraulic, u.T_h_meas_nm if u.brake_ok else None,
                                    s.T_hf_nm, gains.hydraulic, p.T_hmax_nm, commanded=applied,

@@ -347,7 +347,7 @@ class EcuNode:
             # (an old command held, the base brake, or cycles whose feedback was never seen):
             # no evidence of a bias
             if self._actuators_unknown:
-                inputs = replace(inputs, commanded=False)
+                inputs = replace(inputs, requests_applied=False)
             self._actuators_unknown = False
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out

@@ -255,3 +255,19 @@ def test_the_injector_survives_any_frame_under_every_rule():
             assert all(isinstance(m, can.Message) for _, m in out)
         if action in ("freeze", "offset", "set", "spoof"):
             assert injector.stats.unreadable > 0, action
+
+
+def test_a_command_held_for_a_lost_wheel_speed_does_not_hide_a_wheel_speed_fault(tmp_path):
+    # lockstep: each lost WheelSpeed (1.7 %) holds the command a cycle (BrakeFeedback
+    # CommandApplied 0). That cycle's torques teach the actuator observers nothing, but the
+    # torque is measured: the wheel's sensor-step test must not widen as for the driver's
+    # brake. When it did, this intermittent -2.6 rad/s bias went unseen and the stop was 1.112
+    from abs_bench import api
+    doc = {"name": "held", "duration_s": 10.0, "controller": {"kind": "aftsmc"},
+           "vehicle": {"initial_speed_mps": 8.025564, "mass_kg": 355.880031, "state_of_charge": 0.313066},
+           "road": {"c1": 0.24022, "c2": 69.278813, "c3": 0.065989}, "timing": {"schedule": "frame"},
+           "bus_fault": [{"frame": "WheelSpeed", "action": "drop", "probability": 0.016989}],
+           "fault": [{"target": "wheel_speed_sensor", "start_s": 0.459062, "value": -2.568514,
+                      "on_s": 0.028211, "off_s": 0.024707}]}
+    result = api.run(doc, out=tmp_path / "held").result
+    assert result["verdict"] == "stopped" and result["distance_ratio"] < 1.02

@@ -185,9 +185,10 @@ def main() -> int:
             trace = run.trace
             base = int((trace["plant_mode"] != 0).sum())
             # a phantom: the estimate beyond what the true bias can be from 3 s (-100 N m, or 0
-            # while a zero request hides it), short of the last 0.05 s (the hold at standstill)
+            # while a zero request hides it), above 1 m/s (the hold at standstill is a 3000 N m
+            # step, whose lag the estimate reads as up to -380 N m)
             t = trace["t_s"]
-            f = trace["f_ah_hat_nm"][(t > 3.0) & (t < t[-1] - 0.05)]
+            f = trace["f_ah_hat_nm"][(t > 3.0) & (trace["V_mps"] > 1.0)]
             learnt = max(float(f.max()), -100.0 - float(f.min()), 0.0)
             ratios.append(run.result["distance_ratio"])
             print(f"| {train} | {len(stalls)} | {ratios[-1]:.4f} | {run.result['slip_mae']:.4f} | {base} | {learnt:.0f} |",

@@ -58,6 +58,7 @@ nav:
       - Fault detection on the robustness map: fdi-robustness.md
       - Fault detection on the wide sample: fdi-wide.md
       - Schedules on the wide sample: schedules-wide.md
+      - Schedules with node stalls: schedules-wide-stalls.md
       - Virtual time against the wall clock: virtual-time.md
       - Results and benchmarks: measurements.md
       - Results tables: results.md

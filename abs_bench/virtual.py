@@ -154,9 +154,14 @@ class VirtualClock:
         self.next_release = self.clock.sim(next(self.releases))
 
     def _run_ecu_until(self, t: float) -> None:
-        """Every release due before ``t``, in order (a stalled one at its stall's end)."""
-        while self.next_release is not None and self.next_release < t:
+        """Every release that runs before ``t``, in order. A stalled one runs at its stall's end,
+        once the plant's frames sent before then are on the wire: it takes the stall's backlog,
+        as on the wall clock (run at the plant's next tick instead, it saw none of it, and the
+        catch-up release after it the whole)."""
+        while self.next_release is not None:
             when = self.t0 + stalled_until(self.timing.stall, "ecu", self.next_release - self.t0)
+            if when >= t:
+                break
             self.wire.now = max(when, self.wire.now)
             self.next_release = self.clock.sim(self.releases.send(None))
 

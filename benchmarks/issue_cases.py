@@ -4,6 +4,7 @@ from their descriptions (what the issue does not give is chosen here and named i
 on both schedules, in-process; and node stalls in virtual time.
 
     python benchmarks/issue_cases.py [--intermittent N] [--drift N] [--stalls] [--stall-trains N]
+                                     [--ice-stalls] [--ice-trains N]
 
 Prints the distance ratio and verdict of each case, lockstep (frame schedule) and the clock
 schedule in simulated time (600 us send jitter, -150 ppm ECU clock, as the `wide` campaign).
@@ -15,7 +16,9 @@ of -450..+150 N m and a third with a wheel-speed bias of +-4 rad/s, each from 0-
 of 10 or 20 ms at 0.3 or 1.1 s on four presets from
 12 and 25 m/s (64 runs, clock schedule). ``--stall-trains N``: N seeded stops (any preset,
 8-30 m/s) with a stall every 0.5-3 s for the whole stop (5-20 ms, either node, as the wall clock
-of a busy VM stalls the two processes), clock schedule, against the same stop with none. Run it inside a private network namespace like any
+of a busy VM stalls the two processes), clock schedule, against the same stop with none.
+``--ice-stalls``: the issue's wall-clock ice case with one 5 or 7 ms stall of either node at
+0.5, 1.2 or 2 s; ``--ice-trains N``: the same case under N seeded stall trains. Run it inside a private network namespace like any
 bench command (in-process runs open no socket, but the harness may).
 """
 
@@ -99,6 +102,8 @@ def main() -> int:
                         help="also N random stops with a stall every 0.5-3 s (seeded)")
     parser.add_argument("--ice-trains", type=int, default=0, metavar="N",
                         help="also the issue's wall-clock ice case under N stall trains (seeded)")
+    parser.add_argument("--ice-stalls", action="store_true",
+                        help="also the issue's wall-clock ice case with one 5 or 7 ms stall of either node")
     parser.add_argument("--drift", type=int, default=0, metavar="N",
                         help="also N random vehicle-speed drifts, half with a second fault (seeded)")
     ns = parser.parse_args()
@@ -170,6 +175,22 @@ def main() -> int:
             print(f"| {road} | {speed:.1f} | {len(stalls)} | {quiet:.4f} | {stalled:.4f} | {stalled - quiet:+.4f} |",
                   flush=True)
         print(f"\nstall trains: mean cost {statistics.fmean(costs):+.4f}, max {max(costs):+.4f}")
+    if ns.ice_stalls:
+        # one stall: a late ECU release and its catch-up in one plant period (the wall clock's
+        # outliers until the step's instant was anchored on the samples)
+        from schedule_cases import TABLE
+        ice = TABLE["three-in-turn-ice"]
+        _, doc = case("three-in-turn-ice-stall", ice["road"], ice["vehicle"]["initial_speed_mps"],
+                      ice["vehicle"]["mass_kg"], ice["fault"])
+        print("\n| stall at (s) | node | ms | ratio | slip MAE |\n|---|---|---|---|---|")
+        for at_s in (0.5, 1.2, 2.0):
+            for node in ("ecu", "plant"):
+                for ms in (5.0, 7.0):
+                    stall = [{"node": node, "at_s": at_s, "duration_ms": ms}]
+                    result = api.run(dict(doc, timing=dict(CLOCK, stall=stall)),
+                                     out=tempfile.mkdtemp(prefix="issue-ice-")).result
+                    print(f"| {at_s:g} | {node} | {ms:g} | {result['distance_ratio']:.4f} | {result['slip_mae']:.4f} |",
+                          flush=True)
     if ns.ice_trains:
         # the issue's wall-clock ice case (benchmarks/schedule_cases.py: hydraulic -100 N m,
         # speed +1 m/s, hydraulic again, 290 kg, 16.7 m/s), under seeded stall trains

@@ -36,9 +36,10 @@ def schedule_of(row: dict) -> str:
 
 
 def point_of(row: dict) -> str:
-    """The run's point without its schedule: what pairs a frame run with its clock twin."""
-    return json.dumps({k: v for k, v in row.items() if k not in ("key", "timing", "timing.schedule")
-                       and k.split(".")[0] not in RESULTS}, sort_keys=True)
+    """The run's point without its schedule: what pairs a frame run with its clock twin (the
+    timing keys drawn for the clock run alone, its stalls, left out too)."""
+    return json.dumps({k: v for k, v in row.items() if k not in ("key", "timing")
+                       and not k.startswith("timing.") and k.split(".")[0] not in RESULTS}, sort_keys=True)
 
 
 def campaign_rows(doc: str, prog: str) -> tuple[argparse.Namespace, list[dict]] | None:

@@ -12,12 +12,19 @@ import can
 
 from abs_common import diagnostics
 from abs_common.busopen import add_bus_arguments, open_bus, spec_from_args
-from abs_common.cli import (StopFlag, add_auth_arguments, auth_from_args, number,
-                             parser as make_parser, run_main)
-from abs_common.gate import freshness_slots
+from abs_common.cli import (
+    StopFlag,
+    add_auth_arguments,
+    auth_from_args,
+    number,
+    run_main,
+)
+from abs_common.cli import parser as make_parser
 from abs_common.codec import Codec
 from abs_common.errors import ConfigError
+from abs_common.gate import freshness_slots
 
+from . import steplog
 from .controllers import available
 from .core import MODE_NAMES
 from .node import EcuNode
@@ -58,6 +65,9 @@ def build_parser():
                         "period on a CPU of its own gives the steadiest periods)")
     parser.add_argument("--log", help="record every frame the ECU sends and hears (.asc, .blf, "
                         ".log, .csv ... as python-can's Logger writes them)")
+    parser.add_argument("--step-log", metavar="FILE", help="keep every control step's inputs "
+                        "here, to step the ECU again offline and see its set-point, road samples "
+                        "and observers (python -m ecu.steplog FILE prints them as CSV)")
     parser.add_argument("--stats", help="write frame counts, timing and the DTCs as JSON here on exit")
     parser.add_argument("--diag-key-file", metavar="FILE", help="the UDS SecurityAccess key, 32 hex "
                         f"digits (not the SecOC key; default ${diagnostics.DIAG_KEY_ENV}, else the "
@@ -66,8 +76,14 @@ def build_parser():
     return parser
 
 
+def settings_of(ns: argparse.Namespace) -> dict:
+    """``ecu.params.from_settings``'s keywords from the flags (a step log's header keeps them)."""
+    return {"controller": ns.controller, "slip_setpoint": ns.slip_setpoint, "k": ns.smc_k,
+            "eps": ns.smc_epsilon, "schedule": ns.schedule}
+
+
 def params_from_args(ns: argparse.Namespace, codec: Codec) -> EcuParams:
-    return from_settings(codec, ns.controller, ns.slip_setpoint, ns.smc_k, ns.smc_epsilon, ns.schedule)
+    return from_settings(codec, **settings_of(ns))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -88,6 +104,12 @@ def main(argv: list[str] | None = None) -> int:
             except Exception as error:
                 bus.shutdown()
                 raise ConfigError(f"--log {ns.log}: {error}") from None
+        if ns.step_log:
+            try:
+                node.step_log = steplog.StepLog(Path(ns.step_log), settings_of(ns))
+            except OSError as error:
+                bus.shutdown()
+                raise ConfigError(f"--step-log {ns.step_log}: {error.strerror or error}") from None
         if not ns.quiet:
             node.status_printer = lambda line: print(line, file=sys.stderr, flush=True)
             auth = "UNAUTHENTICATED (--no-auth)" if codec.auth.public else f"key {codec.auth.fingerprint[:8]}"
@@ -106,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
                     node.bus_log.stop()
                 except Exception as error:
                     log.warning("--log %s: %s", ns.log, error)
+            if node.step_log is not None:
+                node.step_log.close()
             if ns.stats:
                 write_stats(Path(ns.stats), node, params, ns.schedule)
         if not ns.quiet:

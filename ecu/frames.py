@@ -7,6 +7,7 @@ Signal names are the DBC's (dbc/abs.dbc); values are in the DBC's units, which a
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from abs_common.codec import COUNTER_MODULO
@@ -80,27 +81,42 @@ class Instant:
     trip: int = -1
 
 
-def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], skipped: int,
-                 restart: bool, clock_schedule: bool, command_delay_cycles: int,
-                 max_delta_counter: int) -> tuple[Instant, dict]:
+def release_cycles(age_s: float, Ts_s: float, phase: float) -> int:
+    """Plant cycles since the newest wheel speed, from its age at a release: the clock
+    schedule holds that age near ``phase`` x Ts (ecu.schedule), so a cycle counts from half a
+    period beyond it (a sample held back a period by jitter reads as one cycle old, an early
+    one as current). Anchored on the samples, a stall can never leave the instant ahead of
+    them: counted in releases, one late release and its catch-up put it 3 cycles ahead for
+    good (a wall-clock ice stop at 1.146 x the limit)."""
+    return max(0, math.floor(age_s / Ts_s - phase + 0.5))
+
+
+def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], elapsed: int | None,
+                 restart: bool, command_delay_cycles: int,
+                 max_delta_counter: int) -> tuple[Instant, dict] | None:
     """This step's instant in plant cycles, and what it asks of the control step: the cycles
     to ``advance`` since the last step and each measurement's lag (``sample_lag``, ``V_lag``,
     ``brake_lag``). The instant is the newest wheel speed's message counter plus
-    ``command_delay_cycles`` (when the plant will apply this step's command), or, on the clock
-    schedule when no newer sample came, one cycle on from the last step (and the ``skipped``
-    releases)."""
+    ``command_delay_cycles`` (when the plant will apply this step's command), plus, on the
+    clock schedule, the plant cycles ``elapsed`` since that sample arrived (``release_cycles``:
+    from its age, never from a count of releases). None: a release in a plant cycle already
+    stepped for (a late release and its catch-up in one period), nothing to compute."""
     sample = msg_of(ws_fv)
-    target = sample + command_delay_cycles
+    target = sample + command_delay_cycles + (elapsed or 0)
     if restart or last.cycle is None or trip_of(ws_fv) != last.trip:
         instant, advance = target, 1
     else:
-        instant = max(last.cycle + 1 + skipped if clock_schedule else target, target)
+        instant = target
         advance = instant - last.cycle
+        if advance < 1:
+            if elapsed is not None:
+                return None
+            advance = 1
         if advance > max_delta_counter + 1:
             advance = 1            # beyond what the observers bridge: the node resynchronises
     lag = instant - sample
-    if lag > MAX_SAMPLE_LAG:       # the clock ran ahead of the samples: anchor on them again
-        instant, lag = target, command_delay_cycles
+    if lag > MAX_SAMPLE_LAG:       # no sample for longer than the observers bridge
+        instant, lag = sample + command_delay_cycles, command_delay_cycles
 
     def lag_of(name: str) -> int:  # each frame's own sample (a lost one: the one before);
         other = latest_fv.get(name)  # negative: newer than the instant (the wheel speed late)

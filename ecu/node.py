@@ -103,7 +103,7 @@ class EcuNode:
         self._latest_fv: dict[str, int] = {}   # the FV of each frame's newest accepted sample
         self._feedback_fv: int | None = None   # this drive's newest accepted BrakeFeedback FV
         self._actuators_unknown = False        # since the last step's torques (frames.feedback_unknown)
-        self.skipped_since_step = 0       # clock schedule: releases skipped since the last step
+        self.same_cycle_releases = 0      # clock schedule: releases with no plant cycle to step for
         self.resumes = 0                   # outages mid-stop the ECU came back from
         self._step_counter: int | None = None
         self._ws_accepted = 0              # WheelSpeed frames accepted, and used by a step
@@ -123,6 +123,7 @@ class EcuNode:
         self.last_ws_wall = -1e9
         self._last_announce = -1e9
         self.bus_log = None              # a can.Listener that sees every frame, if logging
+        self.step_log = None             # an ecu.steplog.StepLog: every step's inputs, if kept
         self._ws_steps = 0               # plant cycles since the drive began (its log clock)
         self._drive_epoch: float | None = None   # the wall time the drive began
         self.log_errors = 0
@@ -319,6 +320,11 @@ class EcuNode:
         """One control period on the latest data; False if there is none to act on."""
         if len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None:
             return False  # a drive starts (or resumes) when every sensor has been heard
+        restart = self.state is None or self._resync or self._gap()
+        cycles = self._cycles(restart)
+        if cycles is None:
+            self.same_cycle_releases += 1
+            return False  # this plant cycle has its command (a late release's catch-up)
         if self.state is not None:
             self.gate.tick()                 # deadline monitoring, in this node's cycles
         health = frames.health_of({n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
@@ -328,19 +334,20 @@ class EcuNode:
         fresh = self._ws_accepted != self._ws_used and self.ws_current
         self._ws_used = self._ws_accepted
         inputs = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh)
-        resynced = self.state is None          # a new drive: this step is its first instant
+        kind, start = "step", None
         if self.state is None:
             self.state = core.initial_state(inputs, self.params)
             self.drives += 1
             self._ws_steps, self._drive_epoch = 0, time.time()
-        elif self._resync or self._gap():
+            kind, start = "init", inputs
+        elif restart:
             self.state = core.resync(self.state, inputs, self.params, self.gains)
             self.resyncs += 1
-            resynced = True
+            kind, start = "resync", inputs
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        inputs = replace(inputs, **self._cycles(resynced), command_split=self._command_split(),
+        inputs = replace(inputs, **cycles, command_split=self._command_split(),
                          plant_waits=not self.clock_schedule)
         if health.brake_feedback:
             # the torques closed a cycle the actuators may not have run on this ECU's request in
@@ -349,6 +356,8 @@ class EcuNode:
             if self._actuators_unknown:
                 inputs = replace(inputs, requests_applied=False)
             self._actuators_unknown = False
+        if self.step_log is not None:
+            self.step_log.write(kind, start, inputs)
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
         self._diagnose(out)
@@ -455,15 +464,16 @@ class EcuNode:
         return {"dtcs": dtc.report(self.dtc_memory, self.monitors), "cycles": self.dtc_memory.cycle,
                 "uds": dict(self.diag.services.counts) if self.diag is not None else None}
 
-    def _cycles(self, restart: bool) -> dict:
-        """This step's instant and the measurements' age (ecu.frames.step_instant)."""
-        fv = self._last_ws_counter
-        skipped, self.skipped_since_step = self.skipped_since_step, 0
-        if fv is None:
-            return {}
-        self._instant, cycles = frames.step_instant(
-            self._instant, fv, self._latest_fv, skipped, restart, self.clock_schedule,
-            self.params.command_delay_cycles, self.gate_config.max_delta_counter)
+    def _cycles(self, restart: bool) -> dict | None:
+        """This step's instant and the measurements' age (ecu.frames.step_instant); None: a
+        release in a plant cycle already stepped for."""
+        elapsed = (frames.release_cycles(self.release_age_s, self.params.Ts_s, self.params.node.release_phase)
+                   if self.clock_schedule else None)
+        found = frames.step_instant(self._instant, self._last_ws_counter, self._latest_fv, elapsed, restart,
+                                    self.params.command_delay_cycles, self.gate_config.max_delta_counter)
+        if found is None:
+            return None
+        self._instant, cycles = found
         return cycles
 
     # --- transmit ------------------------------------------------------------------

@@ -158,7 +158,6 @@ class ClockSchedule:
             if behind > Ts:                     # overran whole periods: skip, and say so
                 missed = int(behind // Ts)
                 self.skipped_releases += missed
-                node.skipped_since_step += missed
                 self.deadline_misses += missed if active else 0
                 release += missed * Ts
 
@@ -172,4 +171,5 @@ class ClockSchedule:
                 "data_age_from": self.data_age_from,
                 "stale_steps": self.stale_steps, "deadline_misses": self.deadline_misses,
                 "skipped_releases": self.skipped_releases, "rephases": self.rephases,
+                "same_cycle_releases": self.node.same_cycle_releases,
                 "frames_per_release": self.drained.summary(), "drain_overruns": self.drain_overruns}

@@ -148,3 +148,25 @@ def test_a_wheel_speed_a_cycle_late_stops_alike_on_both_schedules(tmp_path):
     assert frame["verdict"] == clock["verdict"] == "stopped"
     assert frame["distance_ratio"] < 1.02 and clock["distance_ratio"] < 1.02
     assert abs(clock["distance_ratio"] - frame["distance_ratio"]) <= 0.005
+
+
+@pytest.mark.parametrize("stall_ms", [5.0, 7.0, 11.0])
+def test_after_an_ecu_stall_its_steps_compute_for_the_plants_cycle_again(tmp_path, monkeypatch, stall_ms):
+    # a late release and its catch-up in one plant period: counted in releases, the step's
+    # instant ran 2-3 cycles ahead of the samples for good, each step moved its measurements
+    # that far on by the model, and a wall-clock ice stop braked at 1.146 x the limit
+    from ecu import core
+    seen, step = [], core.step
+
+    def recording(state, inputs, params, gains):
+        seen.append(inputs.sample_lag)
+        return step(state, inputs, params, gains)
+
+    monkeypatch.setattr(core, "step", recording)
+    timing = {"schedule": "clock", "sensor_jitter_us": 300.0, "seed": 2,
+              "stall": [{"node": "ecu", "at_s": 0.5, "duration_ms": stall_ms}]}
+    result, _ = run(tmp_path, "stall", timing)
+    after = seen[round(0.6 / 0.002):]
+    assert len(after) > 500 and max(after) == 0                 # every step on the newest cycle
+    assert result["timing"]["ecu"]["skipped_releases"] >= 1
+    assert result["timing"]["ecu"]["same_cycle_releases"] >= 1   # the catch-up: nothing to step

@@ -4,7 +4,7 @@ from their descriptions (what the issue does not give is chosen here and named i
 on both schedules, in-process; and node stalls in virtual time.
 
     python benchmarks/issue_cases.py [--intermittent N] [--drift N] [--stalls] [--stall-trains N]
-                                     [--ice-stalls] [--ice-trains N]
+                                     [--ice-stalls] [--ice-trains N] [--stall-sizes]
 
 Prints the distance ratio and verdict of each case, lockstep (frame schedule) and the clock
 schedule in simulated time (600 us send jitter, -150 ppm ECU clock, as the `wide` campaign).
@@ -18,7 +18,9 @@ of 10 or 20 ms at 0.3 or 1.1 s on four presets from
 8-30 m/s) with a stall every 0.5-3 s for the whole stop (5-20 ms, either node, as the wall clock
 of a busy VM stalls the two processes), clock schedule, against the same stop with none.
 ``--ice-stalls``: the issue's wall-clock ice case with one 5 or 7 ms stall of either node at
-0.5, 1.2 or 2 s; ``--ice-trains N``: the same case under N seeded stall trains. Run it inside a private network namespace like any
+0.5, 1.2 or 2 s; ``--ice-trains N``: the same case under N seeded stall trains. ``--stall-sizes``:
+one stall of the ECU or the plant, 2-20 ms at 0.4 or 0.9 s, 15 m/s on four presets, as its cost
+against the same stop without it (clock schedule). Run it inside a private network namespace like any
 bench command (in-process runs open no socket, but the harness may).
 """
 
@@ -104,6 +106,8 @@ def main() -> int:
                         help="also the issue's wall-clock ice case under N stall trains (seeded)")
     parser.add_argument("--ice-stalls", action="store_true",
                         help="also the issue's wall-clock ice case with one 5 or 7 ms stall of either node")
+    parser.add_argument("--stall-sizes", action="store_true",
+                        help="also one stall of either node, 2-20 ms, against the same stop without it")
     parser.add_argument("--drift", type=int, default=0, metavar="N",
                         help="also N random vehicle-speed drifts, half with a second fault (seeded)")
     ns = parser.parse_args()
@@ -161,6 +165,21 @@ def main() -> int:
             print(f"| {road} | {speed:g} | {node} | {at_s} | {ms:g} | {result['distance_ratio']:.4f} ({result['verdict']}) |",
                   flush=True)
         print(f"\nstalls: mean {statistics.fmean(ratios):.4f}, max {max(ratios):.4f}")
+    if ns.stall_sizes:
+        # what one stall costs by its length: past the plant's command deadline (3 cycles) the
+        # driver's brake acts until the ECU is back (docs/design.md, "State that survives")
+        sizes = (2.0, 4.0, 6.0, 7.0, 8.0, 12.0, 20.0)
+        print("\n| road | at (s) | none | node | " + " | ".join(f"{ms:g} ms" for ms in sizes) + " |\n|"
+              + "---|" * (4 + len(sizes)))
+        for at_s, road, node in itertools.product((0.4, 0.9), ("paper-dry", "wet-asphalt", "snow", "ice"),
+                                                  ("ecu", "plant")):
+            _, doc = case("stall-size", {"preset": road}, 15.0, 350.0, [])
+            quiet = api.run(dict(doc, timing=CLOCK), out=tempfile.mkdtemp(prefix="issue-size-")).result["distance_ratio"]
+            costs = [api.run(dict(doc, timing=dict(CLOCK, stall=[{"node": node, "at_s": at_s, "duration_ms": ms}])),
+                             out=tempfile.mkdtemp(prefix="issue-size-")).result["distance_ratio"] - quiet
+                     for ms in sizes]
+            print(f"| {road} | {at_s:g} | {quiet:.4f} | {node} | " + " | ".join(f"{c:+.4f}" for c in costs) + " |",
+                  flush=True)
     if ns.stall_trains:
         rng, costs = random.Random(2027), []
         print("\n| road | speed | stalls | none | stalled | cost |\n|---|---|---|---|---|---|")

@@ -93,14 +93,17 @@ def release_cycles(age_s: float, Ts_s: float, phase: float) -> int:
 
 def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], elapsed: int | None,
                  restart: bool, command_delay_cycles: int,
-                 max_delta_counter: int) -> tuple[Instant, dict] | None:
+                 max_delta_counter: int) -> tuple[Instant, dict, bool] | None:
     """This step's instant in plant cycles, and what it asks of the control step: the cycles
     to ``advance`` since the last step and each measurement's lag (``sample_lag``, ``V_lag``,
     ``brake_lag``). The instant is the newest wheel speed's message counter plus
     ``command_delay_cycles`` (when the plant will apply this step's command), plus, on the
     clock schedule, the plant cycles ``elapsed`` since that sample arrived (``release_cycles``:
-    from its age, never from a count of releases). None: a release in a plant cycle already
-    stepped for (a late release and its catch-up in one period), nothing to compute."""
+    from its age, never from a count of releases). The last item: whether the step
+    resynchronises (``restart``, or an instant more than ``max_delta_counter`` cycles on from
+    the last step's, beyond what prediction bridges: the plant's command deadline has passed
+    and the driver's brake acted meanwhile). None: a release in a plant cycle already stepped
+    for (a late release and its catch-up in one period), nothing to compute."""
     sample = msg_of(ws_fv)
     target = sample + command_delay_cycles + (elapsed or 0)
     if restart or last.cycle is None or trip_of(ws_fv) != last.trip:
@@ -112,8 +115,10 @@ def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], el
             if elapsed is not None:
                 return None
             advance = 1
-        if advance > max_delta_counter + 1:
-            advance = 1            # beyond what the observers bridge: the node resynchronises
+        if advance > max_delta_counter:
+            # beyond what the observers bridge (as a WheelSpeed counter's gap on the frame
+            # schedule): the node resynchronises on the measurements
+            restart, advance = True, 1
     lag = instant - sample
     if lag > MAX_SAMPLE_LAG:       # no sample for longer than the observers bridge
         instant, lag = sample + command_delay_cycles, command_delay_cycles
@@ -128,4 +133,4 @@ def step_instant(last: Instant, ws_fv: int, latest_fv: dict[str, int | None], el
     return Instant(instant, trip_of(ws_fv)), {
         "advance": max(advance, 1), "sample_lag": lag,
         "V_lag": max(lag_of("VehicleSpeed"), 0), "brake_lag": max(brake_lag, 0),
-        "brake_lead": max(-brake_lag, 0)}
+        "brake_lead": max(-brake_lag, 0)}, restart

@@ -279,9 +279,10 @@ class EcuNode:
 
     def _gap(self) -> bool:
         """Cycles missed since the last step, beyond what the observers bridge by prediction:
-        on the clock schedule a stall (no step for ``resync_gap_s``), on the frame schedule a
-        WheelSpeed counter that moved more than the gate's tolerated gap (counted, so lockstep
-        runs stay deterministic)."""
+        on the frame schedule a WheelSpeed counter that moved more than the gate's tolerated
+        gap (counted, so lockstep runs stay deterministic); on the clock schedule the same
+        count comes from the step's instant (ecu.frames.step_instant), and this is the
+        backstop: no step for ``resync_gap_s``."""
         if self.clock_schedule:
             return self._last_step_wall is not None and self.clock.monotonic() - self._last_step_wall > self.resync_gap_s
         if self._step_counter is None or self._last_ws_counter is None \
@@ -321,10 +322,11 @@ class EcuNode:
         if len(self.latest) < len(SENSOR_FRAMES) or self._last_ws_counter is None:
             return False  # a drive starts (or resumes) when every sensor has been heard
         restart = self.state is None or self._resync or self._gap()
-        cycles = self._cycles(restart)
-        if cycles is None:
+        found = self._cycles(restart)
+        if found is None:
             self.same_cycle_releases += 1
             return False  # this plant cycle has its command (a late release's catch-up)
+        cycles, restart = found
         if self.state is not None:
             self.gate.tick()                 # deadline monitoring, in this node's cycles
         health = frames.health_of({n: self.gate.usable(n) and not (n in self._stuck and self._stuck[n].stuck)
@@ -464,7 +466,7 @@ class EcuNode:
         return {"dtcs": dtc.report(self.dtc_memory, self.monitors), "cycles": self.dtc_memory.cycle,
                 "uds": dict(self.diag.services.counts) if self.diag is not None else None}
 
-    def _cycles(self, restart: bool) -> dict | None:
+    def _cycles(self, restart: bool) -> tuple[dict, bool] | None:
         """This step's instant and the measurements' age (ecu.frames.step_instant); None: a
         release in a plant cycle already stepped for."""
         elapsed = (frames.release_cycles(self.release_age_s, self.params.Ts_s, self.params.node.release_phase)
@@ -473,8 +475,8 @@ class EcuNode:
                                     self.params.command_delay_cycles, self.gate_config.max_delta_counter)
         if found is None:
             return None
-        self._instant, cycles = found
-        return cycles
+        self._instant, cycles, restart = found
+        return cycles, restart
 
     # --- transmit ------------------------------------------------------------------
     def _next_fv(self) -> int | None:

@@ -170,3 +170,25 @@ def test_after_an_ecu_stall_its_steps_compute_for_the_plants_cycle_again(tmp_pat
     assert len(after) > 500 and max(after) == 0                 # every step on the newest cycle
     assert result["timing"]["ecu"]["skipped_releases"] >= 1
     assert result["timing"]["ecu"]["same_cycle_releases"] >= 1   # the catch-up: nothing to step
+
+
+def test_an_ecu_stall_past_the_deadline_resynchronises_it_on_what_the_drivers_brake_did(tmp_path):
+    # 20 ms without a step: the plant brakes on the driver's 1500 N m from the fourth cycle,
+    # the wheel drops 6 rad/s. The ECU back used to take the 10 cycles as one and read the drop
+    # as a wheel-speed sensor step and a speed-sensor offset (f_sv_hat 0.8 m/s, its slip 0.04
+    # low for the rest of the stop, 1.049 x the limit against 1.005); beyond what prediction
+    # bridges it now resynchronises, as a WheelSpeed counter's gap does on the frame schedule
+    road = {"road": {"preset": "snow"}, "vehicle": {"initial_speed_mps": 15.0, "mass_kg": 350.0}}
+    quiet, calm = run(tmp_path, "quiet", CLOCK, **road)
+    stalled, trace = run(tmp_path, "stalled", {**CLOCK, "stall": [{"node": "ecu", "at_s": 0.4, "duration_ms": 20.0}]},
+                         **road)
+    assert any(r["plant_mode"] == "1" for r in trace)                       # the driver's brake
+    assert stalled["distance_ratio"] - quiet["distance_ratio"] < 0.005
+    assert max(abs(float(r["f_sv_hat_mps"])) for r in trace) < 0.1
+
+    def slip_error(rows):      # the ECU's slip against the true one, once rolling again
+        errors = [abs(float(r["ecu_slip"]) - float(r["slip"])) for r in rows
+                  if float(r["t_s"]) > 0.6 and float(r["V_mps"]) > 1.0]
+        return sum(errors) / len(errors)
+
+    assert slip_error(trace) < slip_error(calm) + 0.005

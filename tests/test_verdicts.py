@@ -132,6 +132,22 @@ def test_a_brake_stuck_above_the_tyres_torque_is_named_with_its_bound(tmp_path):
     assert s["max"] == 1.02 and s["at_bound"] == 1
 
 
+def test_a_run_too_short_for_its_stuck_brakes_bound_says_so(tmp_path):
+    """+400 N m stuck on snow needs about 17 s to stop on its locked wheel, twice the 9 s at
+    the limit: a 15 s run is half as long again as the limit's stop, yet too short for the
+    bound. The verdict stays not-stopped (the car still moves), and the line says why and
+    how long the bound's stop takes, not that the controller failed."""
+    result, trace = run(tmp_path, "stuck-short", duration_s=15.0, road={"preset": "snow"},
+                        fault=[{"target": "hydraulic_actuator", "kind": "bias", "start_s": 0.3, "value": 400.0}])
+    bound = result["physical_bound"]
+    ideal_s = 2.0 * result["limit_distance_m"] / 16.7
+    assert 15.0 > 1.5 * ideal_s and bound["locked_time_s"] > 15.0
+    assert result["verdict"] == "not-stopped" and trace[-1]["V_mps"] > 0.5
+    line = results.one_line(result)
+    assert "physical bound (a locked wheel)" in line and "raise duration_s" in line
+    assert float(line.split("takes about ")[1].split(" s")[0]) == pytest.approx(bound["locked_time_s"], abs=0.05)
+
+
 def cfg(road, *faults, V0=20.0):
     return PlantConfig(replace(physics.PlantParams(), tyre=physics.ROAD_PRESETS[road]),
                        initial_speed_mps=V0, faults=faults)

@@ -174,7 +174,8 @@ def stuck_brake_bound(cfg: PlantConfig, v_stop_mps: float = STOP_SPEED_MPS,
 
     - ``locked_distance_m``: the wheel locks the moment the floor exceeds the tyre's peak
       torque (a wheel whose brake exceeds what the tyre carries passes the peak and locks;
-      a hydraulic floor above the locked tyre's torque, R mu(1, V) m g, keeps it locked).
+      a hydraulic floor above the locked tyre's torque, R mu(1, V) m g, keeps it locked);
+      ``locked_time_s`` how long that stop takes.
     - ``best_distance_m``: what a controller that knew the fault from its onset could do:
       the floor rules only above the torque that holds the peak slip, the tyre's peak torque
       plus what the decelerating wheel's inertia carries (eq (4)). Ice's peak of about 54 N m
@@ -199,7 +200,7 @@ def stuck_brake_bound(cfg: PlantConfig, v_stop_mps: float = STOP_SPEED_MPS,
         p = cfg.params
         return -(p.c_a * V_mps * V_mps / p.m_kg + peak(t_s, x_m, V_mps)[0] * p.g_mps2)
 
-    def distance(lock: bool) -> tuple[float, float]:
+    def distance(lock: bool) -> tuple[float, float, float]:     # (m, s locked, s to the stop)
         x, V, k, wheel, locked_s = 0.0, cfg.initial_speed_mps, 0, None, 0.0
         while True:
             t = k * dt_s
@@ -227,11 +228,12 @@ def stuck_brake_bound(cfg: PlantConfig, v_stop_mps: float = STOP_SPEED_MPS,
                 x_next, V_next = wheel.x_m, wheel.V_mps
                 locked_s += dt_s if wheel.omega_radps <= 0.0 else 0.0
             if V_next <= v_stop_mps:
-                return float(x + (x_next - x) * (V - v_stop_mps) / (V - V_next)), locked_s
+                share = (V - v_stop_mps) / (V - V_next)
+                return float(x + (x_next - x) * share), locked_s, (k + share) * dt_s
             x, V, k = x_next, V_next, k + 1
 
-    locked_distance, locked_s = distance(lock=True)
+    locked_distance, locked_s, locked_time = distance(lock=True)
     if not first:
         return None
     return {**first, "locked_distance_m": locked_distance, "locked_s": locked_s,
-            "best_distance_m": distance(lock=False)[0]}
+            "locked_time_s": locked_time, "best_distance_m": distance(lock=False)[0]}

@@ -48,16 +48,19 @@ def summarise(scenario: Scenario, trace: dict, final_regen_j: float, final_hyd_j
     verdict = ("not-stopped" if distance is None else "stopped-degraded" if degraded else "stopped")
     end_speed = float(v[-1]) if v.size else None
     hint = None
+    bound = physical_bound(scenario, cfg, limit, distance, t, v, np.asarray(trace["omega_radps"], dtype=float))
     ideal_s = 2.0 * limit / max(scenario.vehicle.initial_speed_mps, 1e-9)   # at the limit
+    # a brake stuck above the tyre's torque: the stop takes as long as its locked-wheel bound
+    needed_s, needed = (bound["locked_time_s"], "its physical bound (a locked wheel)") \
+        if bound and bound["locked_time_s"] > ideal_s else (ideal_s, "the limit")
     if distance is None and status == "completed" and end_speed is not None \
             and sim_time >= scenario.duration_s - 2.0 * Ts_s and end_speed > scenario.end_speed_mps \
-            and scenario.duration_s < 1.5 * ideal_s:
+            and scenario.duration_s < 1.5 * needed_s:
         # ran out of time rather than failed to brake (a run as long as the stop needs and
         # half as long again that did not stop is the controller's): say so
         hint = (f"the run ended at duration_s = {scenario.duration_s:g} s with the car still at "
-                f"{end_speed:.2f} m/s; a stop at the limit takes about {ideal_s:.1f} s on this road: "
+                f"{end_speed:.2f} m/s; a stop at {needed} takes about {needed_s:.1f} s on this road: "
                 f"raise duration_s")
-    bound = physical_bound(scenario, cfg, limit, distance, t, v, np.asarray(trace["omega_radps"], dtype=float))
     return {
         "scenario": scenario.name,
         "controller": controller,
@@ -115,6 +118,7 @@ def physical_bound(scenario: Scenario, cfg, limit_m: float, distance_m: float | 
         "best_ratio": max(1.0, bound["best_distance_m"] / limit_m),   # its RK4 at 2 ms, the limit's at 1 ms
         "run_locked_s": float(np.sum(np.diff(t)[(omega[:-1] <= 0.0) & moving[:-1]])) if t.size > 1 else 0.0,
         "run_over_locked": None if distance_m is None else distance_m / bound["locked_distance_m"],
+        "locked_time_s": bound["locked_time_s"],     # how long the locked-wheel stop takes
     }
 
 

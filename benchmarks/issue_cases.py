@@ -23,7 +23,7 @@ of a busy VM stalls the two processes), clock schedule, against the same stop wi
 one stall of the ECU or the plant, 2-20 ms at 0.4 or 0.9 s, 15 m/s on four presets, as its cost
 against the same stop without it (clock schedule). ``--early-drift N``: N seeded negative
 vehicle-speed drifts (-0.5..-1.5 m/s per s) from 0-0.4 s, while the mass is being learnt (any
-preset, 6-40 m/s, 250-450 kg), frame schedule: the class's open tail (docs/design.md, "A drift
+preset, 6-40 m/s, 250-450 kg), both schedules: the class's open tail (docs/design.md, "A drift
 the mass took in, before any anchor"). Run it inside a private network namespace like any
 bench command (in-process runs open no socket, but the harness may).
 """
@@ -115,7 +115,7 @@ def main() -> int:
     parser.add_argument("--drift", type=int, default=0, metavar="N",
                         help="also N random vehicle-speed drifts, half with a second fault (seeded)")
     parser.add_argument("--early-drift", type=int, default=0, metavar="N",
-                        help="also N random negative drifts from 0-0.4 s, frame schedule (seeded)")
+                        help="also N random negative drifts from 0-0.4 s (seeded)")
     ns = parser.parse_args()
     print("| case | frame | clock |\n|---|---|---|")
     for name, doc in cases():
@@ -139,8 +139,15 @@ def main() -> int:
         second = "-" if other == "none" else f"{other} {faults[1]['value']:+.0f} from {faults[1]['start_s']:.2f}"
         return [f"{rate:+.2f}", f"{onset:.2f}", second], faults
 
+    def early_drift(rng: random.Random) -> tuple[list[str], list[dict]]:
+        # a drift that starts while the mass is learnt passes for a lighter car; below the
+        # sensor's speed the wheel is never freed, so no anchor finds it (docs/design.md)
+        rate, onset = -rng.uniform(0.5, 1.5), rng.uniform(0.0, 0.4)
+        return [f"{rate:+.2f}", f"{onset:.2f}"], [fault("vehicle_speed_sensor", onset, rate, kind="drift")]
+
     for label, n, draw, heads in (("intermittent", ns.intermittent, intermittent, ("bias", "onset", "on ms", "off ms")),
-                                  ("drift", ns.drift, drift, ("m/s per s", "onset", "second fault"))):
+                                  ("drift", ns.drift, drift, ("m/s per s", "onset", "second fault")),
+                                  ("early-drift", ns.early_drift, early_drift, ("m/s per s", "onset"))):
         if not n:
             continue
         rng = random.Random(2026)
@@ -158,22 +165,6 @@ def main() -> int:
                 row.append(f"{ratios[-1]:.4f}")
             print(f"| {road} | {speed:.1f} | {mass:.0f} | " + " | ".join(cells + row) + " |", flush=True)
         print(f"\n{label}: {len(ratios)} runs, mean {statistics.fmean(ratios):.4f}, beyond 1.05 "
-              f"{sum(r > 1.05 for r in ratios)}, beyond 1.10 {sum(r > 1.10 for r in ratios)}, max {max(ratios):.4f}")
-    if ns.early_drift:
-        # a drift that starts while the mass is learnt passes for a lighter car; below the
-        # sensor's speed the wheel is never freed, so no anchor finds it (docs/design.md)
-        rng, ratios = random.Random(2031), []
-        print("\n| road | speed | mass | m/s per s | onset | frame | slip MAE |\n|---|---|---|---|---|---|---|")
-        for _ in range(ns.early_drift):
-            road, speed, mass = rng.choice(presets), rng.uniform(6.0, 40.0), rng.uniform(250.0, 450.0)
-            rate, onset = -rng.uniform(0.5, 1.5), rng.uniform(0.0, 0.4)
-            _, doc = case("early-drift", {"preset": road}, speed, mass,
-                          [fault("vehicle_speed_sensor", onset, rate, kind="drift")])
-            result = api.run(dict(doc, timing={"schedule": "frame"}), out=tempfile.mkdtemp(prefix="issue-early-")).result
-            ratios.append(result["distance_ratio"] or float("inf"))
-            print(f"| {road} | {speed:.1f} | {mass:.0f} | {rate:+.2f} | {onset:.2f} | {ratios[-1]:.4f} | "
-                  f"{result['slip_mae']:.3f} |", flush=True)
-        print(f"\nearly drift: {len(ratios)} runs, mean {statistics.fmean(ratios):.4f}, beyond 1.05 "
               f"{sum(r > 1.05 for r in ratios)}, beyond 1.10 {sum(r > 1.10 for r in ratios)}, max {max(ratios):.4f}")
     if ns.stalls:
         ratios = []

@@ -48,6 +48,7 @@ from abs_common.files import out_folder
 from abs_common.errors import ConfigError
 from abs_common.timing import LOCKSTEP_TIMEOUT_S, freeze_process
 from ecu import controllers
+from plant_emulator.node import Recording
 
 from . import scenario as scenario_mod
 from . import storage as storage_mod
@@ -273,18 +274,24 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
         sc = scenario_mod.load(str(sc_path), codec)
         out = folder / "run"
         error = None
+        one = in_process or sc.timing.schedule == "clock"     # virtual time: one process
+        # in one process the trace and the bus log stay in memory: the store writes them only
+        # for the runs it keeps (abs_bench.storage)
+        recording = Recording() if one else None
         try:
-            one = in_process or sc.timing.schedule == "clock"     # virtual time: one process
             if one and cpus and hasattr(os, "sched_setaffinity"):
                 os.sched_setaffinity(0, set(cpus))
             execute_run(RunRequest(sc, task.controller, out, in_process=one, scenario_path=str(sc_path),
-                                   dbc=dbc, lockstep_timeout_s=timeout_s, cpus=cpus))
+                                   dbc=dbc, lockstep_timeout_s=timeout_s, cpus=cpus,
+                                   recording=recording))
         except Exception as exc:          # recorded with its error; the campaign goes on
             error = f"{type(exc).__name__}: {exc}"
-        files = {}
+        files: dict[str, Any] = {}
         for name in ("result.json", "trace.csv", "bus.asc"):
             if (out / name).exists():
                 files[name] = (out / name).read_text(errors="replace")
+        if recording is not None:
+            files["recording"] = recording
         files["scenario.toml"] = sc_path.read_text()
         if error is not None or "result.json" not in files:
             files["result.json"] = json.dumps({"scenario": task.name, "controller": task.controller,

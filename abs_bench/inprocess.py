@@ -24,7 +24,7 @@ from abs_common.codec import Codec
 from abs_common.secoc import new_key
 from ecu.node import EcuNode
 from ecu.params import EcuParams, from_settings
-from plant_emulator.node import Lockstep, PlantNode
+from plant_emulator.node import Lockstep, PlantNode, Recording
 
 from . import virtual
 from .injector import Injector
@@ -87,16 +87,17 @@ def ecu_params(sc: Scenario, controller: str, codec: Codec, schedule: str = "fra
 
 
 def run(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0,
-        key: bytes | None = None) -> dict:
+        key: bytes | None = None, recording: Recording | None = None) -> dict:
     """One run in this process: lockstep, or with ``[timing] schedule = "clock"`` the clock
-    schedule in simulated time (abs_bench.virtual)."""
+    schedule in simulated time (abs_bench.virtual). ``recording``: the trace and the bus log
+    kept there instead of written to ``out`` (which gets result.json)."""
     if sc.timing.schedule == "clock":
-        return run_virtual(sc, controller, out, dbc, key)
-    return run_lockstep(sc, controller, out, dbc, seed, key)
+        return run_virtual(sc, controller, out, dbc, key, recording)
+    return run_lockstep(sc, controller, out, dbc, seed, key, recording)
 
 
 def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None,
-                key: bytes | None = None) -> dict:
+                key: bytes | None = None, recording: Recording | None = None) -> dict:
     """The clock schedule in simulated time: deterministic, at lockstep speed."""
     codec = Codec(dbc, key=key or new_key())
     prepare_out(out)
@@ -105,7 +106,8 @@ def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None
     ecu_bus, plant_bus = wire.ends
     ecu = EcuNode(ecu_bus, codec, ecu_params(sc, controller, codec, "clock"))
     driver = virtual.VirtualClock(sc.timing, ecu, wire, codec.cycle_s("WheelSpeed"))
-    node = PlantNode(plant_bus, codec, sc.plant_config(), out, flood_bound_s=None)   # one thread
+    node = PlantNode(plant_bus, codec, sc.plant_config(), out, flood_bound_s=None,   # one thread
+                     recording=recording)
     status, reason = "completed", None
     try:
         node.run(driver)
@@ -132,7 +134,7 @@ def run_virtual(sc: Scenario, controller: str, out: Path, dbc: str | None = None
 
 
 def run_lockstep(sc: Scenario, controller: str, out: Path, dbc: str | None = None, seed: int = 0,
-                 key: bytes | None = None) -> dict:
+                 key: bytes | None = None, recording: Recording | None = None) -> dict:
     """Run ``sc`` with ``controller``; write result.json, trace.csv and bus.asc to ``out``.
     ``key``: the SecOC key (default a fresh one per run, as the harness gives its nodes)."""
     codec = Codec(dbc, key=key or new_key())
@@ -170,7 +172,8 @@ def run_lockstep(sc: Scenario, controller: str, out: Path, dbc: str | None = Non
     else:
         pump = ecu_take
 
-    node = PlantNode(plant_side, codec, sc.plant_config(), out, flood_bound_s=None)  # one thread
+    node = PlantNode(plant_side, codec, sc.plant_config(), out, flood_bound_s=None,  # one thread
+                     recording=recording)
     status, reason = "completed", None
     try:
         node.run(Lockstep(0.0, pump=pump))

@@ -215,6 +215,8 @@ class RunRequest:
     plant_extra: tuple[str, ...] = ()
     cpus: list[int] | None = None
     key: bytes | None = None
+    recording: Any = None          # in-process: a plant_emulator.node.Recording to keep the
+                                   # trace and the bus log in, instead of files in ``out``
 
     @property
     def timeout_s(self) -> float:
@@ -227,7 +229,8 @@ def execute(req: RunRequest) -> dict:
     """Run ``req``; result.json as a dict, whatever happened (in-process or as processes)."""
     if req.in_process:
         from . import inprocess           # the ECU node, in this process: imported when asked for
-        return inprocess.run(req.scenario, req.controller, req.out, req.dbc, key=req.key)
+        return inprocess.run(req.scenario, req.controller, req.out, req.dbc, key=req.key,
+                             recording=req.recording)
     if not isinstance(req.controller, str):
         raise ConfigError("a Controller object runs in-process only; as processes, name it "
                           "(a registered name or package.module:Name)")

@@ -55,6 +55,10 @@ class Storage:
         """The files to store for this run, and the runs whose bulky files go now."""
         keep, evict = self._decide(key, result)
         out = {}
+        files = dict(files)
+        recording = files.pop("recording", None)       # an in-process run's, in memory
+        if recording is not None and keep:
+            files.update(written(recording))
         for name, content in files.items():
             if name in BULKY:
                 if not keep:
@@ -98,6 +102,19 @@ class Storage:
                 drop(folder.parent, out)
             else:
                 drop(folder.parent, key)
+
+
+def written(recording) -> dict[str, str]:
+    """trace.csv and bus.asc of a plant_emulator.node.Recording, as the plant writes them."""
+    from plant_emulator.node import write_bus_log, write_trace
+
+    texts = {}
+    for name, write, content in (("trace.csv", write_trace, recording.rows),
+                                 ("bus.asc", write_bus_log, recording.frames)):
+        buffer = io.StringIO(newline="")
+        write(content, buffer)
+        texts[name] = buffer.getvalue()
+    return texts
 
 
 def drop(runs: Path, key: str) -> None:

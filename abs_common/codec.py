@@ -28,6 +28,7 @@ whose ``reason`` is one of ``REASONS``.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -100,6 +101,10 @@ class FrameSpec:
     cyclic: bool = True         # GenMsgSendType Cyclic (else event-driven; cycle_s its minimum interval)
 
 
+_SIGNAL, _COUNTER, _HIGH, _ZERO = range(4)
+_PROTECTION = {"Counter": _COUNTER, "FreshnessHigh": _HIGH, "CRC": _ZERO}
+
+
 class Layout:
     """A frame's signals as one little-endian integer: (name, start, mask, sign bit, scale,
     offset) per signal, read from the DBC. The MAC (big-endian, whole bytes ending the
@@ -115,6 +120,14 @@ class Layout:
                                 1 << (sig.length - 1) if sig.is_signed else 0,
                                 conversion.scale, conversion.offset))
 
+        # the codec's own pass over the fields (Codec.encode, Codec.decode_data): a signal's
+        # value from the caller, saturated to its range; the protection fields from the FV
+        ranges = {sig.name: (float(sig.minimum), float(sig.maximum)) for sig in message.signals
+                  if sig.name not in _PROTECTION and sig.minimum is not None and sig.maximum is not None}
+        self.plan = tuple((name, start, mask, sign, scale, offset, _PROTECTION.get(name, _SIGNAL),
+                           *ranges.get(name, (-math.inf, math.inf)))
+                          for name, start, mask, sign, scale, offset in self.fields)
+
     @staticmethod
     def expressible(message) -> bool:
         return not message.is_multiplexed() and all(
@@ -127,6 +140,43 @@ class Layout:
         for name, start, mask, _, scale, offset in self.fields:
             word |= (round((physical[name] - offset) / scale) & mask) << start
         return word
+
+    def pack_frame(self, frame: str, values: dict, counter: int, high: int) -> int:
+        """``pack`` of what Codec.encode sends: each signal from ``values`` (0 if absent; NaN
+        refused) saturated to its DBC range, Counter ``counter``, FreshnessHigh ``high``, a
+        CRC 0; the same integer, without building the dict of physical values first."""
+        word = 0
+        for name, start, mask, _, scale, offset, kind, low, high_limit in self.plan:
+            if kind == _SIGNAL:
+                value = values.get(name, 0.0)
+                if value != value:  # NaN never goes on the bus
+                    raise ValueError(f"{frame}.{name} is NaN")
+                value = low if value < low else high_limit if value > high_limit else value
+            elif kind == _COUNTER:
+                value = counter
+            elif kind == _HIGH:
+                value = high
+            else:
+                value = 0
+            word |= (round((value - offset) / scale) & mask) << start
+        return word
+
+    def unpack_frame(self, data: bytes) -> tuple[dict, int]:
+        """``unpack`` without the protection fields: (the signals' physical values, Counter)."""
+        word = int.from_bytes(data, "little")
+        values = {}
+        counter = 0
+        for name, start, mask, sign, scale, offset, kind, _, _ in self.plan:
+            if kind != _SIGNAL and kind != _COUNTER:
+                continue
+            raw = (word >> start) & mask
+            if raw & sign:
+                raw -= sign << 1
+            if kind == _SIGNAL:
+                values[name] = raw * scale + offset
+            else:
+                counter = raw * scale + offset
+        return values, counter
 
     def unpack(self, data: bytes) -> dict:
         """Physical values, typed as cantools gives them (int for an integer conversion)."""
@@ -192,8 +242,20 @@ class Codec:
         value of an authenticated frame (truncated into it, MAC computed with the codec's
         key), or the E2E counter of an E2E frame (mod 15, CRC computed)."""
         spec = self.frames[name]
-        ranges = self._ranges[name]
+        layout = self._layouts[name]
         msg_counter = counter & MSG_MASK            # the FV's message counter (auth frames)
+        if layout is not None:
+            high = (msg_counter // COUNTER_MODULO) % (1 << spec.high_bits) if spec.auth and spec.high_bits else 0
+            data = layout.pack_frame(name, values, 0 if spec.sync else msg_counter % COUNTER_MODULO,
+                                     high).to_bytes(spec.dlc, "little")
+        else:
+            data = self._encode_generic(spec, values, msg_counter)
+        return self._protected(spec, data, counter, timestamp)
+
+    def _encode_generic(self, spec: FrameSpec, values: dict, msg_counter: int) -> bytes:
+        """A frame the compiled layout cannot express, by cantools."""
+        name = spec.name
+        ranges = self._ranges[name]
         physical = {"Counter": 0 if spec.sync else msg_counter % COUNTER_MODULO}
         if spec.auth:
             physical["MAC"] = 0
@@ -206,11 +268,10 @@ class Codec:
             if value != value:  # NaN never goes on the bus
                 raise ValueError(f"{name}.{signal} is NaN")
             physical[signal] = low if value < low else high if value > high else value
-        layout = self._layouts[name]
-        if layout is not None:
-            data = layout.pack(physical).to_bytes(spec.dlc, "little")
-        else:
-            data = bytes(self._messages[name].encode(physical, scaling=True, strict=False))
+        return bytes(self._messages[name].encode(physical, scaling=True, strict=False))
+
+    def _protected(self, spec: FrameSpec, data: bytes, counter: int, timestamp: float) -> can.Message:
+        """The frame with its MAC (authenticated) or its CRC (E2E P01)."""
         if spec.auth:
             m = spec.mac_offset
             pdu = data[:m]
@@ -263,13 +324,15 @@ class Codec:
             raise FrameError("bad_crc", spec.name)
         layout = self._layouts[spec.name]
         try:
-            values = layout.unpack(data) if layout is not None else \
-                self._messages[spec.name].decode(data, decode_choices=False, scaling=True)
+            if layout is not None:
+                values, counter = layout.unpack_frame(data)
+            else:
+                values = self._messages[spec.name].decode(data, decode_choices=False, scaling=True)
+                counter = values.pop("Counter")
+                for field in ("CRC", "FreshnessHigh", "MAC"):
+                    values.pop(field, None)
         except Exception as error:
             raise FrameError("decode", f"{spec.name}: {error}") from None
-        counter = values.pop("Counter")
-        for field in ("CRC", "FreshnessHigh", "MAC"):
-            values.pop(field, None)
         for signal, (low, high) in self._ranges[spec.name].items():
             value = values[signal]
             if not (low <= value <= high):          # NaN fails it too

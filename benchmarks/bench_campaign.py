@@ -2,37 +2,47 @@
 """Campaign throughput: runs per minute with 1 and 2 workers, two processes per run and in one
 process, on this machine, in one invocation (compare the ratios, not the absolute figures).
 
-    python benchmarks/bench_campaign.py [--runs 16] [--big 200]
+    python benchmarks/bench_campaign.py [--runs 16] [--big 200] [--against OLD_CHECKOUT] [--repeat 2]
 
-``--big N`` also times an N-run campaign (in-process, 2 workers).
+Each row is a campaign of ``--runs`` paper-fig8 stops (AFTSMC, 10-20 m/s, 1.2-2.0 s of
+braking), and an in-process "overhead" row of as many 20 ms runs (what a run costs besides its
+cycles: building the nodes, the limit, result.json). ``--big N`` also times an N-run campaign
+(in-process, 2 workers). ``--against DIR``: the same rows for another checkout's code (a
+``git worktree`` of an older commit), interleaved with this one's ``--repeat`` times, so the
+two are measured in the same minutes of the same machine. In a private network namespace.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+HERE = Path(__file__).resolve()
+sys.path.insert(0, os.environ.get("ABS_CHECKOUT") or str(HERE.parents[1]))
 
 from abs_bench import campaign  # noqa: E402
 
 TEMPLATE = """
 name = "bench"
-base = "paper-fig8"
+base = "{base}"
 controllers = ["aftsmc"]
+{extra}
 [axes]
 "vehicle.initial_speed_mps" = {{ start = 10.0, stop = 20.0, num = {n} }}
 """
+OVERHEAD = 'duration_s = 0.02\nfault = []'      # 10 cycles a run: the run's fixed cost
 
 
-def timed(n: int, workers: int, in_process: bool, folder: Path) -> float:
-    path = folder / f"c{n}-{workers}-{in_process}.toml"
-    path.write_text(TEMPLATE.format(n=n))
+def timed(n: int, workers: int, in_process: bool, folder: Path, extra: str = "") -> float:
+    path = folder / f"c{n}-{workers}-{in_process}-{bool(extra)}.toml"
+    path.write_text(TEMPLATE.format(n=n, base="paper-fig8", extra=extra))
     t0 = time.perf_counter()
     summary = campaign.run_campaign(str(path), folder / path.stem, workers=workers,
                                     in_process=in_process, progress=False, report=False)
@@ -41,31 +51,75 @@ def timed(n: int, workers: int, in_process: bool, folder: Path) -> float:
     return wall
 
 
+ROWS = (("two processes", False, 1, ""), ("two processes", False, 2, ""),
+        ("in-process", True, 1, ""), ("in-process", True, 2, ""),
+        ("in-process, 20 ms runs (overhead)", True, 1, OVERHEAD))
+
+
+def measure(runs: int, big: int) -> dict:
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, in_process, workers, extra in ROWS:
+            out[f"{label}|{workers}"] = timed(runs, workers, in_process, Path(tmp), extra)
+        if big:
+            out[f"{big}-run campaign, in-process|2"] = timed(big, 2, True, Path(tmp))
+    return out
+
+
+def table(walls: dict[str, list[dict]], runs: int, big: int) -> list[str]:
+    names = list(walls)
+    lines = ["| mode | workers | " + " | ".join(f"{n}: ms/run | {n}: runs/min" for n in names) + " |",
+             "|---|---|" + "---|---|" * len(names)]
+    for row in next(iter(walls.values()))[0]:
+        label, workers = row.split("|")
+        n = big if row.startswith(f"{big}-run") else runs
+        cells = []
+        for name in names:
+            best = min(w[row] for w in walls[name])     # the least disturbed of the repeats
+            cells += [f"{1e3 * best / n:.0f}", f"{n / best * 60:.0f}"]
+        lines.append(f"| {label} | {workers} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=16)
     parser.add_argument("--big", type=int, default=0)
+    parser.add_argument("--against", metavar="CHECKOUT")
+    parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)   # one measurement
     ns = parser.parse_args()
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp)
-        for in_process in (False, True):
-            for workers in (1, 2):
-                wall = timed(ns.runs, workers, in_process, folder)
-                rows.append((in_process, workers, wall, ns.runs / wall * 60))
-        big = timed(ns.big, 2, True, folder) if ns.big else None
-    print(f"machine: {platform.node()} {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
-    print(f"{ns.runs} runs of paper-fig8 (AFTSMC, 10-20 m/s) per row\n")
-    print("| mode | workers | wall (s) | runs/min |")
-    print("|---|---|---|---|")
-    for in_process, workers, wall, rate in rows:
-        print(f"| {'in-process' if in_process else 'two processes'} | {workers} | {wall:.1f} | {rate:.0f} |")
-    rate = {(r[0], r[1]): r[3] for r in rows}
-    print(f"\n2 workers / 1 worker: two processes {rate[(False, 2)] / rate[(False, 1)]:.2f}x, "
-          f"in-process {rate[(True, 2)] / rate[(True, 1)]:.2f}x")
-    print(f"in-process / two processes, per run (1 worker): {rate[(True, 1)] / rate[(False, 1)]:.2f}x")
-    if big is not None:
-        print(f"{ns.big}-run campaign, in-process, 2 workers: {big:.1f} s")
+    if ns.json:
+        print(json.dumps(measure(ns.runs, ns.big)))
+        return 0
+    checkouts = {"this": str(HERE.parents[1])}
+    if ns.against:
+        checkouts = {"against": str(Path(ns.against).resolve()), **checkouts}
+    walls: dict[str, list[dict]] = {name: [] for name in checkouts}
+    for _ in range(ns.repeat):
+        for name, path in checkouts.items():
+            done = subprocess.run([sys.executable, str(HERE), "--json", "--runs", str(ns.runs),
+                                   "--big", str(ns.big)], env={**os.environ, "ABS_CHECKOUT": path},
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                print(f"bench_campaign: {path}: {done.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
+                return 1
+            walls[name].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    print(f"machine: {platform.node()} {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; "
+          f"{ns.runs} runs per row, best of {ns.repeat}; "
+          + ", ".join(f"{n} = {p}" for n, p in checkouts.items()) + "\n")
+    print("\n".join(table(walls, ns.runs, ns.big)))
+    for name in checkouts:
+        best = {row: min(w[row] for w in walls[name]) for row in walls[name][0]}
+        rate = {row: ns.runs / wall * 60 for row, wall in best.items()}
+        print(f"\n{name}: 2 workers / 1 worker: two processes "
+              f"{rate['two processes|2'] / rate['two processes|1']:.2f}x, in-process "
+              f"{rate['in-process|2'] / rate['in-process|1']:.2f}x; in-process / two processes, "
+              f"per run (1 worker): {rate['in-process|1'] / rate['two processes|1']:.2f}x")
+    if ns.against:
+        a, b = ({row: min(w[row] for w in walls[n]) for row in walls[n][0]} for n in checkouts)
+        print("\nthis / against, time per run: " + ", ".join(
+            f"{row.replace('|', ' x')}: {b[row] / a[row]:.2f}" for row in a))
     return 0
 
 

@@ -286,6 +286,10 @@ def _in_range(did: Did, value) -> bool:
     return (did.min is None or value >= did.min) and (did.max is None or value <= did.max)
 
 
+def _no_wait(_seconds: float) -> None:
+    pass
+
+
 class DiagLink:
     """ISO-TP for the node: frames in from the receive loop, requests served when polled."""
 
@@ -294,7 +298,10 @@ class DiagLink:
         self.services, self.send = services, send
         self.rx_ids = {ids[uds.physical_request]: False, ids[uds.functional_request]: True}
         params = {"tx_padding": 0xCC, "tx_data_min_length": 8, "blocking_send": False,
-                  "rx_flowcontrol_timeout": 1000, "rx_consecutive_frame_timeout": 1000}
+                  "rx_flowcontrol_timeout": 1000, "rx_consecutive_frame_timeout": 1000,
+                  # only the threaded TransportLayer waits; validating the parameters calls
+                  # the function once, and time.sleep cost each node 4 ms to start
+                  "wait_func": _no_wait}
         self.queues = {False: deque(maxlen=256), True: deque(maxlen=64)}
         self.stacks = {
             functional: isotp.TransportLayerLogic(

@@ -30,15 +30,16 @@ def health_of(usable: dict[str, bool]) -> degrade.Health:
 
 
 def inputs_of(latest: dict[str, dict], health: degrade.Health, degraded: str,
-              omega_fresh: bool) -> core.EcuInputs:
-    """The control step's inputs from the latest value of every sensor frame."""
+              omega_fresh: bool, **timing) -> core.EcuInputs:
+    """The control step's inputs from the latest value of every sensor frame; ``timing``: the
+    step's other EcuInputs (its cycles, ``command_split``, ``plant_waits``)."""
     ws, vs, bf, vst = (latest[n] for n in SENSOR_FRAMES)
     return core.EcuInputs(
         omega_meas_radps=ws["WheelOmega"], V_meas_mps=vs["VehicleSpeed"],
         T_h_meas_nm=bf["HydraulicTorque"], T_m_meas_nm=bf["MotorTorque"], soc=vst["StateOfCharge"],
         omega_ok=health.wheel_speed, V_ok=health.vehicle_speed, brake_ok=health.brake_feedback,
         degraded=degraded, driver_demand_nm=vst["DriverBrakeDemand"], omega_fresh=omega_fresh,
-        commanded=vst["PlantMode"] == PLANT_NORMAL)
+        commanded=vst["PlantMode"] == PLANT_NORMAL, **timing)
 
 
 def feedback_unknown(previous_fv: int | None, fv: int, values: dict, fv_step: int) -> bool:

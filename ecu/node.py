@@ -335,22 +335,24 @@ class EcuNode:
                                           self.degrade_params)
         fresh = self._ws_accepted != self._ws_used and self.ws_current
         self._ws_used = self._ws_accepted
-        inputs = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh)
         kind, start = "step", None
-        if self.state is None:
-            self.state = core.initial_state(inputs, self.params)
-            self.drives += 1
-            self._ws_steps, self._drive_epoch = 0, time.time()
-            kind, start = "init", inputs
-        elif restart:
-            self.state = core.resync(self.state, inputs, self.params, self.gains)
-            self.resyncs += 1
-            kind, start = "resync", inputs
+        if self.state is None or restart:
+            start = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh)
+            if self.state is None:
+                self.state = core.initial_state(start, self.params)
+                self.drives += 1
+                self._ws_steps, self._drive_epoch = 0, time.time()
+                kind = "init"
+            else:
+                self.state = core.resync(self.state, start, self.params, self.gains)
+                self.resyncs += 1
+                kind = "resync"
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        inputs = replace(inputs, **cycles, command_split=self._command_split(),
-                         plant_waits=not self.clock_schedule)
+        inputs = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh, **cycles,
+                                  command_split=self._command_split(),
+                                  plant_waits=not self.clock_schedule)
         if health.brake_feedback:
             # the torques closed a cycle the actuators may not have run on this ECU's request in
             # (an old command held, the base brake, or cycles whose feedback was never seen):

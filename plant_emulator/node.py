@@ -28,7 +28,7 @@ import math
 import random
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -99,6 +99,14 @@ class SinkErrors:
             log.warning("plant: %s failed, recording goes on without it: %s", what, error)
 
 
+def _logger(path: Path) -> can.io.generic.MessageWriter:
+    """python-can's writer for ``path``'s suffix; an .asc directly (can.Logger reads the
+    installed packages' entry points on every call: 13 ms, a campaign run's worth of steps)."""
+    if Path(path).suffix.lower() == ".asc":
+        return can.ASCWriter(str(path))
+    return can.Logger(str(path))
+
+
 class BusLog:
     """Every frame to a log file, by default ASC (CANoe and cantools read it; any format
     python-can's Logger writes, by suffix: .blf, .log candump text, .csv ...); nothing is
@@ -106,12 +114,18 @@ class BusLog:
     time, so the header dates are the run's and the times in the file are simulation time in
     lockstep (wall time in real time, where the two are the same clock)."""
 
-    def __init__(self, path: Path | None, errors: SinkErrors) -> None:
-        self.writer = can.Logger(str(path)) if path else None
+    def __init__(self, path: Path | None, errors: SinkErrors, in_memory: bool = False) -> None:
+        self.writer = _logger(path) if path and not in_memory else None
         self.errors = errors
         self.epoch = time.time()
+        # in memory: the frames as Recording.frames holds them, written only if kept
+        self.frames: list[tuple] | None = [] if in_memory else None
 
     def record(self, msg: can.Message, t_s: float, is_rx: bool) -> None:
+        if self.frames is not None:
+            self.frames.append((self.epoch + t_s, msg.arbitration_id, msg.is_extended_id, msg.dlc,
+                                bytes(msg.data), is_rx, msg.is_error_frame, msg.is_remote_frame))
+            return
         if self.writer is None:
             return
         copy = can.Message(timestamp=self.epoch + t_s, arbitration_id=msg.arbitration_id,
@@ -130,6 +144,35 @@ class BusLog:
             except Exception as error:
                 self.errors.failed("bus log", error)
             self.writer = None
+
+
+def write_bus_log(frames: list[tuple], file) -> None:
+    """Recorded frames (BusLog.frames) as an ASC log into a text file object, as BusLog
+    writes them during a run (the header's date is now)."""
+    writer = can.ASCWriter(file)
+    for stamp, arbitration_id, extended, dlc, data, is_rx, error, remote in frames:
+        writer.on_message_received(can.Message(
+            timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=extended, dlc=dlc,
+            data=data, is_rx=is_rx, channel=0, is_error_frame=error, is_remote_frame=remote,
+            check=False))
+    writer.file.write("End TriggerBlock\n")      # what ASCWriter.stop writes before it closes
+
+
+def write_trace(rows: list[tuple], file) -> None:
+    """Trace rows as trace.csv into a text file object, as Trace writes them during a run."""
+    writer = csv.writer(file)
+    writer.writerow(TRACE_COLUMNS)
+    writer.writerows([repr(v) for v in row] for row in rows)
+
+
+@dataclass
+class Recording:
+    """A run's trace rows and bus frames held in memory instead of written as they come (a
+    campaign's in-process runs: most are never kept, and formatting every frame's line was a
+    tenth of a run). ``write_bus_log`` and ``write_trace`` give the files, byte for byte as
+    the node writes them (but the ASC header's date)."""
+    rows: list[tuple] = field(default_factory=list)
+    frames: list[tuple] = field(default_factory=list)
 
 
 class Trace:
@@ -152,7 +195,8 @@ class Trace:
 
     def add(self, row: tuple) -> None:
         self.rows.append(row)
-        self._write([repr(v) for v in row])
+        if self.writer is not None:
+            self._write([repr(v) for v in row])
 
     def close(self) -> None:
         if self.file is not None:
@@ -245,7 +289,8 @@ class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, cfg: PlantConfig,
                  out_dir: Path | None = None, startup_timeout_s: float = 30.0,
                  silent_abort_s: float = 10.0, log_path: Path | None = None,
-                 store: FreshnessStore | None = None, flood_bound_s: float | None = 0.01) -> None:
+                 store: FreshnessStore | None = None, flood_bound_s: float | None = 0.01,
+                 recording: Recording | None = None) -> None:
         self.bus, self.codec, self.cfg = bus, codec, cfg
         self.Ts = codec.cycle_s("WheelSpeed")
         self.store = store or FreshnessStore(None, freshness_slots(codec, "PLANT"), "")
@@ -272,8 +317,13 @@ class PlantNode:
         self.ecu_status: dict = {}
         self._commanded = False         # a TorqueCommand of this drive heard
         self.sink_errors = SinkErrors()
-        self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors)
-        self.trace = Trace(out_dir / "trace.csv" if out_dir else None, self.sink_errors)
+        # ``recording``: the trace and the bus log kept there, in memory, instead of out_dir's files
+        self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors,
+                             in_memory=recording is not None)
+        self.trace = Trace(out_dir / "trace.csv" if out_dir and recording is None else None,
+                           self.sink_errors)
+        if recording is not None:
+            self.trace.rows, self.buslog.frames = recording.rows, recording.frames
         self._t_s = 0.0
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
         self._row: tuple | None = None                      # a trace row not yet written

@@ -3,6 +3,7 @@ runs.csv on the local pool, in one process and on a Dask cluster; an in-process 
 two-process lockstep run, byte for byte."""
 
 import csv
+import io
 import json
 import signal
 import subprocess
@@ -201,6 +202,49 @@ def test_a_campaign_keeps_the_worst_runs_traces_compressed_and_the_same_runs_csv
     assert {p.parent.name for p in runs.glob("*/trace.csv.gz")} == expected
     with pytest.raises(ConfigError, match="--keep"):
         campaign.run_campaign(str(small), tmp_path / "x", keep="some", progress=False)
+
+
+def _frames(text):
+    """(ID, DLC, direction, signal bytes) of an ASC log's frames, and their times from the
+    drive's first WheelSpeed frame (the handshake before it runs on the wall clock); a MAC and
+    the freshness frames differ by run (each signs with a key and a trip of its own)."""
+    import can
+
+    codec = Codec()
+    wheel = codec.frames["WheelSpeed"].frame_id
+    with can.ASCReader(io.StringIO(text)) as reader:
+        frames = list(reader)
+    t0 = next(m.timestamp for m in frames if m.arbitration_id == wheel)
+    out = []
+    for m in frames:
+        spec = codec.spec_of(m)
+        data = b"" if spec is None or spec.sync else \
+            bytes(m.data)[1:spec.mac_offset] if spec.auth else bytes(m.data)
+        out.append((m.arbitration_id, m.dlc, m.is_rx, data,
+                    round(m.timestamp - t0, 4) if m.timestamp >= t0 else None))
+    return out
+
+
+def test_a_campaign_run_stores_the_trace_and_bus_log_the_run_itself_writes(tmp_path, small):
+    """An in-process campaign run keeps its trace and bus log in memory and writes only those
+    it keeps: what it stores is what the same run writes on its own (``abs-sim run``)."""
+    import gzip
+
+    campaign.run_campaign(str(small), tmp_path / "c", workers=1, in_process=True, progress=False,
+                          keep="all")
+    stored = sorted((tmp_path / "c" / "runs").iterdir())
+    for folder in (stored[0], stored[-1]):
+        sc = scenario.load(str(folder / "scenario.toml"))
+        controller = json.loads((folder / "result.json").read_text())["controller"]
+        inprocess.run(sc, controller, tmp_path / folder.name)
+        alone = tmp_path / folder.name
+        assert gzip.decompress((folder / "trace.csv.gz").read_bytes()) == (alone / "trace.csv").read_bytes()
+        kept = gzip.decompress((folder / "bus.asc.gz").read_bytes()).decode()
+        written = (alone / "bus.asc").read_text()
+        assert kept.splitlines()[1:3] == written.splitlines()[1:3]        # the header, but the date
+        assert kept.splitlines()[-1] == written.splitlines()[-1] == "End TriggerBlock"
+        frames = _frames(kept)
+        assert len(frames) > 1000 and frames == _frames(written)
 
 
 def test_a_campaign_keeps_traces_columnar_when_asked_and_reads_them_back(tmp_path, small):

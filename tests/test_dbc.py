@@ -135,6 +135,10 @@ def test_the_compiled_layout_codes_every_frame_exactly_as_cantools(raw, fraction
         mine = layout.unpack(data)
         assert mine == {k: v for k, v in reference.items() if k != "MAC"}
         assert all(type(mine[k]) is type(reference[k]) for k in mine)
+        signals, counter = layout.unpack_frame(data)        # the codec's pass: the same values
+        assert counter == mine["Counter"] and type(counter) is type(mine["Counter"])
+        assert signals == {k: v for k, v in mine.items() if k not in ("Counter", "CRC", "FreshnessHigh")}
+        assert list(signals) == [k for k in mine if k not in ("Counter", "CRC", "FreshnessHigh")]
         # arbitrary physical values inside each signal's range, off its grid
         physical = {"MAC": reference.get("MAC", 0)}
         for sig, f in zip((s for s in message.signals if s.name != "MAC"), fractions):
@@ -142,6 +146,10 @@ def test_the_compiled_layout_codes_every_frame_exactly_as_cantools(raw, fraction
             physical[sig.name] = low + f * (high - low) if sig.scale != 1 else round(low + f * (high - low))
         expected = message.encode(physical, scaling=True, strict=False)
         word = layout.pack(physical)
+        if "CRC" in physical:
+            physical["CRC"] = 0
+        assert layout.pack_frame(message.name, physical, physical["Counter"],
+                                 physical.get("FreshnessHigh", 0)) == layout.pack(physical)
         if "MAC" in {s.name for s in message.signals}:
             m = CODEC.frames[message.name].mac_offset
             got = word.to_bytes(message.length, "little")[:m] + expected[m:]

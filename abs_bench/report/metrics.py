@@ -3,6 +3,7 @@ physical limit no controller can beat on this model."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import replace
 
@@ -86,6 +87,7 @@ def peak_mu(V: np.ndarray, tyre: TyreParams) -> tuple[np.ndarray, np.ndarray]:
     return f(lam), lam
 
 
+@functools.lru_cache(maxsize=1024)      # a campaign's runs share their speeds and cars: 10 ms each
 def limit_distance_m(V0_mps: float, p: PlantParams, v_stop_mps: float = STOP_SPEED_MPS,
                      n: int = 4001) -> float:
     """Shortest distance from V0 to v_stop with the tyre at mu*(V) m g all the way:

@@ -254,9 +254,12 @@ def _init_worker(slots) -> None:
 
 
 def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float,
-            cpus: list[int] | None = None) -> dict:
+            cpus: list[int] | None = None, prepare: storage_mod.Prepare | None = None) -> dict:
     """Run one task in a temporary folder; return its files (result.json, trace.csv, bus.asc,
-    scenario.toml) as text, so a Dask worker elsewhere sends them back the same way."""
+    scenario.toml) as text, so a Dask worker elsewhere sends them back the same way. An
+    in-process run's trace and bus log are as ``prepare`` says (Storage.in_worker): written
+    as stored, left out, or the in-memory recording the store writes if it keeps the run."""
+    prepare = prepare or storage_mod.Prepare("defer")
     cpus = cpus if cpus is not None else _SLOT
     global _FROZEN
     if not _FROZEN:                 # once a worker: its runs' collections skip the imports
@@ -290,9 +293,8 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
         for name in ("result.json", "trace.csv", "bus.asc"):
             if (out / name).exists():
                 files[name] = (out / name).read_text(errors="replace")
-        if recording is not None:
-            files["recording"] = recording
         files["scenario.toml"] = sc_path.read_text()
+        files = prepare.worker_files(files, recording)
         if error is not None or "result.json" not in files:
             files["result.json"] = json.dumps({"scenario": task.name, "controller": task.controller,
                                                "status": "failed", "reason": error or "no result"})
@@ -493,14 +495,16 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
 
     try:
         if scheduler:
-            _run_dask(scheduler, todo, in_process, dbc_text, camp.lockstep_timeout_s, finished)
+            _run_dask(scheduler, todo, in_process, dbc_text, camp.lockstep_timeout_s, finished,
+                      kept.in_worker())
         elif todo and workers == 1:          # one worker: this process, no pool to start
             for task in todo:
                 check_interrupted()
-                finished(task, execute(task, in_process, dbc_text, camp.lockstep_timeout_s, []))
+                finished(task, execute(task, in_process, dbc_text, camp.lockstep_timeout_s, [],
+                                       kept.in_worker()))
         elif todo:
             _run_local(workers or max(1, (os.cpu_count() or 2) // (1 if in_process else 2)),
-                       todo, in_process, dbc_text, camp.lockstep_timeout_s, finished)
+                       todo, in_process, dbc_text, camp.lockstep_timeout_s, finished, kept.in_worker())
     except KeyboardInterrupt as error:
         summary.interrupted = True
         summary.signum = getattr(error, "signum", None)
@@ -522,7 +526,8 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
     return summary
 
 
-def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished) -> None:
+def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished,
+               prepare: storage_mod.Prepare) -> None:
     # fork: a worker starts as a copy of this process, with numpy, cantools, python-can and the
     # nodes already imported (spawning re-imports them in every worker: about a second each,
     # which dominated short campaigns). tqdm's monitor thread is off, so no thread is forked
@@ -533,7 +538,7 @@ def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeo
         slots.put(slot)
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                   initargs=(slots,))
-    futures = {pool.submit(execute, t, in_process, dbc_text, timeout_s): t for t in todo}
+    futures = {pool.submit(execute, t, in_process, dbc_text, timeout_s, None, prepare): t for t in todo}
     try:
         for future in cf.as_completed(futures):
             check_interrupted()
@@ -562,7 +567,8 @@ def _files_of(task: Task, future) -> dict:
                 "scenario.toml": tomli_w.dumps(task.document)}
 
 
-def _run_dask(address: str, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished) -> None:
+def _run_dask(address: str, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished,
+              prepare: storage_mod.Prepare) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -572,7 +578,7 @@ def _run_dask(address: str, todo: list[Task], in_process: bool, dbc_text, timeou
     except Exception as error:
         raise ConfigError(f"--scheduler {address}: cannot connect: {error}") from None
     try:
-        futures = {client.submit(execute, t, in_process, dbc_text, timeout_s, [], key=f"abs-{t.key}",
+        futures = {client.submit(execute, t, in_process, dbc_text, timeout_s, [], prepare, key=f"abs-{t.key}",
                                  pure=False): t for t in todo}
         for future in as_completed(futures):
             check_interrupted()

@@ -51,27 +51,24 @@ class Storage:
     trace_format: str = "csv"
     _heap: list = field(default_factory=list)      # (ratio, key): the kept worst, lowest first
 
+    def in_worker(self) -> "Prepare":
+        """What a worker does with its run's trace and bus log before it sends them back:
+        with ``all`` it knows they are kept, and writes them as stored (in parallel, not in
+        the campaign's one process); with ``none`` it sends none; else it sends the
+        in-memory recording, written here only if the run is kept."""
+        return Prepare("write" if self.keep == "all" else "drop" if self.keep == "none" else "defer",
+                       self.trace_format, self.compress)
+
     def admit(self, key: str, result: dict, files: dict) -> tuple[dict, list[str]]:
         """The files to store for this run, and the runs whose bulky files go now."""
         keep, evict = self._decide(key, result)
-        out = {}
         files = dict(files)
         recording = files.pop("recording", None)       # an in-process run's, in memory
         if recording is not None and keep:
             files.update(written(recording))
-        for name, content in files.items():
-            if name in BULKY:
-                if not keep:
-                    continue
-                if name == "trace.csv" and self.trace_format == "npz":
-                    out["trace.npz"] = trace_npz(content)
-                    continue
-                if self.compress:
-                    data = content.encode() if isinstance(content, str) else content
-                    out[name + ".gz"] = gzip.compress(data, compresslevel=6, mtime=0)
-                    continue
-            out[name] = content
-        return out, evict
+        out = {name: content for name, content in files.items() if keep or name not in STORED_AS}
+        return Prepare("write", self.trace_format, self.compress).bulky(out), evict
+
 
     def _decide(self, key: str, result: dict) -> tuple[bool, list[str]]:
         if self.keep == "none":
@@ -102,6 +99,37 @@ class Storage:
                 drop(folder.parent, out)
             else:
                 drop(folder.parent, key)
+
+
+@dataclass(frozen=True)
+class Prepare:
+    """How a run's trace and bus log are stored (Storage.in_worker)."""
+    action: str              # write | drop | defer
+    trace_format: str = "csv"
+    compress: bool = True
+
+    def bulky(self, files: dict) -> dict:
+        """``files`` with trace.csv and bus.asc as stored: trace.npz or compressed."""
+        out = {}
+        for name, content in files.items():
+            if name in BULKY:
+                if name == "trace.csv" and self.trace_format == "npz":
+                    out["trace.npz"] = trace_npz(content)
+                    continue
+                if self.compress:
+                    data = content.encode() if isinstance(content, str) else content
+                    out[name + ".gz"] = gzip.compress(data, compresslevel=6, mtime=0)
+                    continue
+            out[name] = content
+        return out
+
+    def worker_files(self, files: dict, recording) -> dict:
+        """A worker's files to send back, its recording (if any) handled as ``action`` says."""
+        if recording is None or self.action == "drop":
+            return files
+        if self.action == "defer":
+            return {**files, "recording": recording}
+        return self.bulky({**files, **written(recording)})
 
 
 def written(recording) -> dict[str, str]:

@@ -33,16 +33,16 @@ TEMPLATE = """
 name = "bench"
 base = "{base}"
 controllers = ["aftsmc"]
-{extra}
 [axes]
 "vehicle.initial_speed_mps" = {{ start = 10.0, stop = 20.0, num = {n} }}
+{extra}
 """
-OVERHEAD = 'duration_s = 0.02\nfault = []'      # 10 cycles a run: the run's fixed cost
+OVERHEAD = '"duration_s" = [0.02]'      # the nominal stop cut at 10 cycles: a run's fixed cost
 
 
 def timed(n: int, workers: int, in_process: bool, folder: Path, extra: str = "") -> float:
     path = folder / f"c{n}-{workers}-{in_process}-{bool(extra)}.toml"
-    path.write_text(TEMPLATE.format(n=n, base="paper-fig8", extra=extra))
+    path.write_text(TEMPLATE.format(n=n, base="nominal" if extra else "paper-fig8", extra=extra))
     t0 = time.perf_counter()
     summary = campaign.run_campaign(str(path), folder / path.stem, workers=workers,
                                     in_process=in_process, progress=False, report=False)

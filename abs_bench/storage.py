@@ -67,8 +67,7 @@ class Storage:
         if recording is not None and keep:
             files.update(written(recording))
         out = {name: content for name, content in files.items() if keep or name not in STORED_AS}
-        return Prepare("write", self.trace_format, self.compress).bulky(out), evict
-
+        return as_stored(out, self.trace_format, self.compress), evict
 
     def _decide(self, key: str, result: dict) -> tuple[bool, list[str]]:
         if self.keep == "none":
@@ -108,41 +107,36 @@ class Prepare:
     trace_format: str = "csv"
     compress: bool = True
 
-    def bulky(self, files: dict) -> dict:
-        """``files`` with trace.csv and bus.asc as stored: trace.npz or compressed."""
-        out = {}
-        for name, content in files.items():
-            if name in BULKY:
-                if name == "trace.csv" and self.trace_format == "npz":
-                    out["trace.npz"] = trace_npz(content)
-                    continue
-                if self.compress:
-                    data = content.encode() if isinstance(content, str) else content
-                    out[name + ".gz"] = gzip.compress(data, compresslevel=6, mtime=0)
-                    continue
-            out[name] = content
-        return out
-
     def worker_files(self, files: dict, recording) -> dict:
         """A worker's files to send back, its recording (if any) handled as ``action`` says."""
         if recording is None or self.action == "drop":
             return files
         if self.action == "defer":
             return {**files, "recording": recording}
-        return self.bulky({**files, **written(recording)})
+        return as_stored({**files, **written(recording)}, self.trace_format, self.compress)
+
+
+def as_stored(files: dict, trace_format: str, compress: bool) -> dict:
+    """``files`` with trace.csv and bus.asc as stored: trace.npz or compressed."""
+    out = {}
+    for name, content in files.items():
+        if name in BULKY:
+            if name == "trace.csv" and trace_format == "npz":
+                out["trace.npz"] = trace_npz(content)
+                continue
+            if compress:
+                data = content.encode() if isinstance(content, str) else content
+                out[name + ".gz"] = gzip.compress(data, compresslevel=6, mtime=0)
+                continue
+        out[name] = content
+    return out
 
 
 def written(recording) -> dict[str, str]:
     """trace.csv and bus.asc of a plant_emulator.node.Recording, as the plant writes them."""
-    from plant_emulator.node import write_bus_log, write_trace
+    from plant_emulator.node import bus_log_text, trace_text
 
-    texts = {}
-    for name, write, content in (("trace.csv", write_trace, recording.rows),
-                                 ("bus.asc", write_bus_log, recording.frames)):
-        buffer = io.StringIO(newline="")
-        write(content, buffer)
-        texts[name] = buffer.getvalue()
-    return texts
+    return {"trace.csv": trace_text(recording.rows), "bus.asc": bus_log_text(recording.frames)}
 
 
 def drop(runs: Path, key: str) -> None:

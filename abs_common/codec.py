@@ -28,7 +28,6 @@ whose ``reason`` is one of ``REASONS``.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,7 +109,7 @@ class Layout:
     offset) per signal, read from the DBC. The MAC (big-endian, whole bytes ending the
     frame) is not a field: it is the frame's last bytes."""
 
-    def __init__(self, message) -> None:
+    def __init__(self, message, ranges: dict[str, tuple[float, float]]) -> None:
         self.fields = []
         for sig in message.signals:
             if sig.name == "MAC":
@@ -121,12 +120,12 @@ class Layout:
                                 conversion.scale, conversion.offset))
 
         # the codec's own pass over the fields (Codec.encode, Codec.decode_data): a signal's
-        # value from the caller, saturated to its range; the protection fields from the FV
-        ranges = {sig.name: (float(sig.minimum), float(sig.maximum)) for sig in message.signals
-                  if sig.name not in _PROTECTION and sig.minimum is not None and sig.maximum is not None}
-        self.plan = tuple((name, start, mask, sign, scale, offset, _PROTECTION.get(name, _SIGNAL),
-                           *ranges.get(name, (-math.inf, math.inf)))
-                          for name, start, mask, sign, scale, offset in self.fields)
+        # value from the caller, saturated to its DBC range (``ranges``, the codec's); the
+        # protection fields from the FV
+        self.plan = tuple((name, start, mask, sign, scale, offset, kind,
+                           *(ranges[name] if kind == _SIGNAL else (0.0, 0.0)))
+                          for name, start, mask, sign, scale, offset in self.fields
+                          for kind in (_PROTECTION.get(name, _SIGNAL),))
 
     @staticmethod
     def expressible(message) -> bool:
@@ -373,7 +372,7 @@ def _contract(path: Path, raw: bytes) -> dict:
         frames[message.name] = spec
         messages[message.name] = message
         all_ranges[message.name] = ranges
-        layouts[message.name] = Layout(message) if Layout.expressible(message) else None
+        layouts[message.name] = Layout(message, ranges) if Layout.expressible(message) else None
         by_id[message.frame_id] = (spec, message, ranges)
     try:
         bitrate = int(db.dbc.attributes["Baudrate"].value)

@@ -65,8 +65,12 @@ def main() -> int:
     parser.add_argument("--compare", nargs=2, metavar=("OLD", "NEW"))
     ns = parser.parse_args()
     if ns.compare:
-        old, new = (dict(line.split(" ", 1) for line in Path(f).read_text().splitlines())
-                    for f in ns.compare)
+        try:
+            old, new = (dict(line.split(" ", 1) for line in Path(f).read_text().splitlines())
+                        for f in ns.compare)
+        except (OSError, ValueError) as error:
+            print(f"same_runs.py: --compare: {error}", file=sys.stderr)
+            return 2
         differ = sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
         for label in differ:
             print(f"{label}: {old.get(label, '(absent)')} -> {new.get(label, '(absent)')}")

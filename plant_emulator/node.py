@@ -23,6 +23,7 @@ in lockstep. A failing sink (full disk) is counted and reported once; control go
 from __future__ import annotations
 
 import csv
+import io
 import logging
 import math
 import random
@@ -114,12 +115,12 @@ class BusLog:
     time, so the header dates are the run's and the times in the file are simulation time in
     lockstep (wall time in real time, where the two are the same clock)."""
 
-    def __init__(self, path: Path | None, errors: SinkErrors, in_memory: bool = False) -> None:
-        self.writer = _logger(path) if path and not in_memory else None
+    def __init__(self, path: Path | None, errors: SinkErrors, frames: list[tuple] | None = None) -> None:
+        # ``frames``: kept there, in memory (Recording.frames), instead of written to ``path``
+        self.writer = _logger(path) if path and frames is None else None
         self.errors = errors
         self.epoch = time.time()
-        # in memory: the frames as Recording.frames holds them, written only if kept
-        self.frames: list[tuple] | None = [] if in_memory else None
+        self.frames = frames
 
     def record(self, msg: can.Message, t_s: float, is_rx: bool) -> None:
         if self.frames is not None:
@@ -146,30 +147,46 @@ class BusLog:
             self.writer = None
 
 
-def write_bus_log(frames: list[tuple], file) -> None:
-    """Recorded frames (BusLog.frames) as an ASC log into a text file object, as BusLog
-    writes them during a run (the header's date is now)."""
-    writer = can.ASCWriter(file)
+class _Text(io.StringIO):
+    """Text a writer closes when it stops, still readable after (getvalue)."""
+
+    def close(self) -> None:
+        pass
+
+
+def bus_log_text(frames: list[tuple]) -> str:
+    """Recorded frames (BusLog.frames) as the ASC log BusLog writes during a run (the
+    header's date is now)."""
+    text = _Text(newline="")
+    writer = can.ASCWriter(text)
     for stamp, arbitration_id, extended, dlc, data, is_rx, error, remote in frames:
         writer.on_message_received(can.Message(
             timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=extended, dlc=dlc,
             data=data, is_rx=is_rx, channel=0, is_error_frame=error, is_remote_frame=remote,
             check=False))
-    writer.file.write("End TriggerBlock\n")      # what ASCWriter.stop writes before it closes
+    writer.stop()
+    return text.getvalue()
 
 
-def write_trace(rows: list[tuple], file) -> None:
-    """Trace rows as trace.csv into a text file object, as Trace writes them during a run."""
-    writer = csv.writer(file)
+def _cells(row: tuple) -> list[str]:
+    """A trace row as trace.csv's cells: every value exactly (repr)."""
+    return [repr(v) for v in row]
+
+
+def trace_text(rows: list[tuple]) -> str:
+    """Trace rows as the trace.csv Trace writes during a run."""
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
     writer.writerow(TRACE_COLUMNS)
-    writer.writerows([repr(v) for v in row] for row in rows)
+    writer.writerows(map(_cells, rows))
+    return text.getvalue()
 
 
 @dataclass
 class Recording:
     """A run's trace rows and bus frames held in memory instead of written as they come (a
     campaign's in-process runs: most are never kept, and formatting every frame's line was a
-    tenth of a run). ``write_bus_log`` and ``write_trace`` give the files, byte for byte as
+    tenth of a run). ``trace_text`` and ``bus_log_text`` give the files, byte for byte as
     the node writes them (but the ASC header's date)."""
     rows: list[tuple] = field(default_factory=list)
     frames: list[tuple] = field(default_factory=list)
@@ -178,8 +195,8 @@ class Recording:
 class Trace:
     """trace.csv, one row per step, written as the run goes and flushed on every exit path."""
 
-    def __init__(self, path: Path | None, errors: SinkErrors) -> None:
-        self.rows: list[tuple] = []
+    def __init__(self, path: Path | None, errors: SinkErrors, rows: list[tuple] | None = None) -> None:
+        self.rows: list[tuple] = rows if rows is not None else []
         self.errors = errors
         self.file = open(path, "w", newline="") if path else None
         self.writer = csv.writer(self.file) if self.file else None
@@ -196,7 +213,7 @@ class Trace:
     def add(self, row: tuple) -> None:
         self.rows.append(row)
         if self.writer is not None:
-            self._write([repr(v) for v in row])
+            self._write(_cells(row))
 
     def close(self) -> None:
         if self.file is not None:
@@ -319,11 +336,9 @@ class PlantNode:
         self.sink_errors = SinkErrors()
         # ``recording``: the trace and the bus log kept there, in memory, instead of out_dir's files
         self.buslog = BusLog(log_path or (out_dir / "bus.asc" if out_dir else None), self.sink_errors,
-                             in_memory=recording is not None)
+                             recording.frames if recording is not None else None)
         self.trace = Trace(out_dir / "trace.csv" if out_dir and recording is None else None,
-                           self.sink_errors)
-        if recording is not None:
-            self.trace.rows, self.buslog.frames = recording.rows, recording.frames
+                           self.sink_errors, recording.rows if recording is not None else None)
         self._t_s = 0.0
         self._heard: list[tuple[can.Message, float]] = []   # received, not yet in the bus log
         self._row: tuple | None = None                      # a trace row not yet written

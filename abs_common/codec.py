@@ -40,6 +40,7 @@ from dbc import DBC_PATH
 from .contract import check_value_tables
 from .errors import ConfigError, FrameError
 from .files import read_limited
+from .records import record
 from .secoc import FV_MODULO_LOW, Authenticator
 
 MAX_DBC_BYTES = 1 << 20
@@ -189,7 +190,7 @@ class Layout:
         return values
 
 
-@dataclass(frozen=True)
+@record
 class Decoded:
     name: str
     values: dict

@@ -39,13 +39,13 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import can
 
 from .codec import COUNTER_MODULO, Codec, Decoded, FrameSpec
 from .errors import FrameError
 from .freshness import join
+from .records import record
 from .secoc import nearest
 from .stats import FrameStats
 
@@ -54,7 +54,7 @@ NODATA, INIT, VALID, INVALID = "NODATA", "INIT", "VALID", "INVALID"
 NOISE = ("bad_dlc", "bad_crc", "bad_mac", "replayed", "repeated", "decode", "unsynchronised")
 
 
-@dataclass(frozen=True)
+@record
 class GateConfig:
     max_delta_counter: int = 3       # up to 2 lost frames in a row still count as OK
     window: int = 5

@@ -6,10 +6,10 @@ distribution of Fig. 2, each from its own measurements, so the rule lives here o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from .records import record
 
 
-@dataclass(frozen=True)
+@record
 class MotorParams:
     T_mmax_nm: float = 150.0   # maximum motor torque (Table 1)
     i: float = 4.1             # transmission ratio

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import importlib
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from abs_common.errors import ConfigError
 from abs_common.plugins import controller_problem, registered_controllers
+from abs_common.records import record
 
 from .smc import smc_torque_nm
 
@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from .params import EcuParams
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class ControlInputs:
     """What a controller sees each step (SI units; ``params.model`` holds R, J, m_hat ...)."""
     t_s: float                 # time since the drive began (k Ts)
@@ -59,7 +59,7 @@ class ControlInputs:
     degraded: str              # "normal" | "bridge" (ecu.degrade); FailSafe never calls a controller
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class ControlOutputs:
     T_breq_nm: float           # total braking torque wanted at the wheel (>= 0 brakes)
     lam: float                 # the slip this step controlled on (reported on the bus)
@@ -78,7 +78,7 @@ class Controller(Protocol):
         """One period ``params.Ts_s``: the next state and the torque wanted."""
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class SMC:
     """The paper's sliding-mode slip controller, eqs (13)-(19), with the sign of (17)
     corrected (ecu.smc): on the measured speeds and the mean-parameter force (18). Its
@@ -95,7 +95,7 @@ class SMC:
         return None, ControlOutputs(T_breq, lam)
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class AFTSMC(SMC):
     """The active fault-tolerant SMC (the paper's Fig. 5): the same law on the observers'
     omega_hat, V_hat and F_x_hat, with the estimated actuator faults compensated."""

@@ -21,9 +21,10 @@ the brake to the driver's demand only when both are gone.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 from abs_common.contract import ECU_MODES, mode_number
+from abs_common.records import record
 from abs_common.regen import available_regen_torque_nm
 
 from . import observers as obs, setpoint
@@ -46,7 +47,7 @@ def normal_mode(p: EcuParams) -> int:
     return _NORMAL_MODE.get(p.kind, MODE_CUSTOM)
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class EcuInputs:
     omega_meas_radps: float
     V_meas_mps: float
@@ -80,7 +81,7 @@ class EcuInputs:
                                    # speed with the torque of its own cycles
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class EcuOutputs:
     T_mf_nm: float             # motor request sent (compensated under aftsmc)
     T_hf_nm: float             # hydraulic request sent (compensated under aftsmc)
@@ -97,7 +98,7 @@ class EcuOutputs:
     f_sw_hat_radps: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class EcuState:
     k: int                     # steps since the drive began
     observers: obs.ObserverState

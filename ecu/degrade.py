@@ -19,12 +19,12 @@ that still signs its frames).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from abs_common.records import record
 
 NORMAL, BRIDGE, FAILSAFE = "normal", "bridge", "failsafe"
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class DegradeParams:
     wheel_speed_bridge_s: float = 0.02
     vehicle_speed_bridge_s: float = 2.0
@@ -35,7 +35,7 @@ class DegradeParams:
     stuck_min_change_mps: float = 0.05   # ... while the car's speed changed by at least this
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Health:
     wheel_speed: bool = True
     vehicle_speed: bool = True
@@ -46,7 +46,7 @@ class Health:
         return self.wheel_speed and self.vehicle_speed and self.brake_feedback
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class DegradeState:
     mode: str = NORMAL
     bridge_s: float = 0.0      # time in BRIDGE
@@ -74,7 +74,7 @@ def step(s: DegradeState, h: Health, Ts_s: float, p: DegradeParams) -> DegradeSt
     return DegradeState(BRIDGE, bridge)
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class StuckState:
     last: float | None = None
     repeats: int = 0

@@ -14,20 +14,21 @@ No bus and no clock: ecu.node gathers the observations and passes the time in.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import field, replace
 from typing import Callable
 
 from abs_common.contract import ECU_MODES, mode_number
 from abs_common.diagnostics import (CLEARED, CONFIRMED, FAILED_SINCE_CLEAR, NOT_COMPLETED_SINCE_CLEAR,
                                     NOT_COMPLETED_THIS_CYCLE, PENDING, TEST_FAILED,
                                     TEST_FAILED_THIS_CYCLE, WARNING_INDICATOR, Catalogue)
+from abs_common.records import record
 
 FAILED_BITS = TEST_FAILED | TEST_FAILED_THIS_CYCLE | PENDING | CONFIRMED | FAILED_SINCE_CLEAR | WARNING_INDICATOR
 COMPLETED = ~(NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE) & 0xFF
 AUTH_REASONS = ("bad_mac", "replayed", "unsynchronised")
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Observations:
     """What the monitors look at in one control step."""
     estimates: object                 # ecu.core.EcuOutputs: the fault estimates by field name
@@ -41,7 +42,7 @@ class Observations:
     mass_at_bound: bool = False       # the mass estimate pinned at a bound of its range
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Limits:
     """A DTC's debounce in control steps."""
     fail: int
@@ -49,7 +50,7 @@ class Limits:
     heal: int
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Record:
     status: int = CLEARED
     counter: int = 0                   # > 0 failing steps, < 0 passing steps
@@ -61,13 +62,13 @@ class Record:
     snapshot: tuple | None = None      # the snapshot DIDs' values at first detection
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Memory:
     records: tuple[Record, ...]
     cycle: int = 0                     # operation cycles (drives) since the ECU started
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Monitors:
     """The catalogue, compiled for one Ts: what each DTC tests, and its debounce."""
     catalogue: Catalogue

@@ -8,11 +8,11 @@ Signal names are the DBC's (dbc/abs.dbc); values are in the DBC's units, which a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from abs_common.codec import COUNTER_MODULO
 from abs_common.contract import PLANT_MODES, mode_number
 from abs_common.freshness import msg_of, trip_of
+from abs_common.records import record
 
 from . import core, degrade
 
@@ -75,7 +75,7 @@ def status_values(out: core.EcuOutputs | None, kind: int) -> dict:
             "HydraulicFaultEstimate": out.f_ah_hat_nm, "SpeedSensorFaultEstimate": out.f_sv_hat_mps}
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Instant:
     """The plant cycle the last step computed for, and its freshness trip."""
     cycle: int | None = None

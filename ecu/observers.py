@@ -28,15 +28,17 @@ the V / f_sv ambiguity itself: only drag moves it off 1 (modulus 1 - O(Ts c_a V 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
+
+from abs_common.records import record
 
 from .params import VehicleModel
 
 
 # --- wheel observer, eqs (21)-(22) -----------------------------------------------------------
-@dataclass(frozen=True, slots=True)
+@record
 class WheelGains:
     Ts_s: float          # the period these gains are designed for (the steps use it)
     l_omega: float       # correction of omega_hat per rad/s of innovation
@@ -47,7 +49,7 @@ class WheelGains:
                                    # brake takes over when commands stop coming)
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class WheelState:
     omega_hat: float
     F_x_hat: float
@@ -137,7 +139,7 @@ def wheel_error_matrix(g: WheelGains, model: VehicleModel) -> np.ndarray:
 
 
 # --- vehicle-speed observer on the augmented state, eqs (23)-(25) ---------------------------
-@dataclass(frozen=True, slots=True)
+@record
 class VehicleGains:
     Ts_s: float          # the period these gains are designed for (the steps use it)
     alpha: float         # Ts A_z: the augmented state's filter gain per step
@@ -163,7 +165,7 @@ class VehicleGains:
                                # estimate lags the deceleration): not a sample of 1/m
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class VehicleState:
     z: float             # augmented state, dz/dt = A_z (V_meas - z), computed from the sensor
     V_hat: float
@@ -358,7 +360,7 @@ def vehicle_error_matrix(g: VehicleGains, model: VehicleModel, V_mps: float) -> 
 
 
 # --- hydraulic observer, eqs (26)-(27) with the lag of (12) restored ------------------------
-@dataclass(frozen=True, slots=True)
+@record
 class HydraulicGains:
     phi: float           # exp(-Ts / tau_h)
     l_T: float
@@ -367,7 +369,7 @@ class HydraulicGains:
     tau_lag_s: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class HydraulicState:
     T_h_hat: float
     f_ah_hat: float
@@ -463,7 +465,7 @@ def hydraulic_error_matrix(g: HydraulicGains) -> np.ndarray:
 
 
 # --- all three, designed together for one Ts -------------------------------------------------
-@dataclass(frozen=True, slots=True)
+@record
 class ObserverGains:
     wheel: WheelGains
     vehicle: VehicleGains
@@ -471,7 +473,7 @@ class ObserverGains:
     motor: HydraulicGains        # the same first-order-lag observer on (11), tau_m
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class ObserverState:
     wheel: WheelState
     vehicle: VehicleState

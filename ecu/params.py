@@ -7,17 +7,18 @@ m in [300, 400] kg (a quarter of a 1.2 t to 1.6 t car, the paper's 342.5 kg insi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import field, replace
 from typing import Any
 
 from abs_common.errors import ConfigError
+from abs_common.records import record
 from abs_common.regen import MotorParams
 
 from . import controllers
 from .setpoint import PeakParams
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class VehicleModel:
     J_kgm2: float = 3.5
     R_m: float = 0.33
@@ -43,7 +44,7 @@ class VehicleModel:
         return 0.5 * (self.mu_max + self.mu_min)          # eq (18)
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class SmcParams:
     slip_setpoint: float = 0.2
     eps: float = 0.1              # sliding gain, eq (14), the paper's
@@ -51,7 +52,7 @@ class SmcParams:
     v_floor_mps: float = 0.5      # slip denominator floor for the controller
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class NodeParams:
     """The node's life cycle and its clock schedule (ecu.node, ecu.schedule)."""
     reset_gap_s: float = 1.0        # sensor frames after this long a silence: a new drive
@@ -65,7 +66,7 @@ class NodeParams:
     stale_min_s: float = 0.02       # ... nor than this
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class EcuParams:
     Ts_s: float = 0.002
     # the control law (ecu.controllers): a registered name ("smc", "aftsmc", a plug-in's), a

@@ -19,10 +19,10 @@ drift) is the observers' to find (f_sv_hat).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from abs_common.records import record
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class PlausibilityParams:
     wheel_accel_max_radps2: float
     vehicle_accel_max_mps2: float
@@ -31,7 +31,7 @@ class PlausibilityParams:
     margin: float = 1.25
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class Sample:
     value: float
     fv: int

@@ -40,14 +40,16 @@ Pure: (state, sample, params) -> state, like every other part of the core.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import field
 
 import numpy as np
+
+from abs_common.records import record
 
 C2_GRID = tuple(float(c) for c in np.geomspace(6.0, 600.0, 40))
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class PeakParams:
     tau_forget_s: float = 0.3          # memory of the fit: a changed road is followed in ~this
     lam_init: float = 0.2              # before the fit is trusted: the paper's value
@@ -87,7 +89,7 @@ class PeakParams:
     C2_grid: tuple[float, ...] = field(default=C2_GRID)
 
 
-@dataclass(frozen=True, slots=True)
+@record
 class PeakState:
     S: np.ndarray          # rows [sum a a, sum a b, sum a y], a column per C2: a = 1-exp(-C2 lam), b = -lam
     Syy: float

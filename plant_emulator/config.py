@@ -6,13 +6,15 @@ itself never reads a scenario file's structure.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
+
+from abs_common.records import record
 
 from .faults import Fault
 from .physics import PlantParams, TyreParams
 
 
-@dataclass(frozen=True)
+@record
 class RoadSegment:
     """The road from ``at_s`` (time) or ``at_m`` (distance) on; the first segment has neither."""
     tyre: TyreParams
@@ -27,7 +29,7 @@ class RoadSegment:
         return True
 
 
-@dataclass(frozen=True)
+@record
 class PlantConfig:
     params: PlantParams
     initial_speed_mps: float = 16.7

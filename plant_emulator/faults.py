@@ -11,13 +11,14 @@ wheel-speed sensor.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from abs_common.records import record
+
 
 FAULT_TARGETS = ("hydraulic_actuator", "motor_actuator", "vehicle_speed_sensor", "wheel_speed_sensor")
 FAULT_KINDS = ("bias", "drift")
 
 
-@dataclass(frozen=True)
+@record
 class Fault:
     target: str
     kind: str
@@ -38,7 +39,7 @@ class Fault:
         return self.value
 
 
-@dataclass(frozen=True)
+@record
 class FaultVector:
     """The faults' combined offsets at one instant."""
     hydraulic_actuator: float = 0.0

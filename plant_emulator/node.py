@@ -39,6 +39,7 @@ from abs_common.contract import COMMAND_MODES, ECU_MODES, PLANT_MODES, mode_numb
 from abs_common.errors import NodeError
 from abs_common.freshness import FvmStats, Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
+from abs_common.records import record
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
 from abs_common.timing import LOCKSTEP_TIMEOUT_S, Recorder, no_cyclic_gc, wait_until
@@ -59,8 +60,7 @@ STANDBY = mode_number("Standby", COMMAND_MODES)    # the ECU hands the brake bac
 ECU_STANDBY = mode_number("Standby", ECU_MODES)    # an EcuStatus between drives (a heartbeat)
 
 
-
-@dataclass(frozen=True)
+@record
 class Command:
     T_mf_nm: float = 0.0
     T_hf_nm: float = 0.0

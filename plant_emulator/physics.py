@@ -31,12 +31,13 @@ Physics kept honest:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import field
 
+from abs_common.records import record
 from abs_common.regen import MotorParams, available_regen_torque_nm
 
 
-@dataclass(frozen=True)
+@record
 class TyreParams:
     """Eq (5) coefficients. Defaults: the paper's dry asphalt (Table 1)."""
     C1: float = 1.029
@@ -56,7 +57,7 @@ ROAD_PRESETS: dict[str, TyreParams] = {
 }
 
 
-@dataclass(frozen=True)
+@record
 class PlantParams:
     m_kg: float = 342.5          # quarter-vehicle mass
     J_kgm2: float = 3.5          # wheel inertia
@@ -72,7 +73,7 @@ class PlantParams:
     motor: MotorParams = field(default_factory=MotorParams)
 
 
-@dataclass(frozen=True)
+@record
 class PlantState:
     x_m: float
     V_mps: float

@@ -3,13 +3,13 @@ the DBC's (the codec rounds and clips), so the values here are the analogue read
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from abs_common.records import record
 
 from .faults import FaultVector
 from .physics import PlantParams, PlantState
 
 
-@dataclass(frozen=True)
+@record
 class Measurements:
     omega_radps: float
     V_mps: float

@@ -164,16 +164,39 @@ def test_an_in_process_run_is_the_same_however_long_its_process_is_descheduled(t
     assert deterministic_part(loaded) == deterministic_part(quiet)
 
 
-def test_a_dask_cluster_gives_the_same_runs_csv_as_the_local_pool(tmp_path, small):
+def test_a_dask_cluster_gives_the_same_runs_csv_and_kept_traces_as_the_local_pool(tmp_path, small):
+    """Every run kept (the workers write and compress the files), and the worst only (the
+    workers send their recordings back; the campaign writes the ones it keeps): the same
+    runs.csv and the same stored traces as the local pool."""
+    import gzip
+
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
                                   dashboard_address=None, processes=True) as cluster:
         on_dask = campaign.run_campaign(str(small), tmp_path / "dask", scheduler=cluster.scheduler_address,
                                         in_process=True, progress=False)
+        worst_dask = campaign.run_campaign(str(small), tmp_path / "dask-worst", in_process=True,
+                                           scheduler=cluster.scheduler_address, progress=False,
+                                           keep="worst", keep_worst=1)
     local = campaign.run_campaign(str(small), tmp_path / "local", workers=2, in_process=True,
                                   progress=False)
-    assert on_dask.executed == local.executed == 8
-    assert _rows(tmp_path / "dask" / "runs.csv") == _rows(tmp_path / "local" / "runs.csv")
+    worst_local = campaign.run_campaign(str(small), tmp_path / "local-worst", workers=2, in_process=True,
+                                        progress=False, keep="worst", keep_worst=1)
+    assert on_dask.executed == local.executed == worst_dask.executed == worst_local.executed == 8
+    assert _rows(tmp_path / "dask" / "runs.csv") == _rows(tmp_path / "local" / "runs.csv") \
+        == _rows(tmp_path / "dask-worst" / "runs.csv")
+
+    def stored(folder):
+        return {p.relative_to(folder).as_posix(): gzip.decompress(p.read_bytes())
+                for p in sorted((folder / "runs").glob("*/trace.csv.gz"))}
+
+    for dask_run, local_run in (("dask", "local"), ("dask-worst", "local-worst")):
+        assert stored(tmp_path / dask_run) == stored(tmp_path / local_run)
+    kept = stored(tmp_path / "dask-worst")
+    # the 4 SMC runs do not stop (each kept) and the worst stop of the AFTSMC's
+    assert len(kept) == 5 and len(stored(tmp_path / "dask")) == 8
+    assert {p.parent.name for p in (tmp_path / "dask-worst" / "runs").glob("*/bus.asc.gz")} == \
+        {name.split("/")[1] for name in kept}
 
 
 def test_a_campaign_keeps_the_worst_runs_traces_compressed_and_the_same_runs_csv(tmp_path, small):

@@ -1,0 +1,82 @@
+"""Frozen records: the dataclass every parameter and state of the pure cores is, built faster.
+
+``@record`` is ``@dataclass(frozen=True, slots=True)``: the same fields, defaults, equality,
+hash, repr, ``dataclasses.replace`` and pickling, and assigning to a field still raises
+``FrozenInstanceError``. Only its ``__init__`` differs. The dataclass's own sets each field with
+``object.__setattr__(self, name, value)``, which looks the name up through the class's MRO on
+every call: a run builds about 27 records a control cycle (the ECU's state, inputs and outputs,
+the plant's state and sensor samples, a decoded record per frame), and those lookups were a
+tenth of an in-process run's time. This ``__init__`` stores each field through its slot's own
+descriptor, found once when the class is made (``tests/test_records.py`` holds the two equal on
+every record of the project, and ``benchmarks/count_instructions.py`` counts the gain).
+
+A record whose fields need more than plain values and defaults (``InitVar``, ``init=False``
+without a default) keeps the dataclass's ``__init__``; ``__post_init__`` is called as the
+dataclass calls it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TypeVar, dataclass_transform
+
+T = TypeVar("T", bound=type)
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(dataclasses.field,))
+def record(cls: T) -> T:
+    cls = dataclasses.dataclass(frozen=True, slots=True)(cls)
+    init = _fast_init(cls)
+    if init is not None:
+        cls.__record_dataclass_init__ = cls.__init__        # kept for tests/test_records.py
+        cls.__init__ = init
+    return cls
+
+
+def _slot(cls: type, name: str):
+    """The member descriptor of the field's slot, or None (a field of a base without slots)."""
+    found = next((k.__dict__[name] for k in cls.__mro__ if name in k.__dict__), None)
+    return found if hasattr(found, "__set__") else None
+
+
+def _fast_init(cls: type):
+    """An ``__init__`` equal to the dataclass's, or None where this one would not be."""
+    fields = dataclasses.fields(cls)
+    annotations = {}
+    for klass in reversed(cls.__mro__):
+        annotations.update(getattr(klass, "__annotations__", {}))
+    if any("InitVar" in str(kind) for kind in annotations.values()):
+        return None
+    if any(not f.init and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+           for f in fields):
+        return None
+    space: dict = {"_FACTORY": object()}
+    positional, keyword, body = [], [], []
+    for f in fields:
+        slot = _slot(cls, f.name)
+        if slot is None:
+            return None
+        space[f"_set_{f.name}"] = slot.__set__
+        if f.default is not dataclasses.MISSING:
+            space[f"_default_{f.name}"] = f.default
+            value, param = f.name, f"{f.name}=_default_{f.name}"
+        elif f.default_factory is not dataclasses.MISSING:
+            space[f"_factory_{f.name}"] = f.default_factory
+            value = f"_factory_{f.name}() if {f.name} is _FACTORY else {f.name}"
+            param = f"{f.name}=_FACTORY"
+        else:
+            value, param = f.name, f.name
+        if not f.init:                       # not a parameter: its default, or its factory's
+            value = f"_default_{f.name}" if f.default is not dataclasses.MISSING else f"_factory_{f.name}()"
+        else:
+            (keyword if f.kw_only else positional).append(param)
+        body.append(f"    _set_{f.name}(self, {value})\n")
+    if hasattr(cls, "__post_init__"):
+        body.append("    self.__post_init__()\n")
+    params = ", ".join(["self", *positional, *(["*", *keyword] if keyword else [])])
+    exec(f"def __init__({params}):\n{''.join(body) or '    pass'}\n", space)
+    init = space["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    init.__module__ = cls.__module__
+    init.__doc__ = cls.__init__.__doc__
+    return init

@@ -1,0 +1,130 @@
+"""abs_common.records: a record's fast __init__ builds what the dataclass's own builds, on every
+record of the project, and the record stays a frozen dataclass."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import pickle
+import pkgutil
+
+import pytest
+
+from abs_common.records import record
+
+PACKAGES = ("abs_common", "ecu", "plant_emulator")
+
+
+def project_records() -> list[type]:
+    found = {}
+    for package in PACKAGES:
+        root = importlib.import_module(package)
+        for info in pkgutil.iter_modules(root.__path__, f"{package}."):
+            if info.name.endswith("__main__"):
+                continue
+            module = importlib.import_module(info.name)
+            for value in vars(module).values():
+                if isinstance(value, type) and "__record_dataclass_init__" in value.__dict__:
+                    found[f"{value.__module__}.{value.__qualname__}"] = value
+    return [found[name] for name in sorted(found)]
+
+
+RECORDS = project_records()
+
+
+def test_the_cores_records_are_built_fast():
+    names = {cls.__name__ for cls in RECORDS}
+    # the records a control cycle builds (ecu.core, the observers, the plant, the codec)
+    assert {"EcuState", "EcuInputs", "EcuOutputs", "PeakState", "ObserverState", "PlantState",
+            "Measurements", "Decoded", "FaultVector"} <= names
+    assert len(RECORDS) >= 40
+
+
+def arguments(cls: type, with_defaults: bool) -> tuple[list, dict]:
+    """A distinct object for every required field (and every defaulted one with_defaults)."""
+    args, kwargs = [], {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        defaulted = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+        if defaulted and not with_defaults:
+            continue
+        value = object() if not defaulted else ("given", f.name)
+        if f.kw_only:
+            kwargs[f.name] = value
+        else:
+            args.append(value)
+    return args, kwargs
+
+
+def field_values(obj) -> list:
+    return [getattr(obj, f.name) for f in dataclasses.fields(obj)]
+
+
+@pytest.mark.parametrize("cls", RECORDS, ids=lambda cls: cls.__qualname__)
+def test_the_fast_init_builds_what_the_dataclass_builds(cls):
+    for with_defaults in (False, True):
+        args, kwargs = arguments(cls, with_defaults)
+        try:
+            expected = object.__new__(cls)
+            cls.__record_dataclass_init__(expected, *args, **kwargs)
+        except Exception as error:         # a __post_init__ that checks its values: the same error
+            with pytest.raises(type(error)):
+                cls(*args, **kwargs)
+            continue
+        built = cls(*args, **kwargs)
+        assert [type(v) for v in field_values(built)] == [type(v) for v in field_values(expected)]
+        for mine, theirs, f in zip(field_values(built), field_values(expected), dataclasses.fields(cls)):
+            made_anew = (f.default_factory is not dataclasses.MISSING and not with_defaults
+                         or hasattr(cls, "__post_init__"))     # a factory's, or __post_init__'s
+            if made_anew:
+                assert mine == theirs, f.name
+            else:
+                assert mine is theirs, f.name      # the very object passed, or the same default
+
+
+@pytest.mark.parametrize("cls", RECORDS, ids=lambda cls: cls.__qualname__)
+def test_a_record_rejects_what_the_dataclass_rejects(cls):
+    args, kwargs = arguments(cls, with_defaults=True)
+    with pytest.raises(TypeError):
+        cls(*args, object(), **kwargs)                   # one positional too many
+    with pytest.raises(TypeError):
+        cls(*args, not_a_field=1, **kwargs)
+    required = [f for f in dataclasses.fields(cls) if f.init and not f.kw_only
+                and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if required:
+        with pytest.raises(TypeError):
+            cls(*args[:len(required) - 1])
+
+
+def test_a_record_is_a_frozen_dataclass():
+    @record
+    class Point:
+        x_m: float
+        y_m: float = 0.0
+        tags: tuple = dataclasses.field(default_factory=tuple)
+        z_m: float = dataclasses.field(default=1.0, kw_only=True)
+
+        def __post_init__(self) -> None:
+            if self.x_m < 0:
+                raise ValueError("x_m < 0")
+
+    p = Point(1.0, z_m=3.0)
+    assert (p.x_m, p.y_m, p.tags, p.z_m) == (1.0, 0.0, (), 3.0)
+    assert p == Point(1.0, 0.0, (), z_m=3.0) and hash(p) == hash(Point(1.0, z_m=3.0))
+    assert repr(p) == "test_a_record_is_a_frozen_dataclass.<locals>.Point(x_m=1.0, y_m=0.0, tags=(), z_m=3.0)"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.x_m = 2.0
+    with pytest.raises((AttributeError, TypeError)):   # TypeError: Python 3.11's frozen slots
+        p.other = 1                                      # no new attributes
+    assert dataclasses.replace(p, y_m=5.0) == Point(1.0, 5.0, z_m=3.0)
+    with pytest.raises(ValueError, match="x_m < 0"):
+        Point(-1.0)
+    with pytest.raises(TypeError):
+        Point(1.0, 2.0, (), 3.0)                         # z_m is keyword-only
+
+
+def test_a_record_pickles_as_a_dataclass_does():
+    from ecu.params import EcuParams
+    params = EcuParams()
+    assert pickle.loads(pickle.dumps(params)) == params

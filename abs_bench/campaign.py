@@ -454,7 +454,8 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
                  keep_worst: int = storage_mod.WORST, trace_format: str = "csv") -> Summary:
     """``keep``: what to keep of each run's trace and bus log (abs_bench.storage: all, worst,
     failed, none; default all up to 100 runs, else the ``keep_worst`` worst and the failed);
-    ``trace_format``: a kept trace as ``csv`` (gzip) or ``npz`` (columnar)."""
+    ``trace_format``: a kept trace as ``csv`` (gzip), ``npz`` or ``mf4`` (columnar; mf4 also
+    the bus log)."""
     codec = Codec(dbc)
     camp, tasks = load(path, codec)       # everything validated before the first run
     dbc_text = load_dbc(Path(dbc)).as_dbc_string() if dbc else None
@@ -463,6 +464,7 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
         raise ConfigError(f"--keep {keep}: one of {', '.join(storage_mod.KEEP)}")
     if trace_format not in storage_mod.TRACE_FORMATS:
         raise ConfigError(f"--trace-format {trace_format}: one of {', '.join(storage_mod.TRACE_FORMATS)}")
+    storage_mod.require(trace_format)     # mf4 without asammdf: said before the first run
     kept = storage_mod.Storage(storage_mod.policy(keep, len(tasks)), keep_worst,
                                trace_format=trace_format)
     summary = Summary(total=len(tasks), keep=kept.keep if kept.keep != "worst" else f"worst {keep_worst} and failed")

@@ -234,8 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     camp.add_argument("--keep-worst", type=number(1, 100_000, integer=True), default=storage.WORST,
                       metavar="N", help=f"--keep worst: how many (default {storage.WORST})")
     camp.add_argument("--trace-format", choices=storage.TRACE_FORMATS, default="csv",
-                      help="a kept trace as csv (trace.csv.gz, the default) or npz (trace.npz: "
-                      "one float64 array per column, for numpy, pandas and MATLAB readers)")
+                      help="a kept trace as csv (trace.csv.gz, the default), npz (trace.npz: "
+                      "one float64 array per column, for numpy, pandas and MATLAB readers) or mf4 "
+                      "(trace.mf4 and bus.mf4, ASAM MDF 4 for measurement and CAN tools; the mf4 extra)")
     camp.set_defaults(func=campaign.cmd_campaign)
     for name, help_text, module, add_arguments, func in (
             ("inject", "a fault-injecting gateway between two real buses", gateway,

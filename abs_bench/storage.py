@@ -11,9 +11,16 @@ trace and the bus log, about a megabyte a run, are kept
 * ``none``: for no run.
 
 Kept files are gzip-compressed (trace.csv.gz, bus.asc.gz): python-can reads a .asc.gz as it
-is, and abs_bench.report.results.read_trace reads either. ``--trace-format npz`` keeps the
-trace columnar instead: trace.npz, one float64 array per column, named as trace.csv's header
-(``numpy.load(path)["V_mps"]``: about the size of trace.csv.gz, loaded without parsing text).
+is, and abs_bench.report.results.read_trace reads either. Columnar instead, where asked
+(``--trace-format``):
+
+* ``npz``: trace.npz, one float64 array per column, named as trace.csv's header
+  (``numpy.load(path)["V_mps"]``: about the size of trace.csv.gz, loaded without parsing text);
+* ``mf4``: ASAM MDF 4.10, which measurement and CAN tools open (asammdf, CANape, vSignalyzer):
+  trace.mf4, one channel per trace.csv column against t_s, with the unit its name ends in, and
+  bus.mf4, the bus log as ASAM CAN bus logging in python-can's MF4Writer layout (its MF4Reader,
+  ``can.LogReader``, reads it back). Both by asammdf, the ``mf4`` extra
+  (``pip install 'abs-sim[mf4]'``).
 """
 
 from __future__ import annotations
@@ -26,12 +33,17 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from abs_common.errors import ConfigError
+
 KEEP = ("all", "worst", "failed", "none")
 AUTO_ALL_UP_TO = 100           # campaigns up to this many runs keep everything by default
 WORST = 20
 BULKY = ("trace.csv", "bus.asc")
-TRACE_FORMATS = ("csv", "npz")
-STORED_AS = (*BULKY, *(f"{name}.gz" for name in BULKY), "trace.npz")   # what a run may hold of them
+TRACE_FORMATS = ("csv", "npz", "mf4")
+COLUMNAR = {"npz": ("trace.npz",), "mf4": ("trace.mf4", "bus.mf4")}
+STORED_AS = (*BULKY, *(f"{name}.gz" for name in BULKY), *(n for names in COLUMNAR.values() for n in names))
+# a trace column's unit, by how its name ends (the names carry SI units: V_mps, T_m_nm)
+UNITS = (("_mps", "m/s"), ("_radps", "rad/s"), ("_nm", "N*m"), ("_m", "m"), ("_s", "s"))
 
 
 def policy(keep: str | None, runs: int) -> str:
@@ -65,7 +77,7 @@ class Storage:
         files = dict(files)
         recording = files.pop("recording", None)       # an in-process run's, in memory
         if recording is not None and keep:
-            files.update(written(recording))
+            files.update(written(recording, self.trace_format))
         out = {name: content for name, content in files.items() if keep or name not in STORED_AS}
         return as_stored(out, self.trace_format, self.compress), evict
 
@@ -113,7 +125,8 @@ class Prepare:
             return files
         if self.action == "defer":
             return {**files, "recording": recording}
-        return as_stored({**files, **written(recording)}, self.trace_format, self.compress)
+        return as_stored({**files, **written(recording, self.trace_format)}, self.trace_format,
+                         self.compress)
 
 
 def as_stored(files: dict, trace_format: str, compress: bool) -> dict:
@@ -124,6 +137,10 @@ def as_stored(files: dict, trace_format: str, compress: bool) -> dict:
             if name == "trace.csv" and trace_format == "npz":
                 out["trace.npz"] = trace_npz(content)
                 continue
+            if trace_format == "mf4":
+                out["trace.mf4" if name == "trace.csv" else "bus.mf4"] = \
+                    trace_mf4(content) if name == "trace.csv" else bus_log_mf4(asc_frames(content))
+                continue
             if compress:
                 data = content.encode() if isinstance(content, str) else content
                 out[name + ".gz"] = gzip.compress(data, compresslevel=6, mtime=0)
@@ -132,11 +149,14 @@ def as_stored(files: dict, trace_format: str, compress: bool) -> dict:
     return out
 
 
-def written(recording) -> dict[str, str]:
-    """trace.csv and bus.asc of a plant_emulator.node.Recording, as the plant writes them."""
+def written(recording, trace_format: str = "csv") -> dict:
+    """trace.csv and bus.asc of a plant_emulator.node.Recording, as the plant writes them; for
+    ``mf4``, bus.mf4 from the frames themselves instead of the ASC text."""
     from plant_emulator.node import bus_log_text, trace_text
 
-    return {"trace.csv": trace_text(recording.rows), "bus.asc": bus_log_text(recording.frames)}
+    bus = {"bus.mf4": bus_log_mf4(recording.frames)} if trace_format == "mf4" else \
+        {"bus.asc": bus_log_text(recording.frames)}
+    return {"trace.csv": trace_text(recording.rows), **bus}
 
 
 def drop(runs: Path, key: str) -> None:
@@ -148,9 +168,9 @@ def drop(runs: Path, key: str) -> None:
             pass
 
 
-def trace_npz(text: str | bytes) -> bytes:
-    """trace.csv's text as an .npz: one float64 array per column, in the header's order (a
-    row cut short by a dying process ends it, as read_trace reads the text)."""
+def trace_table(text: str | bytes):
+    """trace.csv's text as (header, float64 array of its rows); a row cut short by a dying
+    process ends it, as read_trace reads the text."""
     import numpy as np
 
     if isinstance(text, bytes):
@@ -162,9 +182,101 @@ def trace_npz(text: str | bytes) -> bytes:
         if len(r) != len(header):
             break
         whole.append(r)
-    table = np.array(whole, dtype=np.float64).reshape(len(whole), len(header))
+    return header, np.array(whole, dtype=np.float64).reshape(len(whole), len(header))
+
+
+def trace_npz(text: str | bytes) -> bytes:
+    """trace.csv's text as an .npz: one float64 array per column, in the header's order."""
+    import numpy as np
+
+    header, table = trace_table(text)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **{name: table[:, i] for i, name in enumerate(header)})
+    return buffer.getvalue()
+
+
+def unit_of(column: str) -> str:
+    return next((unit for suffix, unit in UNITS if column.endswith(suffix)), "")
+
+
+def require(trace_format: str) -> None:
+    """ConfigError if this format's writer is not installed."""
+    if trace_format == "mf4":
+        _asammdf()
+
+
+def _asammdf():
+    try:
+        import asammdf
+    except ImportError:
+        raise ConfigError("--trace-format mf4 needs asammdf: pip install 'abs-sim[mf4]'") from None
+    return asammdf
+
+
+def trace_mf4(text: str | bytes) -> bytes:
+    """trace.csv's text as MDF 4.10: one channel per column against t_s (the master), with
+    its unit; deflate-compressed."""
+    asammdf = _asammdf()
+    header, table = trace_table(text)
+    t = table[:, header.index("t_s")] if "t_s" in header else table[:, 0]
+    mdf = asammdf.MDF(version="4.10")
+    mdf.append([asammdf.Signal(table[:, i], t, name=name, unit=unit_of(name))
+                for i, name in enumerate(header) if name != "t_s"],
+               comment="abs-sim trace (trace.csv's columns)")
+    buffer = io.BytesIO()
+    mdf.save(buffer, compression=2)
+    mdf.close()
+    return buffer.getvalue()
+
+
+def asc_frames(text: str | bytes) -> list[tuple]:
+    """bus.asc's frames as plant_emulator.node.Recording holds them: (timestamp, ID, extended,
+    DLC, data, is_rx, error, remote), the timestamps absolute (the header's date on)."""
+    import can
+
+    if isinstance(text, bytes):
+        text = text.decode()
+    with can.ASCReader(io.StringIO(text), relative_timestamp=False) as reader:
+        return [(m.timestamp, m.arbitration_id, m.is_extended_id, m.dlc, bytes(m.data), m.is_rx,
+                 m.is_error_frame, m.is_remote_frame) for m in reader]
+
+
+def bus_log_mf4(frames: list[tuple]) -> bytes:
+    """Frames (as Recording holds them) as MDF 4.10 CAN bus logging, the layout python-can's
+    MF4Writer writes and its MF4Reader reads (its record types, its three channel groups),
+    with the measurement's start at the first frame. Written at once: MF4Writer appends a data
+    block per frame, 0.15 ms each, 0.7 s for a 2 s stop's 4,400 frames."""
+    import datetime
+
+    import numpy as np
+    from asammdf.blocks.v4_blocks import SourceInformation
+    from asammdf.blocks.v4_constants import BUS_TYPE_CAN, SOURCE_BUS
+    from can.io.mf4 import ERR_DTYPE, RTR_DTYPE, STD_DTYPE
+
+    asammdf = _asammdf()
+    start = min((f[0] for f in frames), default=0.0)
+    mdf = asammdf.MDF(version="4.10")
+    mdf.header.start_time = datetime.datetime.fromtimestamp(start, datetime.timezone.utc)
+    source = SourceInformation(source_type=SOURCE_BUS, bus_type=BUS_TYPE_CAN)
+    for group, dtype, wanted in (("CAN_DataFrame", STD_DTYPE, lambda f: not f[6] and not f[7]),
+                                 ("CAN_ErrorFrame", ERR_DTYPE, lambda f: f[6]),
+                                 ("CAN_RemoteFrame", RTR_DTYPE, lambda f: f[7] and not f[6])):
+        chosen = [f for f in frames if wanted(f)]
+        records = np.zeros(len(chosen), dtype=dtype)
+        columns = list(zip(*chosen)) or [()] * 8
+        records[f"{group}.ID"] = columns[1]
+        records[f"{group}.IDE"] = columns[2]
+        records[f"{group}.DLC"] = columns[3]
+        records[f"{group}.DataLength"] = [len(data) for data in columns[4]]
+        records[f"{group}.Dir"] = [0 if is_rx else 1 for is_rx in columns[5]]
+        if f"{group}.DataBytes" in dtype.names and chosen:
+            padded = b"".join(bytes(data).ljust(64, b"\0")[:64] for data in columns[4])
+            records[f"{group}.DataBytes"] = np.frombuffer(padded, dtype=np.uint8).reshape(len(chosen), 64)
+        stamps = np.array(columns[0], dtype="<f8") - start
+        mdf.append(asammdf.Signal(name=group, samples=records, timestamps=stamps, source=source))
+    buffer = io.BytesIO()
+    mdf.save(buffer, compression=2)
+    mdf.close()
     return buffer.getvalue()
 
 

@@ -233,10 +233,13 @@ def _frames(text):
     the freshness frames differ by run (each signs with a key and a trip of its own)."""
     import can
 
+    with can.ASCReader(io.StringIO(text)) as reader:
+        return _frames_of(list(reader))
+
+
+def _frames_of(frames):
     codec = Codec()
     wheel = codec.frames["WheelSpeed"].frame_id
-    with can.ASCReader(io.StringIO(text)) as reader:
-        frames = list(reader)
     t0 = next(m.timestamp for m in frames if m.arbitration_id == wheel)
     out = []
     for m in frames:
@@ -290,7 +293,49 @@ def test_a_campaign_keeps_traces_columnar_when_asked_and_reads_them_back(tmp_pat
         assert arrays["V_mps"].dtype == np.float64 and list(arrays.files) == list(text)
     assert npz_run.executed == csv_run.executed == 8
     with pytest.raises(ConfigError, match="--trace-format"):
-        campaign.run_campaign(str(small), tmp_path / "x", trace_format="mf4", progress=False)
+        campaign.run_campaign(str(small), tmp_path / "x", trace_format="parquet", progress=False)
+
+
+def test_a_campaign_keeps_mf4_traces_and_bus_logs_that_can_tools_read_back(tmp_path, small, monkeypatch):
+    """--trace-format mf4: each kept run has trace.mf4 (a channel per trace.csv column, with its
+    unit) and bus.mf4 (CAN bus logging): asammdf reads the same trace values, python-can's
+    reader the same frames, and the report reads the trace as it reads the text."""
+    import gzip
+
+    import can
+    from asammdf import MDF
+
+    from abs_bench.report import results
+    csv_run = campaign.run_campaign(str(small), tmp_path / "csv", workers=2, in_process=True,
+                                    progress=False, keep="failed")       # the 4 SMC runs
+    mf4_run = campaign.run_campaign(str(small), tmp_path / "mf4", workers=2, in_process=True,
+                                    progress=False, keep="failed", trace_format="mf4")
+    assert _rows(tmp_path / "mf4" / "runs.csv") == _rows(tmp_path / "csv" / "runs.csv")
+    assert mf4_run.executed == csv_run.executed == 8
+    runs = tmp_path / "mf4" / "runs"
+    kept = sorted(d.name for d in runs.iterdir() if (d / "trace.mf4").exists())
+    assert len(kept) == 4 and kept == sorted(d.name for d in runs.iterdir() if (d / "bus.mf4").exists())
+    assert not list(runs.glob("*/*.gz")) and not list(runs.glob("*/trace.csv"))
+    key = kept[0]
+    text = results.read_trace(tmp_path / "csv" / "runs" / key / "trace.csv")
+    assert results.read_trace(runs / key / "trace.csv") == text and len(text["t_s"]) > 100
+    with MDF(runs / key / "trace.mf4") as mdf:
+        speed = mdf.get("V_mps")
+        assert speed.unit == "m/s" and mdf.get("T_h_nm").unit == "N*m" and mdf.get("slip").unit == ""
+        assert speed.samples.tolist() == text["V_mps"] and speed.timestamps.tolist() == text["t_s"]
+    with can.LogReader(runs / key / "bus.mf4") as reader:
+        logged = list(reader)
+    asc = gzip.decompress((tmp_path / "csv" / "runs" / key / "bus.asc.gz").read_bytes()).decode()
+    assert len(logged) > 1000 and _frames_of(logged) == _frames(asc)
+    # a two-process run's bus.asc (a file, not a recording) is converted from its text
+    from abs_bench import storage
+    (tmp_path / "converted.mf4").write_bytes(storage.as_stored({"bus.asc": asc}, "mf4", True)["bus.mf4"])
+    with can.LogReader(tmp_path / "converted.mf4") as reader:
+        assert _frames_of(list(reader)) == _frames(asc)
+    monkeypatch.setitem(sys.modules, "asammdf", None)         # not installed: said before any run
+    with pytest.raises(ConfigError, match=r"pip install 'abs-sim\[mf4\]'"):
+        campaign.run_campaign(str(small), tmp_path / "y", trace_format="mf4", progress=False)
+    assert not (tmp_path / "y" / "runs").exists()
 
 
 def test_a_heartbeat_that_lands_before_the_drive_is_not_one_of_its_frames(tmp_path, monkeypatch):

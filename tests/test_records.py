@@ -128,3 +128,18 @@ def test_a_record_pickles_as_a_dataclass_does():
     from ecu.params import EcuParams
     params = EcuParams()
     assert pickle.loads(pickle.dumps(params)) == params
+
+
+def test_the_instruction_count_names_a_checkout_it_cannot_use(tmp_path):
+    """benchmarks/count_instructions.py (the records' gain is measured with it): a folder
+    that is not a checkout is named in one line, exit 2, before valgrind starts."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "count_instructions.py"
+    done = subprocess.run([sys.executable, str(script), "--against", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.strip().splitlines() == [f"count_instructions: {tmp_path}: not a checkout of this project"] \
+        or "valgrind is not installed" in done.stderr

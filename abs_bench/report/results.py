@@ -171,9 +171,21 @@ def _estimates(trace: dict, i: int) -> dict:
 
 def read_trace(path: Path) -> dict[str, list[float]]:
     """trace.csv as columns; a missing or partial file gives what it holds. A campaign's
-    kept trace is read where it is: trace.csv.gz, or trace.npz (``--trace-format npz``)."""
+    kept trace is read where it is: trace.csv.gz, or trace.npz or trace.mf4 (``--trace-format``)."""
     columns = {name: [] for name in TRACE_COLUMNS}
     path = Path(path)
+    mf4 = path.with_suffix(".mf4")
+    if not path.exists() and mf4.exists():
+        try:
+            from asammdf import MDF
+            with MDF(mf4) as mdf:
+                names = [n for n in mdf.channels_db if n not in ("time", "t_s")]   # not the master
+                out = {name: mdf.get(name).samples.tolist() for name in names}
+                first = next(iter(out), None)
+                t = mdf.get(first).timestamps.tolist() if first else []
+            return {**columns, "t_s": t, **out}
+        except Exception:            # unreadable or not installed: what a missing file gives
+            return columns
     npz = path.with_suffix(".npz")
     if not path.exists() and npz.exists():
         import numpy as np

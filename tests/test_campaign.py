@@ -296,14 +296,16 @@ def test_a_campaign_keeps_traces_columnar_when_asked_and_reads_them_back(tmp_pat
         campaign.run_campaign(str(small), tmp_path / "x", trace_format="parquet", progress=False)
 
 
-def test_a_campaign_keeps_mf4_traces_and_bus_logs_that_can_tools_read_back(tmp_path, small, monkeypatch):
+@pytest.mark.mf4
+def test_a_campaign_keeps_mf4_traces_and_bus_logs_that_can_tools_read_back(tmp_path, small):
     """--trace-format mf4: each kept run has trace.mf4 (a channel per trace.csv column, with its
     unit) and bus.mf4 (CAN bus logging): asammdf reads the same trace values, python-can's
-    reader the same frames, and the report reads the trace as it reads the text."""
+    reader the same frames, and the report reads the trace as it reads the text. (The mf4
+    extra: .ci/run installs it after the suite, and runs this with -m mf4.)"""
     import gzip
 
     import can
-    from asammdf import MDF
+    MDF = pytest.importorskip("asammdf").MDF
 
     from abs_bench.report import results
     csv_run = campaign.run_campaign(str(small), tmp_path / "csv", workers=2, in_process=True,
@@ -332,7 +334,10 @@ def test_a_campaign_keeps_mf4_traces_and_bus_logs_that_can_tools_read_back(tmp_p
     (tmp_path / "converted.mf4").write_bytes(storage.as_stored({"bus.asc": asc}, "mf4", True)["bus.mf4"])
     with can.LogReader(tmp_path / "converted.mf4") as reader:
         assert _frames_of(list(reader)) == _frames(asc)
-    monkeypatch.setitem(sys.modules, "asammdf", None)         # not installed: said before any run
+
+
+def test_a_campaign_asked_for_mf4_without_asammdf_says_so_before_its_first_run(tmp_path, small, monkeypatch):
+    monkeypatch.setitem(sys.modules, "asammdf", None)         # not installed
     with pytest.raises(ConfigError, match=r"pip install 'abs-sim\[mf4\]'"):
         campaign.run_campaign(str(small), tmp_path / "y", trace_format="mf4", progress=False)
     assert not (tmp_path / "y" / "runs").exists()

@@ -155,7 +155,11 @@ def test_a_dead_node_is_named_and_nothing_is_left_behind(tmp_path):
         time.sleep(0.05)
     assert len(kids) == 2
     ecu = next(k for k in kids if " -m ecu " in _cmdline(k))
-    time.sleep(1.0)                                  # mid-run
+    trace = out / "trace.csv"
+    # mid-run: some rows recorded (the nodes may take seconds to start on a loaded machine)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (trace.exists() and len(trace.read_text().splitlines()) > 20):
+        time.sleep(0.05)
     os.kill(ecu, signal.SIGKILL)
     _, err = harness.communicate(timeout=30)
     assert harness.returncode == 1

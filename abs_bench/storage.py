@@ -216,13 +216,16 @@ def _asammdf():
 def trace_mf4(text: str | bytes) -> bytes:
     """trace.csv's text as MDF 4.10: one channel per column against t_s (the master), with
     its unit; deflate-compressed."""
+    import numpy as np
+
     asammdf = _asammdf()
     header, table = trace_table(text)
-    t = table[:, header.index("t_s")] if "t_s" in header else table[:, 0]
+    t = table[:, header.index("t_s")] if "t_s" in header else np.arange(len(table), dtype=float)
+    signals = [asammdf.Signal(table[:, i], t, name=name, unit=unit_of(name))
+               for i, name in enumerate(header) if name != "t_s"]
     mdf = asammdf.MDF(version="4.10")
-    mdf.append([asammdf.Signal(table[:, i], t, name=name, unit=unit_of(name))
-                for i, name in enumerate(header) if name != "t_s"],
-               comment="abs-sim trace (trace.csv's columns)")
+    if signals:                     # an empty trace.csv (a run that died at once): no channel
+        mdf.append(signals, comment="abs-sim trace (trace.csv's columns)")
     buffer = io.BytesIO()
     mdf.save(buffer, compression=2)
     mdf.close()

@@ -334,6 +334,14 @@ def test_a_campaign_keeps_mf4_traces_and_bus_logs_that_can_tools_read_back(tmp_p
     (tmp_path / "converted.mf4").write_bytes(storage.as_stored({"bus.asc": asc}, "mf4", True)["bus.mf4"])
     with can.LogReader(tmp_path / "converted.mf4") as reader:
         assert _frames_of(list(reader)) == _frames(asc)
+    # a run that died before its first row or frame: stored, and read as empty
+    empty = storage.as_stored({"trace.csv": "", "bus.asc": ""}, "mf4", True)
+    (tmp_path / "empty").mkdir()
+    for name, content in empty.items():
+        (tmp_path / "empty" / name).write_bytes(content)
+    assert results.read_trace(tmp_path / "empty" / "trace.csv")["V_mps"] == []
+    with can.LogReader(tmp_path / "empty" / "bus.mf4") as reader:
+        assert list(reader) == []
 
 
 def test_a_campaign_asked_for_mf4_without_asammdf_says_so_before_its_first_run(tmp_path, small, monkeypatch):

@@ -40,8 +40,7 @@ AUTO_ALL_UP_TO = 100           # campaigns up to this many runs keep everything 
 WORST = 20
 BULKY = ("trace.csv", "bus.asc")
 TRACE_FORMATS = ("csv", "npz", "mf4")
-COLUMNAR = {"npz": ("trace.npz",), "mf4": ("trace.mf4", "bus.mf4")}
-STORED_AS = (*BULKY, *(f"{name}.gz" for name in BULKY), *(n for names in COLUMNAR.values() for n in names))
+STORED_AS = (*BULKY, *(f"{name}.gz" for name in BULKY), "trace.npz", "trace.mf4", "bus.mf4")   # what a run may hold of them
 # a trace column's unit, by how its name ends (the names carry SI units: V_mps, T_m_nm)
 UNITS = (("_mps", "m/s"), ("_radps", "rad/s"), ("_nm", "N*m"), ("_m", "m"), ("_s", "s"))
 

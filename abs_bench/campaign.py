@@ -42,6 +42,7 @@ import tomli_w
 from msgspec import Meta
 from tqdm import tqdm
 
+from abs_common import compiled
 from abs_common.cli import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_STOPPED, version
 from abs_common.codec import Codec, load_dbc
 from abs_common.files import out_folder
@@ -411,14 +412,16 @@ class Summary:
     signum: int | None = None        # the signal that interrupted it (SIGTERM: exit 143)
     keep: str = "all"                # what was kept of each run (abs_bench.storage)
     size_bytes: int | None = None    # the campaign's folder
+    core: str = ""                   # compiled or pure Python (abs_common.compiled.describe)
 
     def line(self) -> str:
         extra = f", {self.not_stopped} did not stop" if self.not_stopped else ""
         stop = " (interrupted: rerun to finish)" if self.interrupted else ""
         size = (f"; {storage_mod.human(self.size_bytes)} on disk (traces kept: {self.keep})"
                 if self.size_bytes is not None else "")
+        core = f"; core: {self.core}" if self.core else ""
         return (f"{self.total} runs: {self.executed} executed, {self.reused} reused, "
-                f"{self.failed} failed{extra}{stop}{size}")
+                f"{self.failed} failed{extra}{stop}{size}{core}")
 
     @property
     def exit_code(self) -> int:
@@ -467,7 +470,9 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
     storage_mod.require(trace_format)     # mf4 without asammdf: said before the first run
     kept = storage_mod.Storage(storage_mod.policy(keep, len(tasks)), keep_worst,
                                trace_format=trace_format)
-    summary = Summary(total=len(tasks), keep=kept.keep if kept.keep != "worst" else f"worst {keep_worst} and failed")
+    summary = Summary(total=len(tasks), keep=kept.keep if kept.keep != "worst" else f"worst {keep_worst} and failed",
+                      core=compiled.describe() if scheduler is None else "")   # a cluster's: its workers'
+
     found: dict[str, dict] = {}
     todo = []
     for task in tasks:

@@ -9,7 +9,9 @@ braking), and an in-process "overhead" row of as many 20 ms runs (what a run cos
 cycles: building the nodes, the limit, result.json). ``--big N`` also times an N-run campaign
 (in-process, 2 workers). ``--against DIR``: the same rows for another checkout's code (a
 ``git worktree`` of an older commit), interleaved with this one's ``--repeat`` times, so the
-two are measured in the same minutes of the same machine. In a private network namespace.
+two are measured in the same minutes of the same machine. ``--against installed``: the package
+``pip install .`` put in this environment (compiled where it builds, abs_common.compiled)
+against this checkout's pure-Python source. In a private network namespace.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve()
-sys.path.insert(0, os.environ.get("ABS_CHECKOUT") or str(HERE.parents[1]))
+if os.environ.get("ABS_CHECKOUT") != "installed":
+    sys.path.insert(0, os.environ.get("ABS_CHECKOUT") or str(HERE.parents[1]))
 
 from abs_bench import campaign  # noqa: E402
 
@@ -93,7 +96,9 @@ def main() -> int:
         print(json.dumps(measure(ns.runs, ns.big)))
         return 0
     checkouts = {"this": str(HERE.parents[1])}
-    if ns.against:
+    if ns.against == "installed":
+        checkouts = {"installed": "installed", **checkouts}
+    elif ns.against:
         checkouts = {"against": str(Path(ns.against).resolve()), **checkouts}
     walls: dict[str, list[dict]] = {name: [] for name in checkouts}
     for _ in range(ns.repeat):
@@ -118,7 +123,7 @@ def main() -> int:
               f"per run (1 worker): {rate['in-process|1'] / rate['two processes|1']:.2f}x")
     if ns.against:
         a, b = ({row: min(w[row] for w in walls[n]) for row in walls[n][0]} for n in checkouts)
-        print("\nthis / against, time per run: " + ", ".join(
+        print(f"\nthis / {next(iter(checkouts))}, time per run: " + ", ".join(
             f"{row.replace('|', ' x')}: {b[row] / a[row]:.2f}" for row in a))
     return 0
 

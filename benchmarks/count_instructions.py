@@ -9,7 +9,9 @@ A child process runs the scenario in-process (the campaigns' ``--in-process``) o
 and freezes the heap as a campaign worker does, then ``n`` more times; it is run under
 ``valgrind --tool=callgrind`` with n = 1 and n = 3, and half the difference of the two counts
 is one run's instructions, without the imports and the warm-up. ``--against DIR``: the same
-for another checkout (a ``git worktree`` of an older commit). valgrind is about 50 times slower
+for another checkout (a ``git worktree`` of an older commit); ``--against installed``: for
+the package ``pip install .`` put in this environment (compiled where it builds,
+abs_common.compiled). valgrind is about 50 times slower
 than the run: a few minutes in all. Instructions are not time (a cache miss costs many), but
 the interpreter's work per cycle is what a change to pure Python moves. In a private network
 namespace, as anything that opens a bus.
@@ -49,7 +51,8 @@ def count(checkout: str, scenario: str, controller: str, n: int) -> int:
         done = subprocess.run(
             ["valgrind", "--tool=callgrind", f"--callgrind-out-file={tmp}/out",
              sys.executable, "-c", CHILD, scenario, controller, str(n)],
-            env={**os.environ, "PYTHONPATH": checkout, "PYTHONHASHSEED": "0"},
+            env={**{k: v for k, v in os.environ.items() if k != "PYTHONPATH"}, "PYTHONHASHSEED": "0",
+                 **({} if checkout == "installed" else {"PYTHONPATH": checkout})},
             capture_output=True, text=True, cwd=tmp)
     found = re.search(r"Collected : (\d+)", done.stderr)
     if done.returncode != 0 or not found:
@@ -69,7 +72,9 @@ def main() -> int:
               file=sys.stderr)
         return 2
     checkouts = {"this": str(HERE.parents[1])}
-    if ns.against:
+    if ns.against == "installed":
+        checkouts = {"installed": "installed", **checkouts}
+    elif ns.against:
         if not (Path(ns.against) / "abs_bench").is_dir():
             print(f"count_instructions: {ns.against}: not a checkout of this project", file=sys.stderr)
             return 2
@@ -86,7 +91,8 @@ def main() -> int:
         print(f"| {name} ({path}) | {per_run[name] / 1e9:.3f} G | {counts[name, 1] / 1e9:.3f} G "
               f"| {counts[name, 3] / 1e9:.3f} G |")
     if ns.against:
-        print(f"\nthis / against, per run: {per_run['this'] / per_run['against']:.3f}")
+        other = next(iter(checkouts))
+        print(f"\nthis / {other}, per run: {per_run['this'] / per_run[other]:.3f}")
     return 0
 
 

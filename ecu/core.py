@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 from abs_common.contract import ECU_MODES, mode_number
 from abs_common.records import record
@@ -108,7 +109,7 @@ class EcuState:
     T_mf_before_nm: float = 0.0   # ... and the ones before them
     T_hf_before_nm: float = 0.0
     peak: setpoint.PeakState | None = None
-    control: object = None     # the controller's own state (Controller.initial, .step)
+    control: Any = None        # the controller's own state (Controller.initial, .step)
     T_mavail_nm: float = 0.0   # last available regenerative torque (motor observer's limit)
     omega_prev: float | None = None   # last measured wheel speed, less its offset
     V_prev: float = 0.0
@@ -295,22 +296,23 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
     # whose speed difference spans it would read as a tyre force of several g
     step_seen = wheel.pending != 0.0 or wheel.f_sw_hat != o.wheel.f_sw_hat
     sw_quiet = 0 if step_seen else s.sw_quiet + 1
+    omega_prev = s.omega_prev
     sample_ok = (u.omega_ok and u.omega_fresh and u.V_ok and u.brake_ok and s.k > 2
-                 and s.omega_prev is not None and gap >= 1 and sw_quiet >= 2 and not track
+                 and omega_prev is not None and gap >= 1 and sw_quiet >= 2 and not track
                  and span - gap >= 0)
     mu_obs, lam_mid = 0.0, lam_hat
     # the brake torque over the cycles the sample spans (this one's, where nothing is missing)
     T_b_mid = sum(T_b_cycles[span - gap:span]) / gap if sample_ok else T_b_cycle
     mu_road = 0.0
-    if sample_ok:
-        F_direct = (T_b_mid + m.J_kgm2 * (omega_now - s.omega_prev) / (gap * Ts)) / m.R_m
+    if sample_ok and omega_prev is not None:
+        F_direct = (T_b_mid + m.J_kgm2 * (omega_now - omega_prev) / (gap * Ts)) / m.R_m
         mu_obs = F_direct * vehicle.theta_hat / m.g_mps2
         # the road's sample over the nominal weight (18), not the learnt one: a mass error
         # scales the curve and leaves its peak's slip alone, but a mass being learnt over the
         # onset (30 ms) bends the first samples up, and the first fit put a wet road's peak
         # at 0.2 (a 261 kg car on 350 kg)
         mu_road = F_direct / (m.m_hat_kg * m.g_mps2)
-        omega_mid = 0.5 * (omega_now + s.omega_prev)
+        omega_mid = 0.5 * (omega_now + omega_prev)
         V_mid = 0.5 * (V_hat_now + s.V_prev)
         lam_mid = (V_mid - omega_mid * m.R_m) / max(V_mid, p.smc.v_floor_mps)
     peak = s.peak or setpoint.initial(p.peak)

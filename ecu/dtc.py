@@ -15,7 +15,7 @@ No bus and no clock: ecu.node gathers the observations and passes the time in.
 from __future__ import annotations
 
 from dataclasses import field, replace
-from typing import Callable
+from typing import Any, Callable
 
 from abs_common.contract import ECU_MODES, mode_number
 from abs_common.diagnostics import (CLEARED, CONFIRMED, FAILED_SINCE_CLEAR, NOT_COMPLETED_SINCE_CLEAR,
@@ -31,7 +31,7 @@ AUTH_REASONS = ("bad_mac", "replayed", "unsynchronised")
 @record
 class Observations:
     """What the monitors look at in one control step."""
-    estimates: object                 # ecu.core.EcuOutputs: the fault estimates by field name
+    estimates: Any                    # ecu.core.EcuOutputs: the fault estimates by field name
     usable: dict[str, bool]           # each sensor frame usable (receive gate)
     stuck: dict[str, bool]            # ... its value frozen (ecu.degrade)
     implausible: dict[str, bool]      # ... failed the plausibility check since the last step
@@ -97,12 +97,13 @@ def _test(d) -> Callable[[Observations], bool | None]:
         enable_s, above = d.enable_after_ms * 1e-3 - 1e-9, d.enable_above_mps
         return lambda o: o.mass_at_bound \
             if o.moving and o.drive_s >= enable_s and o.estimates.V_hat_mps > above else None
+    frame = d.frame                   # None but for the three monitors of a frame
     if d.monitor == "stuck":
-        return lambda o, f=d.frame: o.stuck.get(f, False)
+        return lambda o: o.stuck.get(frame, False)
     if d.monitor == "implausible":
-        return lambda o, f=d.frame: o.implausible.get(f, False)
+        return lambda o: o.implausible.get(frame, False)
     if d.monitor == "lost":
-        return lambda o, f=d.frame: not o.usable.get(f, True)
+        return lambda o: not o.usable.get(frame, True)
     if d.monitor == "authentication":
         return lambda o: o.auth_failed
     modes = frozenset(mode_number(m, ECU_MODES) for m in d.modes)
@@ -118,7 +119,7 @@ def step(memory: Memory, monitors: Monitors, o: Observations, t_s: float,
     """One control step's tests into the memory. ``snapshot()`` is called only when a DTC is
     first detected since its last clear."""
     records = memory.records
-    changed = None
+    changed: list[Record] | None = None
     for i, test in enumerate(monitors.tests):
         result = test(o)
         if result is None:

@@ -417,7 +417,7 @@ def hydraulic_step(s: HydraulicState, T_h_meas: float | None, T_hf_sent_prev: fl
     else:
         T_bar = g.phi * s.T_h_hat + (1.0 - g.phi) * u                # (12), exact ZOH
     clipped = limit_now is not None and T_bar > limit_now
-    if clipped:
+    if clipped and limit_now is not None:
         T_bar = limit_now
     e = 0.0 if T_h_meas is None else T_h_meas - T_bar
     # a saturated actuator (at 0 or its limit) hides its bias on the saturated side only: no

@@ -43,6 +43,7 @@ import math
 from dataclasses import field
 
 import numpy as np
+from numpy import ndarray   # a record's field type by its own name (abs_common.compiled)
 
 from abs_common.records import record
 
@@ -91,7 +92,7 @@ class PeakParams:
 
 @record
 class PeakState:
-    S: np.ndarray          # rows [sum a a, sum a b, sum a y], a column per C2: a = 1-exp(-C2 lam), b = -lam
+    S: ndarray             # rows [sum a a, sum a b, sum a y], a column per C2: a = 1-exp(-C2 lam), b = -lam
     Syy: float
     W: float               # forgotten sample weight
     S_lam: float

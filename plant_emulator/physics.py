@@ -31,10 +31,15 @@ Physics kept honest:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import field
 
 from abs_common.records import record
 from abs_common.regen import MotorParams, available_regen_torque_nm
+
+# exact tuple types: compiled (abs_common.compiled), the wheel's arithmetic is on C doubles
+Constants = tuple[float, float, float, float, float, float, float, float, float, float]
+WheelRates = tuple[float, float, float, float, float]      # V, omega, dV, domega, loss power
 
 
 @record
@@ -107,7 +112,7 @@ def kinetic_energy_j(s: PlantState, p: PlantParams) -> float:
     return 0.5 * p.m_kg * s.V_mps ** 2 + 0.5 * p.J_kgm2 * s.omega_radps ** 2
 
 
-def _derivatives(y: tuple, u_m: float, u_h: float, p: PlantParams) -> tuple:
+def _derivatives(y: Sequence[float], u_m: float, u_h: float, p: PlantParams) -> tuple:
     _, V, omega, T_m, T_h, _, _, _ = y
     V, omega, dV, domega, loss = _wheel(V, omega, T_m + T_h, _constants(p))   # (1)-(7)
     dT_m = (u_m - T_m) / p.tau_m_s                          # eq (11)
@@ -115,7 +120,7 @@ def _derivatives(y: tuple, u_m: float, u_h: float, p: PlantParams) -> tuple:
     return (V, dV, domega, dT_m, dT_h, T_m * omega, T_h * omega, loss)
 
 
-def _constants(p: PlantParams) -> tuple:
+def _constants(p: PlantParams) -> Constants:
     """What :func:`_wheel` needs of the parameters, unpacked once per bus cycle."""
     t = p.tyre
     return (t.C1, t.C2, t.C3, t.C4, p.m_kg, p.J_kgm2, p.R_m, p.c_a, p.v_eps_mps, p.m_kg * p.g_mps2)
@@ -164,7 +169,7 @@ def step(s: PlantState, T_mf_nm: float, T_hf_nm: float, p: PlantParams, dt_s: fl
                       E_hyd_j=E_hyd, E_loss_j=E_loss)
 
 
-def _wheel(V: float, omega: float, T_b: float, k: tuple) -> tuple:
+def _wheel(V: float, omega: float, T_b: float, k: Constants) -> WheelRates:
     """(V, omega) clamped, their derivatives (1), (4), and the loss power, at braking torque
     T_b: the mechanical states of both integrators."""
     C1, C2, C3, C4, m, J, R, c_a, v_eps, mg = k

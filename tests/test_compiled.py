@@ -1,0 +1,124 @@
+"""The compiled core computes what the pure-Python one does, bit for bit (abs_common.compiled).
+
+``pip install .`` (the README's set-up, and .ci/run's) compiles the numeric cores with mypyc
+where it can; the tests themselves import this checkout's source, the pure-Python modules.
+This test runs ``benchmarks/same_runs.py`` both ways, in processes of their own: every
+bundled scenario with both controllers on both schedules, and a sample of the robustness
+campaign, then compares the digests of every trace.csv and result.json.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from abs_common import compiled
+
+ROOT = Path(__file__).resolve().parents[1]
+SAME_RUNS = ROOT / "benchmarks" / "same_runs.py"
+
+
+def _env() -> dict:
+    return {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+
+
+def _installed_compiled(tmp_path: Path) -> int:
+    """How many of the modules the installed package (not this checkout) has compiled."""
+    done = subprocess.run(
+        [sys.executable, "-c", "from abs_common import compiled; print(sum(compiled.loaded().values()))"],
+        cwd=tmp_path, env=_env(), capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f"abs-sim is not installed in this environment: {done.stderr.strip()[-200:]}")
+    return int(done.stdout)
+
+
+def test_the_checkout_runs_the_pure_python_modules():
+    assert not any(compiled.loaded().values()), \
+        "a compiled module in the source tree shadows its .py (remove the *.so files)"
+    assert compiled.describe().startswith("pure Python")
+    for module in compiled.MODULES:
+        assert (ROOT / compiled.source_file(module)).is_file(), module
+
+
+@pytest.mark.process
+def test_the_compiled_core_gives_the_same_traces_and_results_as_pure_python(tmp_path):
+    n = _installed_compiled(tmp_path)
+    if n == 0:
+        pytest.skip("the installed abs-sim is pure Python (an editable install, ABS_SIM_PURE=1 "
+                    "or no C compiler): nothing compiled to compare")
+    assert n == len(compiled.MODULES), "a build holds all the compiled modules or none"
+    digests = {}
+    for mode, flags in (("pure", []), ("compiled", ["--installed"])):
+        out = tmp_path / f"{mode}.txt"
+        done = subprocess.run([sys.executable, str(SAME_RUNS), "--every", "40", "--out", str(out),
+                               *flags], cwd=tmp_path, env=_env(), capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert ("core compiled" in done.stderr) == (mode == "compiled"), done.stderr
+        digests[mode] = out
+    lines = digests["pure"].read_text().splitlines()
+    assert len(lines) >= 16 + 9        # 4 scenarios x 2 schedules x 2 controllers; 396 / 40
+    compare = subprocess.run([sys.executable, str(SAME_RUNS), "--compare", str(digests["pure"]),
+                              str(digests["compiled"])], capture_output=True, text=True)
+    assert compare.returncode == 0, compare.stdout[-3000:]
+    assert compare.stdout.strip().endswith("0 differ")
+
+
+BUILTINS = {"float", "int", "str", "bool", "bytes", "tuple", "list", "dict", "set", "frozenset", "None"}
+
+
+def _names_bound_before(tree, stop) -> set[str]:
+    bound = set()
+    for node in tree.body:
+        if node is stop:
+            break
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            bound |= {(a.asname or a.name).split(".")[0] for a in node.names}
+        elif isinstance(node, (ast.ClassDef, ast.FunctionDef)):
+            bound.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            bound |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+    return bound
+
+
+def _compiled_module_aliases(tree, module: str) -> set[str]:
+    """The names the module binds to compiled modules (``from . import observers as obs``)."""
+    package = module.rsplit(".", 1)[0]
+    found = set()
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom):
+            base = package if node.level else ""
+            base = ".".join(p for p in (base, node.module) if p)
+            found |= {a.asname or a.name for a in node.names if f"{base}.{a.name}" in compiled.MODULES}
+        elif isinstance(node, ast.Import):
+            found |= {a.asname for a in node.names if a.asname and a.name in compiled.MODULES}
+    return found
+
+
+@pytest.mark.parametrize("module", compiled.MODULES)
+def test_a_compiled_modules_records_name_their_field_types_as_mypyc_finds_them(module):
+    """mypyc builds a record's ``__annotations__`` (which dataclasses reads) by looking each
+    field's type up by its bare name in the module's globals, unless the type is a builtin it
+    knows or a class of a compiled module: ``np.ndarray`` is looked up as ``ndarray``, and
+    ``object`` is not found at all. The module then fails at import, compiled only. So a field
+    of a compiled module's record is typed by a name the module binds before the class (or
+    ``Any`` for anything)."""
+    tree = ast.parse((ROOT / compiled.source_file(module)).read_text())
+    compiled_names = _compiled_module_aliases(tree, module)
+    wrong = []
+    for cls in (n for n in tree.body if isinstance(n, ast.ClassDef)):
+        bound = _names_bound_before(tree, cls) | BUILTINS
+        for field in (s for s in cls.body if isinstance(s, ast.AnnAssign)):
+            for node in ast.walk(field.annotation):
+                if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) \
+                        and node.value.id not in compiled_names:
+                    wrong.append(f"{cls.name}.{ast.unparse(field.target)}: {ast.unparse(node)}")
+                elif isinstance(node, ast.Name) and node.id not in bound and not any(
+                        isinstance(p, ast.Attribute) and p.value is node for p in ast.walk(field.annotation)):
+                    wrong.append(f"{cls.name}.{ast.unparse(field.target)}: {node.id}")
+    assert not wrong, wrong

@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import cantools
@@ -62,7 +63,7 @@ def _parse_dbc(path: Path, raw: bytes):
     quiet = logging.getLogger("cantools")
     level, quiet.level = quiet.level, logging.ERROR     # its warnings become our one line
     try:
-        db = cantools.database.load_string(text, database_format="dbc", strict=True)
+        db: Any = cantools.database.load_string(text, database_format="dbc", strict=True)
     except RecursionError:
         raise ConfigError(f"{path}: not a valid DBC: nested too deeply") from None
     except Exception as error:
@@ -214,7 +215,15 @@ class Codec:
             while len(_CONTRACTS) >= 8:
                 _CONTRACTS.pop(next(iter(_CONTRACTS)))
             _CONTRACTS[raw] = tables
-        self.__dict__.update(tables)        # read-only tables, shared; only the key is ours
+        # read-only tables, shared; only the key is ours
+        self.db = tables["db"]
+        self.frames: dict[str, FrameSpec] = tables["frames"]
+        self.diagnostic: dict[str, int] = tables["diagnostic"]     # UDS frames' IDs by name
+        self.bitrate: int = tables["bitrate"]
+        self._by_id: dict[int, tuple[FrameSpec, Any, dict]] = tables["_by_id"]
+        self._layouts: dict[str, Layout | None] = tables["_layouts"]
+        self._messages: dict[str, Any] = tables["_messages"]
+        self._ranges: dict[str, dict[str, tuple[float, float]]] = tables["_ranges"]
         self.path = path
         self.auth = Authenticator(key) if key is not None else None
 
@@ -256,7 +265,7 @@ class Codec:
         """A frame the compiled layout cannot express, by cantools."""
         name = spec.name
         ranges = self._ranges[name]
-        physical = {"Counter": 0 if spec.sync else msg_counter % COUNTER_MODULO}
+        physical: dict[str, Any] = {"Counter": 0 if spec.sync else msg_counter % COUNTER_MODULO}
         if spec.auth:
             physical["MAC"] = 0
             if spec.high_bits:
@@ -347,9 +356,9 @@ def _contract(path: Path, raw: bytes) -> dict:
     """What a Codec reads from a DBC: the frames, layouts, ranges and checks (ConfigError)."""
     db = _parse_dbc(path, raw)
     frames: dict[str, FrameSpec] = {}
-    by_id: dict[int, tuple[FrameSpec, object, dict]] = {}
+    by_id: dict[int, tuple[FrameSpec, Any, dict]] = {}
     layouts: dict[str, Layout | None] = {}
-    messages: dict[str, object] = {}
+    messages: dict[str, Any] = {}
     all_ranges: dict[str, dict[str, tuple[float, float]]] = {}
     # UDS over ISO-TP (DiagRequest/DiagResponse "yes"): raw transport frames, no E2E or
     # SecOC, no cycle; their IDs by name (ecu.diag serves them, abs_bench.diag asks)

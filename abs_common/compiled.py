@@ -35,6 +35,8 @@ MODULES = (
     "ecu.frames",
     "ecu.dtc",
     "ecu.core",
+    "abs_common.codec",
+    "abs_common.gate",
 )
 
 

@@ -179,11 +179,12 @@ class ReceiveGate:
         self.specs = {n: codec.frames[n] for n in names}
         self.freshness = freshness or RxFreshness(codec, node)
         self.resync_wanted = False       # see _noise: the node asks for a new trip and clears it
+        self.last_checked: tuple[str, int] | None = None   # see receive
         self.monitors = {n: FrameMonitor(
             math.ceil(self.config.timeout_factor * codec.cycle_s(n) / cycle_s - 1e-9), self.config,
             max(1, round(codec.cycle_s(n) / cycle_s))) for n in names}
         # an FV counts the sender's fastest cycle; this frame's FV advances this much per frame
-        fastest = {}
+        fastest: dict[str, float] = {}
         for spec in codec.frames.values():
             fastest[spec.sender] = min(fastest.get(spec.sender, math.inf), spec.cycle_s)
         self.fv_step = {n: max(1, round(codec.cycle_s(n) / fastest[codec.frames[n].sender]))
@@ -219,11 +220,11 @@ class ReceiveGate:
             return None
         monitor = self.monitors[name]
         spec = self.specs[name]
-        data = msg.data
-        if msg.is_error_frame or msg.is_remote_frame or msg.dlc != spec.dlc or len(data) != spec.dlc:
+        raw = msg.data
+        if msg.is_error_frame or msg.is_remote_frame or msg.dlc != spec.dlc or len(raw) != spec.dlc:
             self._noise(monitor, "bad_dlc")
             return None
-        data = bytes(data)
+        data = bytes(raw)
         fv = None
         if spec.auth:
             fv = self._authenticate(name, spec, monitor, data)
@@ -249,7 +250,7 @@ class ReceiveGate:
             status = monitor.classify(delta)
             self.stats.lost += monitor.lost - lost_before
             self.freshness.accept(name, fv)
-            counter = join(self.freshness.trip, fv)
+            counter = join(self.freshness.trip, fv)  # type: ignore[arg-type]  # authentic: a trip
         self.last_checked = (name, counter)
         if self.plausible is not None and not self.plausible(name, values, counter):
             self.stats.reject("implausible")           # genuine but impossible: the sender is faulty
@@ -292,7 +293,7 @@ class ReceiveGate:
         lost_before = monitor.lost
         status = monitor.classify(delta)
         self.stats.lost += monitor.lost - lost_before
-        if status == REPEATED or (status == WRONGSEQUENCE and delta >= 8):   # behind: a replay
+        if status == REPEATED or (status == WRONGSEQUENCE and delta is not None and delta >= 8):   # a replay
             self._noise(monitor, "repeated" if status == REPEATED else "replayed")
             return None
         monitor.last_counter = counter

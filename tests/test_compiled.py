@@ -68,6 +68,38 @@ def test_the_compiled_core_gives_the_same_traces_and_results_as_pure_python(tmp_
     assert compare.stdout.strip().endswith("0 differ")
 
 
+# the unit tests of the compiled modules, run again on the compiled build; but for the two that
+# monkeypatch a method of an instance, which a compiled (native) class does not allow
+UNIT_TESTS = ("test_gate.py", "test_receive_rules.py", "test_dbc.py", "test_ecu_core.py",
+              "test_observers.py", "test_physics.py", "test_diagnostics.py", "test_verdicts.py",
+              "test_freshness.py", "test_secoc.py")
+MONKEYPATCH_A_METHOD = (
+    "test_an_exception_inside_the_gate_is_counted_not_raised",                 # test_gate.py
+    "test_a_gate_without_a_trip_accepts_nothing_and_one_mac_is_tried_per_frame",   # test_freshness.py
+)
+
+
+@pytest.mark.process
+def test_the_compiled_modules_pass_their_unit_tests_compiled(tmp_path):
+    """Their error paths too (bad frames, replays, DBC checks, DTC debouncing), which the
+    bundled scenarios do not reach: the same tests, importing the installed package."""
+    if _installed_compiled(tmp_path) == 0:
+        pytest.skip("the installed abs-sim is pure Python: nothing compiled to test")
+    here = Path(__file__).resolve().parent
+    code = ("import sys, pytest\n"
+            "from abs_common import compiled\n"
+            "assert all(compiled.loaded().values()), compiled.describe()\n"
+            "sys.exit(pytest.main(sys.argv[1:]))\n")
+    done = subprocess.run(
+        [sys.executable, "-c", code, "-q", "-p", "no:cacheprovider", "-W", "ignore",
+         f"--rootdir={tmp_path}", *(str(here / t) for t in UNIT_TESTS),
+         "-k", " and ".join(f"not {name}" for name in MONKEYPATCH_A_METHOD)],
+        cwd=tmp_path, env=_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
+    assert " passed" in done.stdout and " failed" not in done.stdout
+    assert "2 deselected" in done.stdout, done.stdout[-500:]     # just those two
+
+
 BUILTINS = {"float", "int", "str", "bool", "bytes", "tuple", "list", "dict", "set", "frozenset", "None"}
 
 

@@ -28,7 +28,6 @@ whose ``reason`` is one of ``REASONS``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +84,7 @@ SYNC_PROFILE = "CMAC24-SYNC"    # freshness management frames (abs_common.freshn
 MSG_MASK = (1 << 32) - 1        # an FV is trip counter << 32 | message counter
 
 
-@dataclass(frozen=True)
+@record
 class FrameSpec:
     name: str
     frame_id: int

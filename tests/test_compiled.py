@@ -72,7 +72,7 @@ def test_the_compiled_core_gives_the_same_traces_and_results_as_pure_python(tmp_
 # monkeypatch a method of an instance, which a compiled (native) class does not allow
 UNIT_TESTS = ("test_gate.py", "test_receive_rules.py", "test_dbc.py", "test_ecu_core.py",
               "test_observers.py", "test_physics.py", "test_diagnostics.py", "test_verdicts.py",
-              "test_freshness.py", "test_secoc.py")
+              "test_freshness.py", "test_secoc.py", "test_records.py")
 MONKEYPATCH_A_METHOD = (
     "test_an_exception_inside_the_gate_is_counted_not_raised",                 # test_gate.py
     "test_a_gate_without_a_trip_accepts_nothing_and_one_mac_is_tried_per_frame",   # test_freshness.py

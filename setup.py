@@ -1,4 +1,4 @@
-"""The build: the package pyproject.toml declares, with its numeric cores compiled by mypyc where
+"""The build: the package pyproject.toml declares, with its hot modules compiled by mypyc where
 that works (abs_common/compiled.py says which and why). Otherwise the same package in pure
 Python, said once in the build log (``pip install -v`` shows it):
 

@@ -472,7 +472,6 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
                                trace_format=trace_format)
     summary = Summary(total=len(tasks), keep=kept.keep if kept.keep != "worst" else f"worst {keep_worst} and failed",
                       core=compiled.describe() if scheduler is None else "")   # a cluster's: its workers'
-
     found: dict[str, dict] = {}
     todo = []
     for task in tasks:

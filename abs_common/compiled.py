@@ -11,7 +11,8 @@ module is imported before a ``.py`` of the same name, so a compiled build runs c
 Both ways compute the same bits: mypyc's floats are C doubles, the interpreter's are too, and
 the same libm ``exp`` is called. ``tests/test_compiled.py`` runs every bundled scenario with
 every controller on both schedules both ways and compares the digests of trace.csv and
-result.json; ``benchmarks/bench_compiled.py`` times the two.
+result.json; ``benchmarks/bench_compiled.py`` times the two, ``benchmarks/count_instructions.py
+--against installed`` counts their instructions.
 
 Only stdlib here: ``setup.py`` reads :data:`MODULES` from this file before anything is installed.
 """
@@ -21,8 +22,9 @@ from __future__ import annotations
 import importlib.machinery
 import importlib.util
 
-# the pure numeric cores, each an import-light module of step functions and records; what is
-# compiled must type-check under mypy (``mypy`` on these files: no errors)
+# the hot modules of a cycle: the ECU's pure core and its helpers, the plant's physics, the
+# codec and the receive gate. What is compiled must type-check under mypy (no errors), and its
+# classes must keep to fixed attributes (docs/maintainers.md, "The compiled core")
 MODULES = (
     "abs_common.regen",
     "plant_emulator.physics",
@@ -56,7 +58,7 @@ def loaded() -> dict[str, bool]:
 
 
 def describe() -> str:
-    """One line for a summary: ``compiled (mypyc, 5 of 5 modules)`` or ``pure Python``."""
+    """One line for a summary: ``compiled (mypyc, N of N modules)`` or ``pure Python (...)``."""
     compiled = sum(loaded().values())
     if not compiled:
         return "pure Python (no compiled build installed: see abs_common.compiled)"

@@ -293,7 +293,7 @@ class ReceiveGate:
         lost_before = monitor.lost
         status = monitor.classify(delta)
         self.stats.lost += monitor.lost - lost_before
-        if status == REPEATED or (status == WRONGSEQUENCE and delta is not None and delta >= 8):   # a replay
+        if status == REPEATED or (status == WRONGSEQUENCE and delta is not None and delta >= 8):   # behind: a replay
             self._noise(monitor, "repeated" if status == REPEATED else "replayed")
             return None
         monitor.last_counter = counter

@@ -1,6 +1,6 @@
 """The compiled core computes what the pure-Python one does, bit for bit (abs_common.compiled).
 
-``pip install .`` (the README's set-up, and .ci/run's) compiles the numeric cores with mypyc
+``pip install .`` (the README's set-up, and .ci/run's) compiles the hot modules with mypyc
 where it can; the tests themselves import this checkout's source, the pure-Python modules.
 This test runs ``benchmarks/same_runs.py`` both ways, in processes of their own: every
 bundled scenario with both controllers on both schedules, and a sample of the robustness

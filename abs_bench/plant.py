@@ -11,6 +11,7 @@ input, 130/143 interrupted (the README's exit codes).
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from abs_common.codec import Codec, bus_load
 from abs_common.contract import CONTROLLER_KINDS
 from abs_common.errors import ConfigError, NodeError
 from abs_common.files import clear_folder, out_folder
+from abs_common import peers
 from abs_common.gate import freshness_slots
 from abs_common.timing import LOCKSTEP_TIMEOUT_S
 from plant_emulator.node import Lockstep, PlantNode, Realtime
@@ -35,6 +37,13 @@ from . import scenario as scenario_mod
 from .report import results
 
 OWN_FILES = ("result.json", "trace.csv", "bus.asc")   # cleared at start: never an old run's
+
+
+def pid_list(text: str) -> tuple[int, ...]:
+    try:
+        return peers.parse_pids(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def build_parser():
@@ -49,6 +58,10 @@ def build_parser():
     parser.add_argument("--dbc", help="bus contract (default: the bundled dbc/abs.dbc)")
     parser.add_argument("--lockstep-timeout", type=number(0.0, 60.0, open_low=True), default=LOCKSTEP_TIMEOUT_S,
                         metavar="S", help="wait this long for each TorqueCommand before counting it lost")
+    parser.add_argument("--lockstep-peers", type=pid_list, default=(), metavar="PID,...",
+                        help="lockstep: the processes answering (the ECU's, a gateway's); the "
+                        "timeout then counts only while all of them sleep (Linux), so a loaded "
+                        "machine cannot make a cycle time out (abs-sim run names them)")
     parser.add_argument("--startup-timeout", type=number(0.0, 3600.0, open_low=True), default=30.0,
                         metavar="S", help="wait this long for the ECU to appear")
     parser.add_argument("--realtime", action="store_true",
@@ -94,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"abs-plant: {sc.name} on {spec.describe(bus)}, waiting for the ECU",
                   file=sys.stderr, flush=True)
         driver = (Realtime(ns.send_jitter_us * 1e-6, ns.seed, ns.clock_spin_us * 1e-6) if ns.realtime
-                  else Lockstep(ns.lockstep_timeout))
+                  else Lockstep(ns.lockstep_timeout, peers=peers.watch(ns.lockstep_peers)))
         status, reason = "completed", None
         try:
             node.run(driver, stop)

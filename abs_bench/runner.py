@@ -323,6 +323,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
             plant = Child("abs-plant", module_command("abs_bench.plant", *plant_bus_args, *dbc_args,
                                         "--scenario", sc_path, "--out", str(out), "--quiet",
                                         "--lockstep-timeout", repr(lockstep_timeout_s),
+                                        "--lockstep-peers", ",".join(str(c.proc.pid) for c in (ecu, injector) if c),
                                         "--secoc-state", str(state["plant"]),
                                         *(["--realtime"] if realtime else []), *plant_extra),
                           out / "plant.log", plant_cpu, env)

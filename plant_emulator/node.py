@@ -39,6 +39,7 @@ from abs_common.contract import COMMAND_MODES, ECU_MODES, PLANT_MODES, mode_numb
 from abs_common.errors import NodeError
 from abs_common.freshness import FvmStats, Master, join
 from abs_common.gate import ReceiveGate, RxFreshness, freshness_slots
+from abs_common.peers import PEER_SLICE_S, Peers
 from abs_common.records import record
 from abs_common.secoc import FreshnessStore
 from abs_common.stats import FrameStats
@@ -230,10 +231,13 @@ class Trace:
 # --- drivers ---------------------------------------------------------------------------------
 class Lockstep:
     """Step k uses the command answering step k's sensor frames. ``pump`` (in-process bench):
-    called after the sensors are sent, so an ECU in the same thread can answer."""
+    called after the sensors are sent, so an ECU in the same thread can answer. ``peers``
+    (abs_common.peers): the ECU's and the gateway's processes; the timeout counts only while
+    they all sleep, so a descheduled or stopped ECU cannot make a cycle time out."""
 
-    def __init__(self, timeout_s: float = LOCKSTEP_TIMEOUT_S, pump: Callable[[], None] | None = None) -> None:
-        self.timeout_s, self.pump = timeout_s, pump
+    def __init__(self, timeout_s: float = LOCKSTEP_TIMEOUT_S, pump: Callable[[], None] | None = None,
+                 peers: Peers | None = None) -> None:
+        self.timeout_s, self.pump, self.peers = timeout_s, pump, peers
 
     def start(self, node: "PlantNode") -> None:
         pass
@@ -242,7 +246,7 @@ class Lockstep:
         send()
         if self.pump is not None:
             self.pump()
-        values = node.await_command(counter, self.timeout_s)
+        values = node.await_command(counter, self.timeout_s, self.peers)
         if values is None:
             node.stats.timeouts += 1
         return values
@@ -472,16 +476,22 @@ class PlantNode:
             state = tick(state, current, False, cfg, t + start, Ts - start)[0]
         return state
 
-    def await_command(self, sync: int, timeout_s: float) -> dict | None:
+    def await_command(self, sync: int, timeout_s: float, peers: Peers | None = None) -> dict | None:
         """The command answering this cycle's sensors (SyncCounter ``sync``). If none comes
         within ``timeout_s``, the newest late one that answers one of the last
         ``command_deadline`` cycles (what a real plant applies: the latest valid command it
-        has), counted ``late``; else None."""
-        deadline = time.monotonic() + timeout_s
+        has), counted ``late``; else None. ``peers`` (abs_common.peers): the timeout counts
+        only time in which none of them works (waits checked every ``PEER_SLICE_S``)."""
+        left = timeout_s
         late, late_age = None, COUNTER_MODULO
         while True:
-            decoded = self.receive(max(0.0, deadline - time.monotonic()))
+            t0 = time.monotonic()
+            decoded = self.receive(max(0.0, left if peers is None else min(left, PEER_SLICE_S)))
+            if peers is None or not peers.busy():
+                left -= time.monotonic() - t0
             if decoded is None:
+                if left > 0.0:
+                    continue
                 if late is not None:                      # applied, and counted late
                     self.stats.late += 1
                     self.command_age = late_age

@@ -4,8 +4,12 @@ within a stated number of cycles, the mode entered, the stopping distance bounde
 
 import csv
 import json
+import os
+import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import can
@@ -176,6 +180,58 @@ def test_lockstep_with_rules_is_deterministic(abs_sim):
     a, b = abs_sim.run("paper-fig8", "aftsmc", rules), abs_sim.run("paper-fig8", "aftsmc", rules)
     assert (Path(a["out"]) / "trace.csv").read_bytes() == (Path(b["out"]) / "trace.csv").read_bytes()
     assert a["nodes"]["ecu"] == b["nodes"]["ecu"] and a["modes"] == b["modes"]
+
+
+def children(marker: bytes) -> list[int]:
+    """This process's children whose command line holds ``marker``."""
+    found = []
+    for name in os.listdir("/proc"):
+        try:
+            stat = Path(f"/proc/{name}/stat").read_bytes()
+            cmdline = Path(f"/proc/{name}/cmdline").read_bytes()
+        except (OSError, ValueError):
+            continue
+        if int(stat[stat.rfind(b")") + 2:].split()[1]) == os.getpid() and marker in cmdline:
+            found.append(int(name))
+    return found
+
+
+def test_lockstep_stays_deterministic_while_the_ecu_and_the_gateway_are_stalled(abs_sim):
+    """A loaded machine descheduling the ECU or the gateway past the plant's 50 ms timeout
+    (here: SIGSTOP for 150 ms, six times) changes no byte of the trace: the harness names
+    them to the plant (--lockstep-peers), whose timeout counts only while they sleep."""
+    rules = [{"frame": "WheelSpeed", "action": "corrupt", "probability": 0.1, "start_s": 0.3},
+             {"frame": "VehicleSpeed", "action": "drop", "probability": 0.1, "start_s": 0.3}]
+    quiet = abs_sim.run("paper-fig8", "aftsmc", rules)
+    trace_csv = abs_sim.folder / "run-2" / "trace.csv"
+    stalled = []
+
+    def stall() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            ecu, gateway = children(b"-m\0ecu\0"), children(b"abs_bench.gateway")
+            if ecu and gateway and trace_csv.exists() and len(trace_csv.read_bytes().splitlines()) > 100:
+                break
+            time.sleep(0.005)
+        else:
+            return
+        for pid in (ecu[0], gateway[0]) * 3:
+            rows = len(trace_csv.read_bytes().splitlines())
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.15)
+            os.kill(pid, signal.SIGCONT)
+            stalled.append(rows)
+            time.sleep(0.1)
+
+    staller = threading.Thread(target=stall)
+    staller.start()
+    loaded = abs_sim.run("paper-fig8", "aftsmc", rules)
+    staller.join()
+    # every stall fell inside the run (its trace still grew after the last)
+    assert len(stalled) == 6 and stalled[-1] < len(trace_csv.read_bytes().splitlines()) - 1
+    assert (Path(quiet["out"]) / "trace.csv").read_bytes() == trace_csv.read_bytes()
+    assert quiet["nodes"]["plant"]["timeouts"] == loaded["nodes"]["plant"]["timeouts"] > 0
+    assert loaded["nodes"]["plant"]["late"] == 0
 
 
 RULES = """

@@ -23,8 +23,9 @@ import importlib.machinery
 import importlib.util
 
 # the hot modules of a cycle: the ECU's pure core and its helpers, the plant's physics, the
-# codec and the receive gate. What is compiled must type-check under mypy (no errors), and its
-# classes must keep to fixed attributes (docs/maintainers.md, "The compiled core")
+# codec and the receive gate, and the two nodes around them. What is compiled must type-check
+# under mypy (no errors), and its classes must keep to fixed attributes (docs/maintainers.md,
+# "The compiled core")
 MODULES = (
     "abs_common.regen",
     "plant_emulator.physics",
@@ -39,6 +40,8 @@ MODULES = (
     "ecu.core",
     "abs_common.codec",
     "abs_common.gate",
+    "ecu.node",
+    "plant_emulator.node",
 )
 
 

@@ -17,6 +17,7 @@ import math
 import random
 import struct
 from collections import deque
+from collections.abc import Callable
 from typing import Protocol
 
 import can
@@ -311,7 +312,7 @@ class DiagLink:
                                       txid=ids[uds.response]))
             for rxid, functional in self.rx_ids.items()}
         self.errors = 0
-        self.on_reset = None         # called after an ECUReset's response has gone
+        self.on_reset: Callable[[], None] | None = None   # called after an ECUReset's response has gone
 
     def accepts(self, msg: can.Message) -> bool:
         return not msg.is_extended_id and msg.arbitration_id in self.rx_ids \

@@ -27,9 +27,12 @@ import hashlib
 import logging
 import random
 import time
+from collections.abc import Callable
 from dataclasses import replace
+from typing import Any
 
 import can
+from mypy_extensions import mypyc_attr
 
 from abs_common import diagnostics
 from abs_common.codec import Codec
@@ -69,6 +72,7 @@ def _dbc_hash(codec: Codec) -> str:
 
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)   # compiled (abs_common.compiled): subclassable
 class EcuNode:
     def __init__(self, bus: can.BusABC, codec: Codec, params: EcuParams,
                  gate_config: GateConfig | None = None,
@@ -100,7 +104,7 @@ class EcuNode:
         self.release_age_s = 0.0           # clock schedule: this release's age of the newest sample
         self._command_age_s = 0.0          # ... and the last step's (when its request acted)
         self.schedule: ClockSchedule | None = None   # the clock schedule, once started
-        self._latest_fv: dict[str, int] = {}   # the FV of each frame's newest accepted sample
+        self._latest_fv: dict[str, int | None] = {}   # the FV of each frame's newest accepted sample
         self._feedback_fv: int | None = None   # this drive's newest accepted BrakeFeedback FV
         self._actuators_unknown = False        # since the last step's torques (frames.feedback_unknown)
         self.same_cycle_releases = 0      # clock schedule: releases with no plant cycle to step for
@@ -122,16 +126,16 @@ class EcuNode:
         self._last_ws_counter: int | None = None
         self.last_ws_wall = -1e9
         self._last_announce = -1e9
-        self.bus_log = None              # a can.Listener that sees every frame, if logging
-        self.step_log = None             # an ecu.steplog.StepLog: every step's inputs, if kept
+        self.bus_log: can.Listener | None = None   # a can.Listener that sees every frame, if logging
+        self.step_log: Any = None        # an ecu.steplog.StepLog: every step's inputs, if kept
         self._ws_steps = 0               # plant cycles since the drive began (its log clock)
         self._drive_epoch: float | None = None   # the wall time the drive began
         self.log_errors = 0
         self.last_ws_stamp = -1e18      # arrival stamp (msg.timestamp) of the newest WheelSpeed
         self.ws_current = True          # the newest wheel speed is young enough to use
-        self.clock = time                # perf_counter, time, monotonic: the wall clock, or a
+        self.clock: Any = time           # perf_counter, time, monotonic: the wall clock, or a
                                          # simulated one (abs_bench.virtual)
-        self.status_printer = None       # called with a readable line about once a second
+        self.status_printer: Callable[[str], None] | None = None   # called with a readable line about once a second
         self._last_status_line = time.monotonic()
         # diagnostics: DTCs from the monitors each step (ecu.dtc), UDS for a tester (ecu.diag)
         self.catalogue = diagnostics.load()
@@ -387,11 +391,12 @@ class EcuNode:
         reasons = self.stats.rejected_by_reason
         auth = sum(reasons[r] for r in dtc.AUTH_REASONS)
         t = self.drive_time_s()
+        state = self.state
         seen = dtc.Observations(
             out, {n: self.gate.usable(n) for n in SENSOR_FRAMES},
             {n: s.stuck for n, s in self._stuck.items()}, self._implausible,
             auth > self._auth_failures, out.mode, out.V_hat_mps > self.standstill_mps, t,
-            observers.drift_found(self.state.observers.vehicle, self.params.model))
+            state is not None and observers.drift_found(state.observers.vehicle, self.params.model))
         self._auth_failures = auth
         if self._implausible:
             self._implausible = {}
@@ -473,7 +478,10 @@ class EcuNode:
         release in a plant cycle already stepped for."""
         elapsed = (frames.release_cycles(self.release_age_s, self.params.Ts_s, self.params.node.release_phase)
                    if self.clock_schedule else None)
-        found = frames.step_instant(self._instant, self._last_ws_counter, self._latest_fv, elapsed, restart,
+        ws_fv = self._last_ws_counter
+        if ws_fv is None:                  # no WheelSpeed yet: nothing to step for
+            return None
+        found = frames.step_instant(self._instant, ws_fv, self._latest_fv, elapsed, restart,
                                     self.params.command_delay_cycles, self.gate_config.max_delta_counter)
         if found is None:
             return None

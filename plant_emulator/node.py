@@ -31,8 +31,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol, TextIO, cast
 
 import can
+from mypy_extensions import mypyc_attr
 
 from abs_common.codec import COUNTER_MODULO, Codec
 from abs_common.contract import COMMAND_MODES, ECU_MODES, PLANT_MODES, mode_number
@@ -148,18 +150,34 @@ class BusLog:
             self.writer = None
 
 
-class _Text(io.StringIO):
-    """Text a writer closes when it stops, still readable after (getvalue)."""
+class _Text:
+    """The file a writer writes to and closes when it stops, its text still readable after
+    (getvalue). Not an io.StringIO subclass: a compiled class cannot extend one
+    (abs_common.compiled)."""
+
+    def __init__(self) -> None:
+        self.closed = False
+        self._parts: list[str] = []
+
+    def write(self, text: str) -> int:
+        self._parts.append(text)
+        return len(text)
+
+    def flush(self) -> None:
+        pass
 
     def close(self) -> None:
         pass
+
+    def getvalue(self) -> str:
+        return "".join(self._parts)
 
 
 def bus_log_text(frames: list[tuple]) -> str:
     """Recorded frames (BusLog.frames) as the ASC log BusLog writes during a run (the
     header's date is now)."""
-    text = _Text(newline="")
-    writer = can.ASCWriter(text)
+    text = _Text()
+    writer = can.ASCWriter(cast(TextIO, text))     # what the writer uses of a file: write, flush, close
     for stamp, arbitration_id, extended, dlc, data, is_rx, error, remote in frames:
         writer.on_message_received(can.Message(
             timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=extended, dlc=dlc,
@@ -183,6 +201,7 @@ def trace_text(rows: list[tuple]) -> str:
     return text.getvalue()
 
 
+@mypyc_attr(serializable=True)   # compiled (abs_common.compiled): it crosses to workers by pickle
 @dataclass
 class Recording:
     """A run's trace rows and bus frames held in memory instead of written as they come (a
@@ -229,6 +248,19 @@ class Trace:
 
 
 # --- drivers ---------------------------------------------------------------------------------
+class Driver(Protocol):
+    """What runs a plant's cycles (:meth:`PlantNode.run`): :class:`Lockstep`,
+    :class:`Realtime`, or the bench's simulated clock (abs_bench.virtual). One with an
+    ``arrivals(node, k)`` method hands the commands that came during a cycle to the actuators
+    as they arrived."""
+
+    def start(self, node: "PlantNode") -> None: ...
+
+    def exchange(self, node: "PlantNode", k: int, counter: int, send: Callable[[], None]) -> dict | None: ...
+
+    def after(self, node: "PlantNode", k: int) -> None: ...
+
+
 class Lockstep:
     """Step k uses the command answering step k's sensor frames. ``pump`` (in-process bench):
     called after the sensors are sent, so an ECU in the same thread can answer. ``peers``
@@ -306,6 +338,7 @@ class Realtime:
 
 
 # --- the node --------------------------------------------------------------------------------
+@mypyc_attr(allow_interpreted_subclasses=True)   # compiled (abs_common.compiled): subclassable
 class PlantNode:
     def __init__(self, bus: can.BusABC, codec: Codec, cfg: PlantConfig,
                  out_dir: Path | None = None, startup_timeout_s: float = 30.0,
@@ -483,7 +516,8 @@ class PlantNode:
         has), counted ``late``; else None. ``peers`` (abs_common.peers): the timeout counts
         only time in which none of them works (waits checked every ``PEER_SLICE_S``)."""
         left = timeout_s
-        late, late_age = None, COUNTER_MODULO
+        late: dict | None = None
+        late_age = COUNTER_MODULO
         while True:
             t0 = time.monotonic()
             decoded = self.receive(max(0.0, left if peers is None else min(left, PEER_SLICE_S)))
@@ -537,7 +571,7 @@ class PlantNode:
         return tuple(sent)
 
     # --- the run ---------------------------------------------------------------
-    def run(self, driver: Lockstep | Realtime, should_stop=lambda: False) -> dict:
+    def run(self, driver: Driver, should_stop=lambda: False) -> dict:
         """Wait for the ECU, run the stop, return the trace columns. On any exit the trace and
         the bus log are flushed and closed, and ``self.trace.rows`` holds every step done."""
         cfg, Ts = self.cfg, self.Ts
@@ -561,7 +595,9 @@ class PlantNode:
         plant_mode = PLANT_NORMAL
         cmd = Command()
         since_applied = self.command_deadline + 1    # no command applied yet
-        pending = None                               # the last cycle, integrated at this tick
+        # the last cycle, integrated at this tick
+        pending: tuple[physics.PlantState, Command, bool, float] | None = None
+        cmd_ok = 0                                   # this cycle awaited a command and got it
         arrivals = getattr(driver, "arrivals", None)
         n_steps = int(round(cfg.duration_s / Ts))
         self._flush_heard()                   # the handshake's frames, at the old epoch
@@ -619,11 +655,11 @@ class PlantNode:
                               and cmd.mode != STANDBY)
                     plant_mode = PLANT_NORMAL if usable else PLANT_BASE_BRAKING
                 base = plant_mode == PLANT_BASE_BRAKING
-                applied = Command(0.0, cfg.driver_demand_nm, STANDBY) if base else cmd
+                acting = Command(0.0, cfg.driver_demand_nm, STANDBY) if base else cmd
                 st = self.ecu_status
                 self._flush_row()
                 self._row = (t, state.V_mps, state.omega_radps, lam, state.x_m, state.T_m_nm,
-                             state.T_h_nm, m.V_mps, m.omega_radps, applied.T_mf_nm, applied.T_hf_nm,
+                             state.T_h_nm, m.V_mps, m.omega_radps, acting.T_mf_nm, acting.T_hf_nm,
                              cmd_ok, st.get("EcuMode", 0), st.get("SlipEstimate", 0.0),
                              st.get("HydraulicFaultEstimate", 0.0),
                              st.get("SpeedSensorFaultEstimate", 0.0), f.hydraulic_actuator,

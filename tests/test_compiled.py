@@ -13,6 +13,7 @@ import ast
 import os
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -35,6 +36,27 @@ def _installed_compiled(tmp_path: Path) -> int:
     if done.returncode != 0:
         pytest.skip(f"abs-sim is not installed in this environment: {done.stderr.strip()[-200:]}")
     return int(done.stdout)
+
+
+def test_a_wheel_built_where_a_c_compiler_works_is_compiled(tmp_path):
+    """The build falls back to pure Python on any type error a compiled module gains, saying so
+    only in the build log: an installed wheel (not an editable install, not ABS_SIM_PURE=1)
+    on a machine with a C compiler must hold every compiled module, or CI would pass on a
+    build that compiled nothing."""
+    done = subprocess.run([sys.executable, "-c", "import abs_common; print(abs_common.__file__)"],
+                          cwd=tmp_path, env=_env(), capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip("abs-sim is not installed in this environment")
+    if Path(done.stdout.strip()).resolve().is_relative_to(ROOT):
+        pytest.skip("an editable install: pure Python by design")
+    if os.environ.get("ABS_SIM_PURE") == "1":
+        pytest.skip("ABS_SIM_PURE=1")
+    cc = sysconfig.get_config_var("CC") or "cc"
+    if subprocess.run(f"{cc} --version", shell=True, capture_output=True).returncode != 0:
+        pytest.skip(f"no working C compiler ({cc})")
+    assert _installed_compiled(tmp_path) == len(compiled.MODULES), (
+        "the installed build is pure Python although a C compiler works: a compiled module "
+        "no longer type-checks under mypyc (pip install -v . says which line)")
 
 
 def test_the_checkout_runs_the_pure_python_modules():
@@ -68,16 +90,21 @@ def test_the_compiled_core_gives_the_same_traces_and_results_as_pure_python(tmp_
     assert compare.stdout.strip().endswith("0 differ")
 
 
-# the unit tests of the compiled modules, run again on the compiled build; but for the two that
-# monkeypatch a method of an instance, which a compiled (native) class does not allow
+# the unit tests of the compiled modules, run again on the compiled build (the nodes' too: the
+# two-process runs start the installed package's nodes); but for those that monkeypatch what a
+# compiled module calls: a method of an instance (a native class refuses it) or a function
+# another compiled module calls (bound when it was compiled: the patch is never called)
 UNIT_TESTS = ("test_gate.py", "test_receive_rules.py", "test_dbc.py", "test_ecu_core.py",
               "test_observers.py", "test_physics.py", "test_diagnostics.py", "test_verdicts.py",
-              "test_freshness.py", "test_secoc.py", "test_records.py")
-MONKEYPATCH_A_METHOD = (
-    "test_an_exception_inside_the_gate_is_counted_not_raised",                 # test_gate.py
-    "test_a_gate_without_a_trip_accepts_nothing_and_one_mac_is_tried_per_frame",   # test_freshness.py
-)
-
+              "test_freshness.py", "test_secoc.py", "test_records.py", "test_steplog.py",
+              "test_time_triggered.py", "test_virtual_time.py", "test_end_to_end.py",
+              "test_bus_faults.py")
+MONKEYPATCHED = {   # name: how many tests it is (parameters)
+    "test_an_exception_inside_the_gate_is_counted_not_raised": 1,                # test_gate.py
+    "test_a_gate_without_a_trip_accepts_nothing_and_one_mac_is_tried_per_frame": 1,  # test_freshness.py
+    "test_the_plant_integrator_matches_rk4_on_every_bundled_scenario": 1,        # physics.step
+    "test_after_an_ecu_stall_its_steps_compute_for_the_plants_cycle_again": 3,   # ecu.core.step
+}
 
 @pytest.mark.process
 def test_the_compiled_modules_pass_their_unit_tests_compiled(tmp_path):
@@ -93,11 +120,11 @@ def test_the_compiled_modules_pass_their_unit_tests_compiled(tmp_path):
     done = subprocess.run(
         [sys.executable, "-c", code, "-q", "-p", "no:cacheprovider", "-W", "ignore",
          f"--rootdir={tmp_path}", *(str(here / t) for t in UNIT_TESTS),
-         "-k", " and ".join(f"not {name}" for name in MONKEYPATCH_A_METHOD)],
+         "-k", " and ".join(f"not {name}" for name in MONKEYPATCHED)],
         cwd=tmp_path, env=_env(), capture_output=True, text=True)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
     assert " passed" in done.stdout and " failed" not in done.stdout
-    assert "2 deselected" in done.stdout, done.stdout[-500:]     # just those two
+    assert f"{sum(MONKEYPATCHED.values())} deselected" in done.stdout, done.stdout[-500:]   # just those
 
 
 BUILTINS = {"float", "int", "str", "bool", "bytes", "tuple", "list", "dict", "set", "frozenset", "None"}

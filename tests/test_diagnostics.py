@@ -244,7 +244,7 @@ def test_a_udsoncan_tester_reads_the_dtcs_of_a_faulted_drive_clears_them_and_may
 
 def test_abs_sim_diag_reads_writes_a_calibration_after_security_access_and_resets(
         ecu_process, channel, tmp_path):
-    from tests.conftest import run_cli
+    from conftest import run_cli
     info = run_cli("abs-sim", "diag", "read", "controller_name", "smc_k", "--channel", channel, "--json")
     assert info.returncode == 0, info.stderr
     assert json.loads(info.stdout) == {"controller_name": "aftsmc", "smc_k": 60.0}

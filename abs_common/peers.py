@@ -14,7 +14,7 @@ that takes, so whether a cycle times out depends on the frames alone. The nodes 
 their sockets while they wait (the ECU's frame schedule, the gateway's select), and a frame
 wakes its receiver before the sender's send returns, so "every peer asleep and no command
 queued" means none is coming. The plant's ``silent_abort_s`` (an ECU that never answers)
-still bounds the wait on the wall clock.
+bounds the wait on the wall clock: after it, the whole wait counts.
 
 Where ``/proc`` has no task states (not Linux), :func:`watch` returns None and the timeout is
 wall-clock time, as without peers.

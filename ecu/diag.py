@@ -313,6 +313,11 @@ class DiagLink:
             for rxid, functional in self.rx_ids.items()}
         self.errors = 0
         self.on_reset: Callable[[], None] | None = None   # called after an ECUReset's response has gone
+        # a stack holds work (frames queued, a response going out, a request to take): poll
+        # has something to do even without a new frame. Without it, and in the default
+        # session with no reset pending, a poll (once a receive turn, every control cycle) is
+        # a no-op and returns at once
+        self._busy = False
 
     def accepts(self, msg: can.Message) -> bool:
         return not msg.is_extended_id and msg.arbitration_id in self.rx_ids \
@@ -321,10 +326,14 @@ class DiagLink:
     def on_frame(self, msg: can.Message) -> None:
         self.queues[self.rx_ids[msg.arbitration_id]].append(isotp.CanMessage(
             arbitration_id=msg.arbitration_id, dlc=msg.dlc, data=bytes(msg.data)))
+        self._busy = True
 
     def poll(self, now: float) -> None:
         services = self.services
+        if not self._busy and services.session == DEFAULT and not services.pending_reset:
+            return
         services.expire(now)
+        busy = False
         for functional, stack in self.stacks.items():
             if not self.queues[functional] and not stack.transmitting() and not stack.available():
                 continue
@@ -334,6 +343,8 @@ class DiagLink:
                 if response is not None:
                     stack.send(response)
                     stack.process()
+            busy = busy or bool(self.queues[functional]) or stack.transmitting() or stack.available()
+        self._busy = busy
         if services.pending_reset and not any(s.transmitting() for s in self.stacks.values()):
             services.reset()
             if self.on_reset is not None:

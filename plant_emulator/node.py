@@ -514,15 +514,19 @@ class PlantNode:
         within ``timeout_s``, the newest late one that answers one of the last
         ``command_deadline`` cycles (what a real plant applies: the latest valid command it
         has), counted ``late``; else None. ``peers`` (abs_common.peers): the timeout counts
-        only time in which none of them works (waits checked every ``PEER_SLICE_S``)."""
+        only time in which none of them works (waits checked every ``PEER_SLICE_S``), and all
+        of it after ``silent_abort_s`` of waiting (a peer that never sleeps again: stopped for
+        good, or in a loop), so the run still ends with the ECU silent."""
         left = timeout_s
+        began = time.monotonic()
         late: dict | None = None
         late_age = COUNTER_MODULO
         while True:
             t0 = time.monotonic()
             decoded = self.receive(max(0.0, left if peers is None else min(left, PEER_SLICE_S)))
-            if peers is None or not peers.busy():
-                left -= time.monotonic() - t0
+            now = time.monotonic()
+            if peers is None or not peers.busy() or now - began > self.silent_abort_s:
+                left -= now - t0
             if decoded is None:
                 if left > 0.0:
                     continue

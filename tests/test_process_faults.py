@@ -254,3 +254,39 @@ def test_nodes_with_different_keys_say_what_was_heard_and_why_it_was_refused(tmp
     line = plant.stderr.strip().splitlines()[-1]
     assert "no ECU heard" in line and "bad_mac" in line and "another key" in line, line
     assert "is abs-ecu running" not in line
+
+
+@pytest.mark.process
+def test_a_lockstep_peer_stopped_for_good_ends_the_run_as_a_silent_ecu(tmp_path):
+    """--lockstep-peers holds the plant's timeout while the ECU is stopped (SIGSTOP: state T,
+    not asleep), so a stop of a few seconds costs only time; but an ECU that never runs again
+    must not hold the run for ever: after the plant's 10 s silence bound the run ends, failed,
+    naming the silent ECU, with what it recorded."""
+    channel = fresh_channel()
+    out = tmp_path / "run"
+    env = {**os.environ, "ABS_SECOC_KEY": TEST_KEY.hex()}
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", "--channel", channel, "--quiet",
+                            "--secoc-state", str(tmp_path / "ecu.fv")], env=env)
+    plant = subprocess.Popen([sys.executable, "-m", "abs_bench.plant", "--channel", channel, "--scenario",
+                              "nominal", "--out", str(out), "--quiet", "--lockstep-timeout", "0.05",
+                              "--lockstep-peers", str(ecu.pid)], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 150:
+            assert time.monotonic() < deadline and plant.poll() is None
+            time.sleep(0.005)
+        ecu.send_signal(signal.SIGSTOP)
+        stopped = time.monotonic()
+        _, err = plant.communicate(timeout=60)
+        waited = time.monotonic() - stopped
+    finally:
+        for p in (plant, ecu):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    result = json.loads((out / "result.json").read_text())
+    assert plant.returncode == 1 and result["status"] == "failed", err
+    assert "ECU silent" in result["reason"] and "Traceback" not in err
+    assert 10.0 <= waited < 30.0
+    # the wait held the timeout while the ECU was stopped: one cycle timed out, at the bound
+    assert result["nodes"]["plant"]["timeouts"] == 1, result["nodes"]["plant"]

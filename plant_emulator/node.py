@@ -525,7 +525,10 @@ class PlantNode:
             t0 = time.monotonic()
             decoded = self.receive(max(0.0, left if peers is None else min(left, PEER_SLICE_S)))
             now = time.monotonic()
-            if peers is None or not peers.busy() or now - began > self.silent_abort_s:
+            # a slice that ended on a frame counts (the peers need not be looked at: an answer
+            # in time costs no /proc read); one that ended empty counts if they all sleep
+            if decoded is not None or peers is None or now - began > self.silent_abort_s \
+                    or not peers.busy():
                 left -= now - t0
             if decoded is None:
                 if left > 0.0:

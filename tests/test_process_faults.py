@@ -30,6 +30,21 @@ controllers = ["aftsmc"]
 """
 
 
+def wait_for_rows(out: Path, plant: subprocess.Popen, rows: int) -> None:
+    """Until the running plant's trace.csv has ``rows`` lines (a minute at most)."""
+    deadline = time.monotonic() + 60
+    while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < rows:
+        assert time.monotonic() < deadline and plant.poll() is None
+        time.sleep(0.005)
+
+
+def kill(*procs: subprocess.Popen) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
 def harness(*args, timeout=120, **kw):
     return subprocess.run([sys.executable, "-c", HARNESS, *args], capture_output=True, text=True,
                           timeout=timeout, **kw)
@@ -122,19 +137,13 @@ def test_an_ecu_stopped_for_a_while_mid_stop_hands_over_and_takes_back_the_brake
                             "--secoc-state", str(tmp_path / "ecu.fv"),
                             *(["--schedule", "clock"] if realtime else [])], env=env)
     try:
-        deadline = time.monotonic() + 60
-        while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 150:
-            assert time.monotonic() < deadline and plant.poll() is None
-            time.sleep(0.005)
+        wait_for_rows(out, plant, 150)
         ecu.send_signal(signal.SIGSTOP)
         time.sleep(pause_s)
         ecu.send_signal(signal.SIGCONT)
         plant.wait(120)
     finally:
-        for p in (plant, ecu):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill(plant, ecu)
     result = json.loads((out / "result.json").read_text())
     with open(out / "trace.csv") as f:
         trace = list(csv.DictReader(f))
@@ -271,19 +280,13 @@ def test_a_lockstep_peer_stopped_for_good_ends_the_run_as_a_silent_ecu(tmp_path)
                               "nominal", "--out", str(out), "--quiet", "--lockstep-timeout", "0.05",
                               "--lockstep-peers", str(ecu.pid)], env=env, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while not (out / "trace.csv").exists() or len((out / "trace.csv").read_text().splitlines()) < 150:
-            assert time.monotonic() < deadline and plant.poll() is None
-            time.sleep(0.005)
+        wait_for_rows(out, plant, 150)
         ecu.send_signal(signal.SIGSTOP)
         stopped = time.monotonic()
         _, err = plant.communicate(timeout=60)
         waited = time.monotonic() - stopped
     finally:
-        for p in (plant, ecu):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill(plant, ecu)
     result = json.loads((out / "result.json").read_text())
     assert plant.returncode == 1 and result["status"] == "failed", err
     assert "ECU silent" in result["reason"] and "Traceback" not in err

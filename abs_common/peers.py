@@ -40,11 +40,8 @@ class Peers:
 
     def __init__(self, pids: tuple[int, ...]) -> None:
         self.pids = pids
-        self.checks = 0
-        self.busy_seen = 0
 
     def busy(self) -> bool:
-        self.checks += 1
         for pid in self.pids:
             try:
                 tids = os.listdir(f"/proc/{pid}/task")
@@ -60,7 +57,6 @@ class Peers:
                 # the last ")"
                 end = stat.rfind(b")")
                 if end >= 0 and end + 2 < len(stat) and stat[end + 2] not in IDLE_STATES:
-                    self.busy_seen += 1
                     return True
         return False
 

@@ -22,8 +22,9 @@ from __future__ import annotations
 import importlib.machinery
 import importlib.util
 
-# the hot modules of a cycle: the ECU's pure core and its helpers, the plant's physics, the
-# codec and the receive gate, and the two nodes around them. What is compiled must type-check
+# the hot modules of a cycle: the ECU's pure core and its helpers, the plant's physics, SecOC's
+# MAC and the freshness bookkeeping (two MACs a frame), the codec and the receive gate, and the
+# two nodes around them. What is compiled must type-check
 # under mypy (no errors), and its classes must keep to fixed attributes (docs/maintainers.md,
 # "The compiled core")
 MODULES = (
@@ -38,6 +39,8 @@ MODULES = (
     "ecu.frames",
     "ecu.dtc",
     "ecu.core",
+    "abs_common.secoc",
+    "abs_common.freshness",
     "abs_common.codec",
     "abs_common.gate",
     "ecu.node",

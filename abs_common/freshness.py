@@ -244,8 +244,8 @@ class Slave:
         else:
             value = self.nonce = self._new_nonce() & MSG_MASK
             self.stats.requests += 1
-            if reason == REASON_LOST:     # bound to the trip: a later trip cannot replay it
-                fv = join(self.trip, 0)
+            if reason == REASON_LOST and self.trip is not None:   # bound to the trip: a
+                fv = join(self.trip, 0)                             # later one cannot replay it
         return [self.codec.encode(REQUEST, {"Reason": reason, "Nonce": value}, fv)]
 
     def on_sync(self, msg: can.Message) -> bool:
@@ -254,11 +254,11 @@ class Slave:
         if values is None:
             self.stats.reject("bad_dlc")
             return False
-        trip, reply = int(values["TripCounter"]), int(values["Reply"])
-        if reply and self.nonce is None:
+        trip, reply, nonce = int(values["TripCounter"]), int(values["Reply"]), self.nonce
+        if reply and nonce is None:
             self.stats.reject("unsolicited")
             return False
-        fv = join(trip, self.nonce if reply else 0)
+        fv = join(trip, nonce if reply and nonce is not None else 0)
         if not self.codec.authentic(self.codec.frames[SYNC], bytes(msg.data), fv):
             self.stats.reject("bad_mac")
             return False

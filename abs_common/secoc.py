@@ -150,7 +150,10 @@ class FreshnessStore:
     def __init__(self, path: Path | None, names: tuple[str, ...], fingerprint: str) -> None:
         self.names = {n: i for i, n in enumerate(names)}
         size = self.HEADER + 8 * len(names)
-        self.path, self._file, self._lock = path, None, None
+        self.path = path
+        self._file: int | None = None
+        self._lock: socket.socket | None = None
+        self._map: bytearray | mmap.mmap
         self.created = True
         if path is None:
             self._map = bytearray(size)
@@ -209,7 +212,7 @@ class FreshnessStore:
             self._lock = None
 
     def close(self) -> None:
-        if self._file is not None:
+        if self._file is not None and isinstance(self._map, mmap.mmap):
             self._map.close()
             os.close(self._file)
             self._file = None

@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
 """Benchmark against the transport's floor: bare python-can echo, lockstep, ECU step, real time.
 
-    python benchmarks/bench_realtime.py [--write docs/bench-realtime.md]
+    python benchmarks/bench_realtime.py [--write docs/bench-realtime.md] [--step]
+
+``--step``: only the ECU step (3. below). ``ABS_CHECKOUT=installed``: the package ``pip install
+.`` put in this environment (compiled where it builds, abs_common.compiled) instead of this
+checkout's source; run it from outside the checkout.
 
 Measured side by side in one run on the default transport (udp_loopback), nodes pinned to a
 CPU each as the harness does:
@@ -32,7 +36,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+if os.environ.get("ABS_CHECKOUT") != "installed":    # installed: the package pip put here
+    sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
 import numpy as np  # noqa: E402
@@ -235,7 +240,17 @@ def main() -> int:
     parser.add_argument("--rt-pairs", type=int, default=2,
                         help="real time: floor, then (ECU, floor) this many times")
     parser.add_argument("--write", help="write the tables to this Markdown file")
+    parser.add_argument("--step", action="store_true",
+                        help="only the ECU step alone (3.), of the modules this Python imports")
     ns = parser.parse_args()
+    if ns.step:
+        from abs_common import compiled
+        with tempfile.TemporaryDirectory() as tmp:
+            compute = ecu_step_compute(Path(tmp))
+        print(f"ECU step alone, authentication on, {compiled.describe()}: median "
+              f"{np.median(compute) * 1e6:.1f} us, p99 {np.percentile(compute, 99) * 1e6:.1f} us "
+              f"over {compute.size} cycles")
+        return 0
     lines = []
     Ts = 0.002
     load_before = os.getloadavg()[0]

@@ -13,18 +13,71 @@ every record of the project, and ``benchmarks/count_instructions.py`` counts the
 A record whose fields need more than plain values and defaults (``InitVar``, ``init=False``
 without a default) keeps the dataclass's ``__init__``; ``__post_init__`` is called as the
 dataclass calls it.
+
+**Compiled** (abs_common.compiled), a record of a compiled module is a native class: its fields
+are C struct members, which compiled code reads without a dictionary lookup (an unboxed double
+for a ``float``). mypyc makes a class native only under a decorator it knows, so type checkers
+(and so mypyc) see ``record`` as ``dataclasses.dataclass`` itself; at run time mypyc hands the
+native class to this ``record``, which makes it the same frozen dataclass, without slots (a
+native class has no ``__dict__`` to save). Its ``__init__`` is the same fast one, through the
+members' descriptors, made at the first call (when mypyc has put them back on the class); it
+pickles field by field (``__reduce__``), since a native class's own state setter would go
+through the frozen ``__setattr__``. Compiled, a field's type is enforced: a ``float`` field
+given an ``int`` holds it as a float, and a value of the wrong type is a ``TypeError``. The
+types checkers see are those of a plain (mutable) dataclass: that a record is frozen is held
+at run time, by ``FrozenInstanceError``, in both builds.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import TypeVar, dataclass_transform
+from typing import TYPE_CHECKING, TypeVar
 
 T = TypeVar("T", bound=type)
 
 
-@dataclass_transform(frozen_default=True, field_specifiers=(dataclasses.field,))
-def record(cls: T) -> T:
+if TYPE_CHECKING:                  # what mypyc must see to make a compiled module's record native
+    from dataclasses import dataclass as record
+else:
+    def record(cls):
+        """``@dataclass(frozen=True, slots=True)`` with a faster ``__init__``; a compiled
+        module's native class, the same frozen dataclass without slots."""
+        if "__mypyc_attrs__" in cls.__dict__:         # a native class, handed over by mypyc
+            return _native(cls)
+        return _python(cls)
+
+
+def _native(cls: type) -> type:
+    dataclasses.dataclass(frozen=True)(cls)
+    dataclass_init = cls.__init__
+    cls.__record_dataclass_init__ = dataclass_init          # kept for tests/test_records.py
+
+    def __init__(self, *args, **kwargs):
+        # mypyc takes the fields' descriptors off the class while the dataclass decorator
+        # runs (it would read them as defaults), and puts them back after: find them now
+        init = _fast_init(cls) or dataclass_init
+        cls.__init__ = init
+        init(self, *args, **kwargs)
+
+    cls.__init__ = __init__
+    cls.__reduce__ = _reduce
+    return cls
+
+
+def _reduce(self):
+    return _rebuild, (type(self), tuple(getattr(self, f.name) for f in dataclasses.fields(self)))
+
+
+def _rebuild(cls: type, values: tuple):
+    """A native record from its fields' values, as pickled (no ``__init__``, no
+    ``__post_init__``: what was pickled was checked when it was made)."""
+    obj = cls.__new__(cls)
+    for f, value in zip(dataclasses.fields(cls), values):
+        cls.__dict__[f.name].__set__(obj, value)
+    return obj
+
+
+def _python(cls: T) -> T:
     cls = dataclasses.dataclass(frozen=True, slots=True)(cls)
     init = _fast_init(cls)
     if init is not None:

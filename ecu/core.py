@@ -375,7 +375,7 @@ def step(s: EcuState, u: EcuInputs, p: EcuParams, gains: obs.ObserverGains) -> t
             degraded=u.degraded), p)
         # ControlOutputs; a plug-in that returns the torque alone reports the ECU's own slip
         T_breq = float(getattr(c_out, "T_breq_nm", c_out))
-        lam = getattr(c_out, "lam", lam_hat)
+        lam = float(getattr(c_out, "lam", lam_hat))     # a numpy scalar, an int: a float
         if not math.isfinite(T_breq):          # a plug-in's NaN never reaches the actuators
             T_breq = 0.0
         if V < p.smc.v_floor_mps:              # walking pace: slip is undefined, finish the stop

@@ -40,16 +40,35 @@ def test_the_cores_records_are_built_fast():
     assert len(RECORDS) >= 40
 
 
+def native(cls: type) -> bool:
+    """A compiled module's record (abs_common.records): its fields' types are enforced, and a
+    float, int, bool or tuple-of-floats field holds C values, boxed anew on each read."""
+    return "__mypyc_attrs__" in cls.__dict__
+
+
+UNBOXED = {"float": lambda n: 0.25 + n, "int": lambda n: 7 + n, "bool": lambda n: n % 2 == 1}
+
+
+def kind(f: dataclasses.Field) -> str | None:
+    """The field's type by name (compiled, ``__annotations__`` holds the class itself)."""
+    return f.type if isinstance(f.type, str) else getattr(f.type, "__name__", None)
+
+
 def arguments(cls: type, with_defaults: bool) -> tuple[list, dict]:
-    """A distinct object for every required field (and every defaulted one with_defaults)."""
+    """A distinct object for every required field (and every defaulted one with_defaults); for
+    a native record's float, int, bool and str fields, a distinct value of that type."""
     args, kwargs = [], {}
-    for f in dataclasses.fields(cls):
+    for n, f in enumerate(dataclasses.fields(cls)):
         if not f.init:
             continue
         defaulted = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
         if defaulted and not with_defaults:
             continue
         value = object() if not defaulted else ("given", f.name)
+        if native(cls) and kind(f) in UNBOXED:
+            value = UNBOXED[kind(f)](n)
+        elif native(cls) and kind(f) == "str":
+            value = f"given {f.name}"
         if f.kw_only:
             kwargs[f.name] = value
         else:
@@ -66,7 +85,7 @@ def test_the_fast_init_builds_what_the_dataclass_builds(cls):
     for with_defaults in (False, True):
         args, kwargs = arguments(cls, with_defaults)
         try:
-            expected = object.__new__(cls)
+            expected = cls.__new__(cls)          # a compiled (native) class refuses object's
             cls.__record_dataclass_init__(expected, *args, **kwargs)
         except Exception as error:         # a __post_init__ that checks its values: the same error
             with pytest.raises(type(error)):
@@ -77,7 +96,9 @@ def test_the_fast_init_builds_what_the_dataclass_builds(cls):
         for mine, theirs, f in zip(field_values(built), field_values(expected), dataclasses.fields(cls)):
             made_anew = (f.default_factory is not dataclasses.MISSING and not with_defaults
                          or hasattr(cls, "__post_init__"))     # a factory's, or __post_init__'s
-            if made_anew:
+            if native(cls):            # a C value (a float, a tuple of floats) boxed anew
+                assert mine == theirs or mine != mine and theirs != theirs, f.name   # NaN too
+            elif made_anew:
                 assert mine == theirs, f.name
             else:
                 assert mine is theirs, f.name      # the very object passed, or the same default

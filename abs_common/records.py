@@ -23,7 +23,8 @@ native class has no ``__dict__`` to save). Its ``__init__`` is the same fast one
 members' descriptors, made at the first call (when mypyc has put them back on the class); it
 pickles field by field (``__reduce__``), since a native class's own state setter would go
 through the frozen ``__setattr__``. Compiled, a field's type is enforced: a ``float`` field
-given an ``int`` holds it as a float, and a value of the wrong type is a ``TypeError``. The
+holds a float made of what it is given (an ``int``, a numpy scalar), and a ``bool`` field given
+an ``int``, or an ``int`` field given a float, is a ``TypeError``. The
 types checkers see are those of a plain (mutable) dataclass: that a record is frozen is held
 at run time, by ``FrozenInstanceError``, in both builds.
 """

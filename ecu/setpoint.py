@@ -175,48 +175,131 @@ def peak_of(C1: float, C2: float, C3: float, C4V: float, lo: float = 0.003, hi: 
 
 
 def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, float, float]] | None:
-    """The best curve of the grid and its peak slip, or None while the data cannot tell."""
+    """The best curve of the grid and its peak slip, or None while the data cannot tell.
+
+    Element by element over the C2 grid (40 curves), in the order and with the operations of
+    the array form it was first written in (numpy's where, maximum, argmin: NaN first), so
+    it gives the same bits; ``tests/test_ecu_core.py`` holds the two equal."""
     if s.W < p.min_weight:
         return None
     mean = s.S_lam / s.W
     if s.S_lam2 / s.W - mean * mean < p.min_spread ** 2:
         return None
-    aa, ab, ay = s.S
-    bb, by = s.S_bb, s.S_by
-    det = aa * bb - ab * ab
-    safe = np.where(np.abs(det) > 1e-12, det, np.inf)
-    C1 = (bb * ay - ab * by) / safe
-    C3 = (aa * by - ab * ay) / safe
-    neg = C3 < 0.0                          # the curve may not rise for ever: C3 >= 0
-    C1 = np.where(neg, ay / np.maximum(aa, 1e-12), C1)
-    C3 = np.where(neg, 0.0, C3)
-    # ... nor fall below zero: a locked tyre still brakes, mu(1) = C1 (1 - e^-C2) - C3 >= 0,
-    # so C3 <= r C1 with r = 1 (the presets have C3 <= 0.51 C1). A curve that falls that
-    # steeply fits samples of two roads at once (a change during a probe: high grip at low
-    # slip, low grip at high slip) and would hide the change.
+    aa_g: list[float] = s.S[0].tolist()
+    ab_g: list[float] = s.S[1].tolist()
+    ay_g: list[float] = s.S[2].tolist()
+    bb, by, Syy = s.S_bb, s.S_by, s.Syy
     r = p.c3_max_ratio
-    steep = C3 > r * C1
-    C1 = np.where(steep, (ay + r * by) / np.maximum(aa + 2.0 * r * ab + r * r * bb, 1e-12), C1)
-    C3 = np.where(steep, r * C1, C3)
-    resid = s.Syy - 2.0 * (C1 * ay + C3 * by) + (C1 * C1 * aa + 2.0 * C1 * C3 * ab + C3 * C3 * bb)
-    resid = np.where(C1 > 0.0, resid, np.inf)
-    j = int(np.argmin(resid))
-    if not math.isfinite(float(resid[j])):
+    inf = math.inf
+    C1s: list[float] = []
+    C3s: list[float] = []
+    resid: list[float] = []
+    for g in range(len(aa_g)):
+        aa, ab, ay = aa_g[g], ab_g[g], ay_g[g]
+        det = aa * bb - ab * ab
+        safe = det if abs(det) > 1e-12 else inf
+        C1 = (bb * ay - ab * by) / safe
+        C3 = (aa * by - ab * ay) / safe
+        if C3 < 0.0:                        # the curve may not rise for ever: C3 >= 0
+            C1 = ay / _maximum(aa, 1e-12)
+            C3 = 0.0
+        # ... nor fall below zero: a locked tyre still brakes, mu(1) = C1 (1 - e^-C2) - C3 >= 0,
+        # so C3 <= r C1 with r = 1 (the presets have C3 <= 0.51 C1). A curve that falls that
+        # steeply fits samples of two roads at once (a change during a probe: high grip at low
+        # slip, low grip at high slip) and would hide the change.
+        if C3 > r * C1:
+            C1 = (ay + r * by) / _maximum(aa + 2.0 * r * ab + r * r * bb, 1e-12)
+            C3 = r * C1
+        e = Syy - 2.0 * (C1 * ay + C3 * by) + (C1 * C1 * aa + 2.0 * C1 * C3 * ab + C3 * C3 * bb)
+        C1s.append(C1)
+        C3s.append(C3)
+        resid.append(e if C1 > 0.0 else inf)
+    j = _argmin(resid)
+    best = resid[j]
+    if not math.isfinite(best):
         return None
-    C = (float(C1[j]), p.C2_grid[j], float(C3[j]))
+    C = (C1s[j], p.C2_grid[j], C3s[j])
     # curves the samples cannot tell from the best (a residual within flat_chi2 noise
     # variances of it): on a flat road (ice, snow past its peak) many C2 fit, with peaks
     # from 0.02 to 0.1 and beyond. The set-point is then the slip whose worst share of its
     # peak over all of them is largest, not the peak of whichever fitted best by chance
-    tol = float(resid[j]) + p.flat_chi2 * max(float(resid[j]), 0.0) / max(s.W - 3.0, 1.0)
-    near = np.flatnonzero(resid <= tol)
-    if near.size < 2:
+    tol = best + p.flat_chi2 * max(best, 0.0) / max(s.W - 3.0, 1.0)
+    near = [g for g in range(len(resid)) if resid[g] <= tol]
+    if len(near) < 2:
         return peak_of(C[0], C[1], C[2], C4V), C
-    lam = _LAM_GRID[:, None]                 # eq (5) for every near curve over the slip grid
-    mu = (C1[near] * (1.0 - np.exp(np.multiply.outer(_LAM_GRID, _neg_grid(p.C2_grid)[near])))
-          - C3[near] * lam) * np.exp(-C4V * lam)
-    share = np.min(mu / np.maximum(mu.max(axis=0), 1e-12), axis=1)
-    return float(_LAM_GRID[int(np.argmax(share))]), C
+    # eq (5) for every near curve over the slip grid: mu[i][n], its peak over i per curve,
+    # then each slip's worst share of a curve's peak
+    table = _exp_table(p.C2_grid)
+    mu: list[list[float]] = []
+    peak = [0.0] * len(near)
+    for i in range(len(_LAM)):
+        lam = _LAM[i]
+        speed = math.exp(-C4V * lam)
+        row_e = table[i]
+        row = [(C1s[g] * (1.0 - row_e[g]) - C3s[g] * lam) * speed for g in near]
+        mu.append(row)
+        peak = row if i == 0 else [_maximum(a, b) for a, b in zip(peak, row)]
+    floor = [_maximum(m, 1e-12) for m in peak]
+    share: list[float] = []
+    for row in mu:
+        worst = row[0] / floor[0]
+        for n in range(1, len(row)):
+            worst = _minimum(worst, row[n] / floor[n])
+        share.append(worst)
+    return _LAM[_argmax(share)], C
+
+
+def _maximum(a: float, b: float) -> float:
+    """numpy.maximum of two floats: NaN if either is."""
+    return a if a != a or a >= b else b
+
+
+def _minimum(a: float, b: float) -> float:
+    return a if a != a or a <= b else b
+
+
+def _argmin(values: list[float]) -> int:
+    """numpy.argmin: the first NaN, else the first smallest."""
+    j, best = 0, values[0]
+    if best != best:
+        return 0
+    for i in range(1, len(values)):
+        v = values[i]
+        if v != v:
+            return i
+        if v < best:
+            j, best = i, v
+    return j
+
+
+def _argmax(values: list[float]) -> int:
+    """numpy.argmax: the first NaN, else the first largest."""
+    j, best = 0, values[0]
+    if best != best:
+        return 0
+    for i in range(1, len(values)):
+        v = values[i]
+        if v != v:
+            return i
+        if v > best:
+            j, best = i, v
+    return j
+
+
+_LAM: tuple[float, ...] = tuple(float(x) for x in _LAM_GRID)
+_TABLES: dict[int, tuple[tuple[float, ...], list[list[float]]]] = {}
+
+
+def _exp_table(C2_grid: tuple[float, ...]) -> list[list[float]]:
+    """e^(-C2 lam) for every slip of the set-point's grid (rows) and every C2 (columns), made
+    once per grid: the same bits as numpy's exp of the same products."""
+    hit = _TABLES.get(id(C2_grid))
+    if hit is None or hit[0] is not C2_grid:
+        if len(_TABLES) > 8:
+            _TABLES.clear()
+        rows = np.exp(np.multiply.outer(_LAM_GRID, _neg_grid(C2_grid))).tolist()
+        hit = _TABLES[id(C2_grid)] = (C2_grid, rows)
+    return hit[1]
 
 
 def _absorb(S: np.ndarray, S_bb: float, S_by: float, samples: tuple, beta: float,

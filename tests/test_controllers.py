@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import abs_bench
@@ -22,6 +23,7 @@ from abs_common.errors import ConfigError
 from ecu import controllers
 from ecu.controllers import AFTSMC, SMC, ControlOutputs
 from ecu.params import EcuParams
+from ecu.smc import smc_torque_nm
 
 ROOT = Path(__file__).resolve().parents[1]
 PI = str(ROOT / "examples" / "pi_slip")
@@ -90,6 +92,33 @@ def test_a_controller_object_runs_in_process_and_its_nan_never_reaches_a_brake(t
     assert (run.trace["T_hf_cmd_nm"] == 0.0).all() and (run.trace["T_mf_cmd_nm"] == 0.0).all()
     with pytest.raises(ConfigError, match="in-process only"):
         abs_bench.run("nominal", controller=Broken(), in_process=False, out=tmp_path / "p")
+
+
+@dataclass(frozen=True)
+class NumpyLaw:
+    """A law written with numpy: its torque and slip come back as numpy float32 scalars (not
+    Python floats), as a user's array code gives them."""
+    name: str = "numpy-law"
+    uses_estimates: bool = True
+
+    def initial(self, params):
+        return None
+
+    def step(self, state, u, params):
+        lam = np.float32(u.lam_ref)
+        T_breq, _, _ = smc_torque_nm(u.omega_radps, u.V_mps, u.F_x_n, params.model, params.smc,
+                                     setpoint=float(lam))
+        return None, ControlOutputs(T_breq_nm=np.float32(T_breq), lam=lam)
+
+
+def test_a_law_returning_numpy_scalars_runs_as_a_python_float_law_does(tmp_path):
+    """The ECU takes what a plug-in returns as floats: a compiled build (abs_common.compiled),
+    whose records enforce their fields' types, must not count an internal error each step."""
+    run = abs_bench.run("paper-fig8", controller=NumpyLaw(), out=tmp_path / "np")
+    assert run.status == "completed" and run.verdict == "stopped", run.result.get("reason")
+    assert run.result["nodes"]["ecu"]["rejected_by_reason"].get("internal", 0) == 0
+    assert run.first_mode("ecu", "Custom") is not None
+    assert run.ratio < 1.1
 
 
 @pytest.mark.process

@@ -1,5 +1,8 @@
 """The control core: equivalent control (eq 17 corrected), SMC direction, distribution."""
 
+import math
+
+import numpy as np
 import pytest
 
 from abs_common.regen import available_regen_torque_nm
@@ -163,3 +166,79 @@ def test_a_braked_wheel_reading_no_tyre_force_is_not_taken_for_a_free_rolling_on
     else:
         assert out.V_hat_mps == pytest.approx(omega * R, abs=0.05)
         assert out.f_sv_hat_mps == pytest.approx(1.0, abs=0.05)
+
+
+def _fit_as_arrays(s, p, C4V):
+    """ecu.setpoint._fit as it was first written, on numpy arrays over the C2 grid: the
+    reference the element-by-element form must give the bits of."""
+    from ecu import setpoint
+    if s.W < p.min_weight:
+        return None
+    mean = s.S_lam / s.W
+    if s.S_lam2 / s.W - mean * mean < p.min_spread ** 2:
+        return None
+    aa, ab, ay = s.S
+    bb, by = s.S_bb, s.S_by
+    det = aa * bb - ab * ab
+    safe = np.where(np.abs(det) > 1e-12, det, np.inf)
+    C1 = (bb * ay - ab * by) / safe
+    C3 = (aa * by - ab * ay) / safe
+    neg = C3 < 0.0
+    C1 = np.where(neg, ay / np.maximum(aa, 1e-12), C1)
+    C3 = np.where(neg, 0.0, C3)
+    r = p.c3_max_ratio
+    steep = C3 > r * C1
+    C1 = np.where(steep, (ay + r * by) / np.maximum(aa + 2.0 * r * ab + r * r * bb, 1e-12), C1)
+    C3 = np.where(steep, r * C1, C3)
+    resid = s.Syy - 2.0 * (C1 * ay + C3 * by) + (C1 * C1 * aa + 2.0 * C1 * C3 * ab + C3 * C3 * bb)
+    resid = np.where(C1 > 0.0, resid, np.inf)
+    j = int(np.argmin(resid))
+    if not math.isfinite(float(resid[j])):
+        return None
+    C = (float(C1[j]), p.C2_grid[j], float(C3[j]))
+    tol = float(resid[j]) + p.flat_chi2 * max(float(resid[j]), 0.0) / max(s.W - 3.0, 1.0)
+    near = np.flatnonzero(resid <= tol)
+    if near.size < 2:
+        return setpoint.peak_of(C[0], C[1], C[2], C4V), C
+    grid = setpoint._LAM_GRID
+    lam = grid[:, None]
+    mu = (C1[near] * (1.0 - np.exp(np.multiply.outer(grid, -np.asarray(p.C2_grid)[near])))
+          - C3[near] * lam) * np.exp(-C4V * lam)
+    share = np.min(mu / np.maximum(mu.max(axis=0), 1e-12), axis=1)
+    return float(grid[int(np.argmax(share))]), C
+
+
+def test_the_set_points_curve_fit_gives_the_bits_of_its_array_form():
+    """ecu.setpoint._fit runs element by element over the C2 grid (numpy's calls on 40-element
+    arrays were a twentieth of a run); it must pick the same curve and the same set-point to
+    the last bit, on roads from ice to dry, flat and peaked, across road changes, with noise."""
+    from ecu import setpoint
+    from ecu.params import EcuParams
+    params = EcuParams(controller="aftsmc")
+    p, C4, Ts = params.peak, params.model.C4_s_per_m, params.Ts_s
+    rng = np.random.default_rng(7)
+    fits = near_many = 0
+    for road in range(12):
+        s = setpoint.initial(p)
+        C1, C2, C3 = rng.uniform(0.05, 1.3), rng.uniform(5.0, 120.0), rng.uniform(0.0, 0.5)
+        V = rng.uniform(5.0, 33.0)
+        noise = rng.uniform(0.0, 0.03)
+        for k in range(1500):
+            if k == 700:                                   # a new road halfway
+                C1, C2, C3 = rng.uniform(0.05, 1.3), rng.uniform(5.0, 120.0), rng.uniform(0.0, 0.5)
+            lam = 0.01 + 0.2 * (0.5 + 0.5 * math.sin(k * 0.013 * (1 + road % 3)))
+            mu_obs = setpoint.curve(C1, C2, C3, C4 * V, lam) * (1.0 + noise * rng.standard_normal())
+            refit = s.k % p.refit_every == 0
+            s = setpoint.step(s, lam, mu_obs, V, True, p, C4, Ts)
+            C4V = C4 * max(V, 0.0)                         # as the step had it
+            V = max(V - 0.01, 2.0)
+            if not refit:
+                continue
+            mine, theirs = setpoint._fit(s, p, C4V), _fit_as_arrays(s, p, C4V)
+            assert mine == theirs, (road, k)
+            if theirs is not None:
+                fits += 1
+                assert s.lam_fit == theirs[0]                # what the step itself used
+                resid_near = theirs[0] != setpoint.peak_of(*theirs[1], C4V)
+                near_many += resid_near
+    assert fits > 1000 and near_many > 50          # both branches: one curve, and many near

@@ -20,7 +20,9 @@ for a ``float``). mypyc makes a class native only under a decorator it knows, so
 (and so mypyc) see ``record`` as ``dataclasses.dataclass`` itself; at run time mypyc hands the
 native class to this ``record``, which makes it the same frozen dataclass, without slots (a
 native class has no ``__dict__`` to save). Its ``__init__`` is the same fast one, through the
-members' descriptors, made at the first call (when mypyc has put them back on the class); it
+members' descriptors, made at the first call (when mypyc has put them back on the class; a
+native member's descriptor is slower to call than a slot's, so building costs a little more
+and reading a field far less: docs/benchmarks.md, "Native records"); it
 pickles field by field (``__reduce__``), since a native class's own state setter would go
 through the frozen ``__setattr__``. Compiled, a field's type is enforced: a ``float`` field
 holds a float made of what it is given (an ``int``, a numpy scalar), and a ``bool`` field given

@@ -273,17 +273,8 @@ def _argmin(values: list[float]) -> int:
 
 
 def _argmax(values: list[float]) -> int:
-    """numpy.argmax: the first NaN, else the first largest."""
-    j, best = 0, values[0]
-    if best != best:
-        return 0
-    for i in range(1, len(values)):
-        v = values[i]
-        if v != v:
-            return i
-        if v > best:
-            j, best = i, v
-    return j
+    """numpy.argmax: the first NaN, else the first largest (negating is exact)."""
+    return _argmin([-v for v in values])
 
 
 _LAM: tuple[float, ...] = tuple(float(x) for x in _LAM_GRID)

@@ -76,7 +76,7 @@ def _rebuild(cls: type, values: tuple):
     ``__post_init__``: what was pickled was checked when it was made)."""
     obj = cls.__new__(cls)
     for f, value in zip(dataclasses.fields(cls), values):
-        cls.__dict__[f.name].__set__(obj, value)
+        _slot(cls, f.name).__set__(obj, value)            # a base's field too
     return obj
 
 

@@ -118,6 +118,23 @@ def test_a_record_rejects_what_the_dataclass_rejects(cls):
             cls(*args[:len(required) - 1])
 
 
+@pytest.mark.parametrize("cls", RECORDS, ids=lambda cls: cls.__qualname__)
+def test_a_record_pickles_and_copies_as_it_was_built(cls):
+    """Campaign workers and Dask send records by pickle; a compiled (native) record pickles
+    field by field (abs_common.records), a Python one as the dataclass does."""
+    import copy
+    args, kwargs = arguments(cls, with_defaults=True)
+    args = [("required", n) if type(a) is object else a for n, a in enumerate(args)]
+    try:
+        built = cls(*args, **kwargs)
+    except Exception:                 # refused as the dataclass refuses it (the tests above)
+        pytest.skip("these arguments do not build this record")
+    for again in (pickle.loads(pickle.dumps(built)), copy.deepcopy(built), copy.copy(built)):
+        assert type(again) is cls and again == built
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(again, dataclasses.fields(cls)[0].name, 1.0)
+
+
 def test_a_record_is_a_frozen_dataclass():
     @record
     class Point:

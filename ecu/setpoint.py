@@ -112,18 +112,25 @@ class PeakState:
 
 _LAM_GRID = np.geomspace(0.008, 0.3, 91)      # slips the robust set-point is chosen from (4 % apart)
 
-_GRIDS: dict[int, tuple[tuple[float, ...], np.ndarray]] = {}
+_GRIDS: dict[int, tuple[tuple[float, ...], np.ndarray, list[list[float]]]] = {}
 
 
-def _neg_grid(C2_grid: tuple[float, ...]) -> np.ndarray:
-    """-C2 over the grid as an array, made once per grid (not on every step of the ECU; a
-    cache keyed by the tuple would hash its 40 floats on every call)."""
+def _grid(C2_grid: tuple[float, ...]) -> tuple[tuple[float, ...], np.ndarray, list[list[float]]]:
+    """(the grid, -C2 as an array, e^(-C2 lam) for every slip of the set-point's grid (rows)
+    and every C2 (columns)), made once per grid (not on every step of the ECU; a cache keyed
+    by the tuple would hash its 40 floats on every call). The table is numpy's exp of the
+    products, so a fit reading it has the bits of one computing them as arrays."""
     hit = _GRIDS.get(id(C2_grid))
     if hit is None or hit[0] is not C2_grid:
         if len(_GRIDS) > 8:
             _GRIDS.clear()
-        hit = _GRIDS[id(C2_grid)] = (C2_grid, -np.asarray(C2_grid))
-    return hit[1]
+        neg = -np.asarray(C2_grid)
+        hit = _GRIDS[id(C2_grid)] = (C2_grid, neg, np.exp(np.multiply.outer(_LAM_GRID, neg)).tolist())
+    return hit
+
+
+def _neg_grid(C2_grid: tuple[float, ...]) -> np.ndarray:
+    return _grid(C2_grid)[1]
 
 
 def initial(p: PeakParams) -> PeakState:
@@ -229,9 +236,9 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
         return peak_of(C[0], C[1], C[2], C4V), C
     # eq (5) for every near curve over the slip grid: mu[i][n], its peak over i per curve,
     # then each slip's worst share of a curve's peak
-    table = _exp_table(p.C2_grid)
+    table = _grid(p.C2_grid)[2]
     mu: list[list[float]] = []
-    peak = [0.0] * len(near)
+    peak: list[float] = []
     for i in range(len(_LAM)):
         lam = _LAM[i]
         speed = math.exp(-C4V * lam)
@@ -278,19 +285,6 @@ def _argmax(values: list[float]) -> int:
 
 
 _LAM: tuple[float, ...] = tuple(float(x) for x in _LAM_GRID)
-_TABLES: dict[int, tuple[tuple[float, ...], list[list[float]]]] = {}
-
-
-def _exp_table(C2_grid: tuple[float, ...]) -> list[list[float]]:
-    """e^(-C2 lam) for every slip of the set-point's grid (rows) and every C2 (columns), made
-    once per grid: the same bits as numpy's exp of the same products."""
-    hit = _TABLES.get(id(C2_grid))
-    if hit is None or hit[0] is not C2_grid:
-        if len(_TABLES) > 8:
-            _TABLES.clear()
-        rows = np.exp(np.multiply.outer(_LAM_GRID, _neg_grid(C2_grid))).tolist()
-        hit = _TABLES[id(C2_grid)] = (C2_grid, rows)
-    return hit[1]
 
 
 def _absorb(S: np.ndarray, S_bb: float, S_by: float, samples: tuple, beta: float,

@@ -239,6 +239,5 @@ def test_the_set_points_curve_fit_gives_the_bits_of_its_array_form():
             if theirs is not None:
                 fits += 1
                 assert s.lam_fit == theirs[0]                # what the step itself used
-                resid_near = theirs[0] != setpoint.peak_of(*theirs[1], C4V)
-                near_many += resid_near
+                near_many += theirs[0] != setpoint.peak_of(*theirs[1], C4V)   # many near curves
     assert fits > 1000 and near_many > 50          # both branches: one curve, and many near

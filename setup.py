@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import runpy
+import shutil
 import sys
 from pathlib import Path
 
@@ -40,14 +41,35 @@ def _extensions() -> list:
         return []
     try:
         from mypyc.build import mypycify
-        return mypycify(["--ignore-missing-imports", "--follow-imports=silent",
-                         *(COMPILED["source_file"](m) for m in COMPILED["MODULES"])],
-                        opt_level="3")
+        source = _build_source()
+        here = os.getcwd()
+        os.chdir(source)            # mypy finds the modules in the copy, under the same names
+        try:
+            return mypycify(["--ignore-missing-imports", "--follow-imports=silent",
+                             *(COMPILED["source_file"](m) for m in COMPILED["MODULES"])],
+                            opt_level="3", target_dir=str(HERE / "build"))
+        finally:
+            os.chdir(here)
     except BaseException as error:       # no mypy, a type error (mypyc exits): pure Python
         if isinstance(error, KeyboardInterrupt):
             raise
         _say(f"mypyc failed, installing pure Python: {type(error).__name__}: {error}")
         return []
+
+
+def _build_source() -> Path:
+    """The build's copy of the packages: the compiled modules' records with the ``__init__``
+    each would get from the dataclass decorator, written out so mypyc compiles it
+    (abs_common.compiled.native_inits; every line keeps its number)."""
+    copy = HERE / "build" / "mypyc-source"
+    shutil.rmtree(copy, ignore_errors=True)
+    for package in ("abs_common", "abs_bench", "dbc", "ecu", "plant_emulator"):
+        shutil.copytree(HERE / package, copy / package,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.c"))
+    for module in COMPILED["MODULES"]:
+        path = copy / COMPILED["source_file"](module)
+        path.write_text(COMPILED["native_inits"](path.read_text()))
+    return copy
 
 
 class OptionalBuildExt(build_ext):

@@ -40,8 +40,12 @@ _segments: dict[str, list] = {}
 
 class LocalBus(can.BusABC):
     """python-can's ``virtual`` bus for one thread: every frame sent reaches the other buses
-    of the segment as a copy stamped with the wall clock at sending, as ``virtual`` does, but
-    without its deep copy and locked queues (a third of an in-process run's bus time)."""
+    of the segment stamped with the wall clock at sending, as ``virtual`` does, but without
+    its deep copy and locked queues (a third of an in-process run's bus time). Where one other
+    bus listens (a node's segment), it gets the very frame sent, stamped as received: no node
+    here changes a frame after sending it or after receiving it (the codec builds a new one for
+    each send, the bus logs and the fault injector copy what they keep or change), and
+    building a copy was a twentieth of an in-process run. With more listeners, each gets a copy."""
 
     def __init__(self, segment: str) -> None:
         self.name = segment
@@ -53,13 +57,17 @@ class LocalBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         stamp = time.time()
-        for bus in self.segment:
-            if bus is not self:
-                bus.queue.append(can.Message(
-                    timestamp=stamp, arbitration_id=msg.arbitration_id,
-                    is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                    is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
-                    channel=self.name, is_rx=True, check=False))
+        others = [bus for bus in self.segment if bus is not self]
+        if len(others) == 1:
+            msg.timestamp, msg.channel, msg.is_rx = stamp, self.name, True
+            others[0].queue.append(msg)
+            return
+        for bus in others:
+            bus.queue.append(can.Message(
+                timestamp=stamp, arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame, dlc=msg.dlc, data=bytes(msg.data),
+                channel=self.name, is_rx=True, check=False))
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         # one thread: nothing can arrive while waiting, so never wait (no filters are set)

@@ -14,11 +14,27 @@ every controller on both schedules both ways and compares the digests of trace.c
 result.json; ``benchmarks/bench_compiled.py`` times the two, ``benchmarks/count_instructions.py
 --against installed`` counts their instructions.
 
-Only stdlib here: ``setup.py`` reads :data:`MODULES` from this file before anything is installed.
+**Native inits.** mypyc compiles a record (abs_common.records) into a native class, but leaves
+its ``__init__`` to the dataclass decorator, which writes it in Python at import: building a
+record from compiled code then runs that Python function and sets each field through its
+member's descriptor, about 0.9 k instructions a field (a sixth of a run). So the build compiles
+each compiled module's records with an ``__init__`` of its own, written by :func:`native_inits`
+from the fields the class declares: the same parameters, defaults and ``__post_init__`` call as
+the dataclass's, each field stored straight into the C struct. It is written into the build's
+copy of the source, on the blank line after the class (no line moves, so a compiled module's
+tracebacks name the lines of the checked-in file); the checked-in source has no second copy of
+any field. A record the transform cannot write the same ``__init__`` for (a base class, a
+default factory, ``kw_only``, ``InitVar``, an ``__init__`` of its own) keeps the dataclass's.
+``tests/test_compiled.py`` holds the written ``__init__`` to the dataclass's signature on every
+compiled record; the same-runs digests and ``tests/test_records.py`` on a compiled build hold
+what it builds.
+
+Only stdlib here: ``setup.py`` reads this file before anything is installed.
 """
 
 from __future__ import annotations
 
+import ast
 import importlib.machinery
 import importlib.util
 
@@ -69,3 +85,74 @@ def describe() -> str:
     if not compiled:
         return "pure Python (no compiled build installed: see abs_common.compiled)"
     return f"compiled (mypyc, {compiled} of {len(MODULES)} modules)"
+
+
+def _is_record(node: ast.ClassDef) -> bool:
+    return any(isinstance(d, ast.Name) and d.id == "record"
+               or isinstance(d, ast.Attribute) and d.attr == "record" for d in node.decorator_list)
+
+
+def _field_default(value: ast.expr | None) -> tuple[bool, str | None]:
+    """(whether the transform can write this field, its default's source or None)."""
+    if value is None:
+        return True, None
+    if isinstance(value, ast.Call) and getattr(value.func, "id", getattr(value.func, "attr", "")) == "field":
+        names = {k.arg for k in value.keywords}
+        if value.args or names - {"default", "repr", "compare", "hash", "metadata"}:
+            return False, None               # default_factory, init=False, kw_only, ...
+        default = next((k.value for k in value.keywords if k.arg == "default"), None)
+        return True, None if default is None else ast.unparse(default)
+    return True, ast.unparse(value)
+
+
+def native_init(node: ast.ClassDef) -> str | None:
+    """One line: the record's ``__init__`` as the dataclass decorator would make it, storing
+    each field by assignment (compiled, a native attribute store); None where it cannot be the
+    same (a base class, a default factory, ``kw_only``, ``InitVar``, an ``__init__`` of its own)."""
+    if node.bases or node.keywords or not _is_record(node):
+        return None
+    params, stores = ["self"], []
+    post_init = False
+    for stmt in node.body:
+        if isinstance(stmt, ast.FunctionDef):
+            if stmt.name == "__init__":
+                return None
+            post_init |= stmt.name == "__post_init__"
+        elif isinstance(stmt, ast.AnnAssign):
+            if not isinstance(stmt.target, ast.Name):
+                return None
+            kind = ast.unparse(stmt.annotation)
+            if "ClassVar" in kind:
+                continue
+            if "InitVar" in kind or "KW_ONLY" in kind:
+                return None
+            ok, default = _field_default(stmt.value)
+            if not ok:
+                return None
+            name = stmt.target.id
+            params.append(f"{name}: {kind}" + ("" if default is None else f" = {default}"))
+            stores.append(f"self.{name} = {name}")
+    if post_init:
+        stores.append("self.__post_init__()")
+    return f"    def __init__({', '.join(params)}) -> None: {'; '.join(stores) or 'pass'}"
+
+
+def native_inits(source: str) -> str:
+    """``source`` with an ``__init__`` written into every record :func:`native_init` can write
+    one for, each on the first blank line after its class (only comments between), so that
+    every other line keeps its number."""
+    lines = source.splitlines(keepends=True)
+    tree = ast.parse(source)
+    for node in sorted((n for n in tree.body if isinstance(n, ast.ClassDef)),
+                       key=lambda n: n.lineno, reverse=True):
+        init = native_init(node)
+        if init is None:
+            continue
+        at = node.end_lineno or node.lineno      # 0-based index of the line after the class
+        while at < len(lines) and lines[at].lstrip().startswith("#"):
+            at += 1
+        if at < len(lines) and not lines[at].strip():
+            lines[at] = init + "\n"
+        else:
+            lines.insert(at, init + "\n")
+    return "".join(lines)

@@ -19,12 +19,14 @@ are C struct members, which compiled code reads without a dictionary lookup (an 
 for a ``float``). mypyc makes a class native only under a decorator it knows, so type checkers
 (and so mypyc) see ``record`` as ``dataclasses.dataclass`` itself; at run time mypyc hands the
 native class to this ``record``, which makes it the same frozen dataclass, without slots (a
-native class has no ``__dict__`` to save). Its ``__init__`` is the same fast one, through the
-members' descriptors, made at the first call (when mypyc has put them back on the class; a
-native member's descriptor is slower to call than a slot's, so building costs a little more
-and reading a field far less: docs/benchmarks.md, "Native records"); it
-pickles field by field (``__reduce__``), since a native class's own state setter would go
-through the frozen ``__setattr__``. Compiled, a field's type is enforced: a ``float`` field
+native class has no ``__dict__`` to save). Its ``__init__`` is compiled too: the build writes
+each compiled module's records the ``__init__`` the dataclass would make, storing each field
+straight into the C struct (abs_common.compiled.native_inits), and the dataclass keeps it; such
+a record pickles by calling the class with its fields (``__reduce__``). A record the build
+cannot write one for (a base class, a default factory, ``kw_only``) gets the same fast
+``__init__`` as in pure Python, through the members' descriptors, made at the first call (when
+mypyc has put them back on the class), and pickles field by field, since a native class's own
+state setter would go through the frozen ``__setattr__`` (docs/benchmarks.md, "Native records"). Compiled, a field's type is enforced: a ``float`` field
 holds a float made of what it is given (an ``int``, a numpy scalar), and a ``bool`` field given
 an ``int``, or an ``int`` field given a float, is a ``TypeError``. The
 types checkers see are those of a plain (mutable) dataclass: that a record is frozen is held
@@ -51,6 +53,12 @@ else:
 
 
 def _native(cls: type) -> type:
+    if "__init__" in cls.__dict__:        # compiled, written by the build: the dataclass keeps it
+        dataclasses.dataclass(frozen=True)(cls)
+        cls.__record_dataclass_init__ = _reference_init(cls)    # for tests/test_records.py
+        cls.__record_native_init__ = True
+        cls.__reduce__ = _reduce_by_init
+        return cls
     dataclasses.dataclass(frozen=True)(cls)
     dataclass_init = cls.__init__
     cls.__record_dataclass_init__ = dataclass_init          # kept for tests/test_records.py
@@ -65,6 +73,22 @@ def _native(cls: type) -> type:
     cls.__init__ = __init__
     cls.__reduce__ = _reduce
     return cls
+
+
+def _reference_init(cls: type):
+    """What the dataclass's ``__init__`` does (the fast one through the members' descriptors,
+    which tests/test_records.py holds to it in pure Python), to hold a compiled ``__init__`` to."""
+    def __init__(self, *args, **kwargs):
+        init = _fast_init(cls)
+        if init is None:
+            raise TypeError(f"{cls.__qualname__}: no reference __init__")
+        init(self, *args, **kwargs)
+    return __init__
+
+
+def _reduce_by_init(self):
+    # every field is a positional parameter of the written __init__ (abs_common.compiled)
+    return type(self), tuple(getattr(self, f.name) for f in dataclasses.fields(self))
 
 
 def _reduce(self):

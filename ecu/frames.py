@@ -7,7 +7,9 @@ Signal names are the DBC's (dbc/abs.dbc); values are in the DBC's units, which a
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 from abs_common.codec import COUNTER_MODULO
 from abs_common.contract import PLANT_MODES, mode_number
@@ -29,17 +31,28 @@ def health_of(usable: dict[str, bool]) -> degrade.Health:
                           usable["BrakeFeedback"] and usable["VehicleStatus"])
 
 
+# the step's timing among its inputs (step_instant's cycles, and the node's schedule), and
+# their values for a step that starts or resynchronises a drive: EcuInputs' defaults
+TIMING = ("advance", "sample_lag", "V_lag", "brake_lag", "brake_lead", "command_split", "plant_waits")
+AT_REST: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(core.EcuInputs) if f.name in TIMING}
+
+
 def inputs_of(latest: dict[str, dict], health: degrade.Health, degraded: str,
-              omega_fresh: bool, **timing) -> core.EcuInputs:
+              omega_fresh: bool, timing: dict[str, Any] | None = None) -> core.EcuInputs:
     """The control step's inputs from the latest value of every sensor frame; ``timing``: the
-    step's other EcuInputs (its cycles, ``command_split``, ``plant_waits``)."""
+    step's other EcuInputs, every one of :data:`TIMING` (its cycles, ``command_split``,
+    ``plant_waits``), or None for :data:`AT_REST`. Each is passed by name (not ``**``), so a
+    compiled build calls the record's compiled ``__init__`` straight (abs_common.compiled)."""
     ws, vs, bf, vst = (latest[n] for n in SENSOR_FRAMES)
+    t = AT_REST if timing is None else timing
     return core.EcuInputs(
         omega_meas_radps=ws["WheelOmega"], V_meas_mps=vs["VehicleSpeed"],
         T_h_meas_nm=bf["HydraulicTorque"], T_m_meas_nm=bf["MotorTorque"], soc=vst["StateOfCharge"],
         omega_ok=health.wheel_speed, V_ok=health.vehicle_speed, brake_ok=health.brake_feedback,
         degraded=degraded, driver_demand_nm=vst["DriverBrakeDemand"], omega_fresh=omega_fresh,
-        commanded=vst["PlantMode"] == PLANT_NORMAL, **timing)
+        commanded=vst["PlantMode"] == PLANT_NORMAL, advance=t["advance"],
+        sample_lag=t["sample_lag"], V_lag=t["V_lag"], brake_lag=t["brake_lag"],
+        brake_lead=t["brake_lead"], command_split=t["command_split"], plant_waits=t["plant_waits"])
 
 
 def feedback_unknown(previous_fv: int | None, fv: int, values: dict, fv_step: int) -> bool:

@@ -354,9 +354,9 @@ class EcuNode:
         self._resync = False
         self._last_step_wall = self.clock.monotonic()
         self._step_counter = self._last_ws_counter
-        inputs = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh, **cycles,
-                                  command_split=self._command_split(),
-                                  plant_waits=not self.clock_schedule)
+        inputs = frames.inputs_of(self.latest, health, self.degrade_state.mode, fresh,
+                                  {**cycles, "command_split": self._command_split(),
+                                   "plant_waits": not self.clock_schedule})
         if health.brake_feedback:
             # the torques closed a cycle the actuators may not have run on this ECU's request in
             # (an old command held, the base brake, or cycles whose feedback was never seen):

@@ -10,6 +10,9 @@ campaign, then compares the digests of every trace.csv and result.json.
 from __future__ import annotations
 
 import ast
+import dataclasses
+import importlib
+import inspect
 import os
 import subprocess
 import sys
@@ -181,3 +184,41 @@ def test_a_compiled_modules_records_name_their_field_types_as_mypyc_finds_them(m
                         isinstance(p, ast.Attribute) and p.value is node for p in ast.walk(field.annotation)):
                     wrong.append(f"{cls.name}.{ast.unparse(field.target)}: {node.id}")
     assert not wrong, wrong
+
+
+HOT_RECORDS = {"ecu.core": {"EcuInputs", "EcuOutputs", "EcuState"}, "ecu.setpoint": {"PeakState"},
+               "ecu.observers": {"ObserverState", "VehicleState", "WheelState", "HydraulicState"},
+               "plant_emulator.physics": {"PlantState"}, "abs_common.codec": {"Decoded"}}
+
+
+@pytest.mark.parametrize("module", compiled.MODULES)
+def test_the_build_writes_each_compiled_record_the_dataclasss_init(module):
+    """The build's copy of a compiled module gives its records an ``__init__`` of their own
+    (abs_common.compiled.native_inits), which mypyc compiles into stores to the C struct. It
+    must take what the dataclass's takes (the same parameters in the same order, the same
+    defaults), store each into its field, and move no line of the module."""
+    source = (ROOT / compiled.source_file(module)).read_text()
+    written = compiled.native_inits(source)
+    old, new = source.splitlines(), written.splitlines()
+    assert len(new) == len(old), "a record's __init__ moved the lines after it (no blank line?)"
+    assert all(not old[i].strip() for i in range(len(old)) if old[i] != new[i])
+    namespace = vars(importlib.import_module(module))
+    wrote = set()
+    for node in (n for n in ast.parse(written).body if isinstance(n, ast.ClassDef)):
+        init = next((f for f in node.body if isinstance(f, ast.FunctionDef) and f.name == "__init__"), None)
+        cls = namespace[node.name]
+        if init is None or "__record_dataclass_init__" not in cls.__dict__:
+            continue
+        wrote.add(node.name)
+        reference = list(inspect.signature(cls.__record_dataclass_init__).parameters.values())
+        assert [a.arg for a in init.args.args] == [p.name for p in reference], node.name
+        assert all(p.kind is p.POSITIONAL_OR_KEYWORD for p in reference), node.name
+        assert not init.args.kwonlyargs and not init.args.vararg and not init.args.kwarg
+        defaults = [eval(ast.unparse(d), namespace) for d in init.args.defaults]   # noqa: S307
+        assert defaults == [p.default for p in reference if p.default is not p.empty], node.name
+        fields = [f.name for f in dataclasses.fields(cls)]
+        stores = [(s.targets[0].attr, s.value.id) for s in init.body if isinstance(s, ast.Assign)]
+        assert stores == [(f, f) for f in fields], node.name
+        post_init = [s for s in init.body if isinstance(s, ast.Expr)]
+        assert len(post_init) == hasattr(cls, "__post_init__"), node.name
+    assert HOT_RECORDS.get(module, set()) <= wrote

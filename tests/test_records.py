@@ -3,6 +3,7 @@ record of the project, and the record stays a frozen dataclass."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import importlib
 import pickle
@@ -80,12 +81,30 @@ def field_values(obj) -> list:
     return [getattr(obj, f.name) for f in dataclasses.fields(obj)]
 
 
+def blank(cls: type):
+    """An instance for the reference __init__ to set every field of. A compiled record whose
+    __init__ the build wrote (abs_common.compiled.native_inits) runs it in ``__new__`` too, so
+    its blank is a copy of one built from typed arguments (None: those do not build it)."""
+    if not getattr(cls, "__record_native_init__", False):
+        return cls.__new__(cls)          # a compiled (native) class refuses object's
+    args, kwargs = arguments(cls, with_defaults=True)
+    try:
+        return copy.copy(cls(*args, **kwargs))
+    except TypeError:
+        return None
+
+
 @pytest.mark.parametrize("cls", RECORDS, ids=lambda cls: cls.__qualname__)
 def test_the_fast_init_builds_what_the_dataclass_builds(cls):
+    """The fast __init__ (abs_common.records), and on a compiled build the one the build wrote
+    for a compiled module's record, against the dataclass's own (a compiled record's: the
+    dataclass's through its members' descriptors, held to the dataclass's in pure Python)."""
     for with_defaults in (False, True):
         args, kwargs = arguments(cls, with_defaults)
+        expected = blank(cls)
+        if expected is None:
+            pytest.skip("typed arguments do not build this record")
         try:
-            expected = cls.__new__(cls)          # a compiled (native) class refuses object's
             cls.__record_dataclass_init__(expected, *args, **kwargs)
         except Exception as error:         # a __post_init__ that checks its values: the same error
             with pytest.raises(type(error)):
@@ -122,7 +141,6 @@ def test_a_record_rejects_what_the_dataclass_rejects(cls):
 def test_a_record_pickles_and_copies_as_it_was_built(cls):
     """Campaign workers and Dask send records by pickle; a compiled (native) record pickles
     field by field (abs_common.records), a Python one as the dataclass does."""
-    import copy
     args, kwargs = arguments(cls, with_defaults=True)
     args = [("required", n) if type(a) is object else a for n, a in enumerate(args)]
     try:

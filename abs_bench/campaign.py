@@ -54,7 +54,8 @@ from plant_emulator.node import Recording
 from . import scenario as scenario_mod
 from . import storage as storage_mod
 from .report import campaign_report, fdi, results
-from .runner import RunRequest, check_interrupted, execute as execute_run
+from .runner import (Interrupted, RunRequest, check_interrupted, execute as execute_run,
+                     raise_once)
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
 
@@ -236,14 +237,23 @@ _SLOT: list[int] | None = None     # the CPUs of this worker process
 
 
 _FROZEN = False
+_POOL_WORKER = False               # a local campaign's worker process (_init_worker)
+
+
+def _end_worker(signum, _frame) -> None:
+    """SIGTERM to an idle worker (the campaign stopping): it ends, as by default."""
+    os._exit(128 + signum)
 
 
 def _init_worker(slots) -> None:
-    global _SLOT
+    global _SLOT, _POOL_WORKER
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent handles Ctrl-C ...
     # ... and SIGTERM: a worker that gets one (a SIGTERM to the process group, what `timeout`
-    # and schedulers send) just ends; the parent stops the pool and records what finished
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # and schedulers send, or the parent stopping the pool) ends; the parent records what
+    # finished. Idle, at once; in a run, once the run is stopped and its temporary folders
+    # removed (execute)
+    signal.signal(signal.SIGTERM, _end_worker)
+    _POOL_WORKER = True
     try:                                             # never outlive the campaign (kill -9)
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
@@ -266,6 +276,26 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
     if not _FROZEN:                 # once a worker: its runs' collections skip the imports
         freeze_process()
         _FROZEN = True
+    if not _POOL_WORKER:
+        return _execute(task, in_process, dbc_text, timeout_s, cpus, prepare)
+    # a pool worker's SIGTERM mid-run: Interrupted, as the harness's (abs_bench.runner), so the
+    # run stops its nodes and the temporary folders go; then the worker ends, as it would have
+    # by default (a default SIGTERM left them behind, with the run's logs in them)
+    signal.signal(signal.SIGTERM, raise_once)
+    try:
+        return _execute(task, in_process, dbc_text, timeout_s, cpus, prepare)
+    except Interrupted as stopped:
+        os._exit(128 + stopped.signum)
+    finally:
+        signal.signal(signal.SIGTERM, _end_worker)
+        try:
+            check_interrupted()        # one whose exception was lost (raised in a finalizer)
+        except Interrupted as stopped:
+            os._exit(128 + stopped.signum)
+
+
+def _execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float,
+             cpus: list[int] | None, prepare: storage_mod.Prepare) -> dict:
     with tempfile.TemporaryDirectory(prefix="abs-campaign-") as tmp:
         folder = Path(tmp)
         sc_path = folder / "scenario.toml"

@@ -60,6 +60,16 @@ def raise_interrupted(signum, _frame) -> None:
     raise Interrupted(signum)
 
 
+def raise_once(signum, frame) -> None:
+    """:func:`raise_interrupted` for the first signal; later ones are kept, as
+    :class:`shielded` keeps them (a campaign worker gets its group's SIGTERM and then its
+    parent's: the second must not cut short the cleanup the first started)."""
+    if _signalled:
+        _signalled.append(signum)
+        return
+    raise_interrupted(signum, frame)
+
+
 def install_interrupt_handlers() -> None:
     """SIGINT and SIGTERM raise Interrupted from now on (none received yet)."""
     _signalled.clear()
@@ -79,12 +89,12 @@ class shielded:
 
     def __init__(self, only_raising: bool = False) -> None:
         # only_raising: keep only the signals that would raise Interrupted here; one this
-        # process leaves to its default (a campaign worker: SIGTERM ends it) stays so
+        # process leaves to another handler (a campaign worker's SIGINT, ignored) stays so
         self.only_raising = only_raising
 
     def __enter__(self):
         self.saved = [(s, signal.signal(s, _keep)) for s in (signal.SIGTERM, signal.SIGINT)
-                      if not self.only_raising or signal.getsignal(s) is raise_interrupted]
+                      if not self.only_raising or signal.getsignal(s) in (raise_interrupted, raise_once)]
         return self
 
     def __exit__(self, *exc) -> None:
@@ -309,7 +319,7 @@ def _run_nodes(sc_path, sc, controller, out, spec, dbc, lockstep_timeout_s, pin,
         # signals are kept here and raised at the loop's check, never inside subprocess: an
         # exception raised in Popen.poll between taking its wait lock and its ``try`` leaves
         # the lock held, and stopping that child then waits for ever (a harness that did not
-        # exit on SIGTERM). A campaign worker's SIGTERM stays its default: it ends the worker
+        # exit on SIGTERM). A campaign worker's SIGTERM is kept the same way (raise_once)
         with shielded(only_raising=True):
             if gw_args is not None:
                 injector = Child("abs-sim inject", module_command("abs_bench.gateway",

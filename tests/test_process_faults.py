@@ -96,10 +96,12 @@ def test_two_stores_of_one_run_at_once_never_raise_nor_leave_staging_folders(tmp
 def test_a_campaign_stopped_by_its_group_or_killed_leaves_no_process_and_says_so(tmp_path, how):
     (tmp_path / "tiny.toml").write_text(TINY.replace("nominal", "paper-fig8"))
     out = tmp_path / "out"
+    scratch = tmp_path / "tmp"              # the campaign's temporary folders (TMPDIR)
+    scratch.mkdir()
     proc = subprocess.Popen([sys.executable, "-c", HARNESS, "campaign", str(tmp_path / "tiny.toml"),
                              "--workers", "2", "--out", str(out), "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+                            start_new_session=True, env={**os.environ, "TMPDIR": str(scratch)})
     deadline = time.monotonic() + 60
     while not (out / "runs").is_dir() or not any(p.name[0] != "." for p in (out / "runs").iterdir()):
         assert time.monotonic() < deadline and proc.poll() is None
@@ -115,6 +117,9 @@ def test_a_campaign_stopped_by_its_group_or_killed_leaves_no_process_and_says_so
         assert "Traceback" not in err
         rows = list(csv.DictReader(open(out / "runs.csv")))
         assert rows and all(r["status"] in ("completed", "failed") for r in rows)
+        # each worker stopped its run and removed the run's folders (its logs, the nodes'
+        # freshness state) before it ended; kill -9 leaves them, as it leaves everything
+        assert sorted(p.name for p in scratch.iterdir()) == []
     time.sleep(1.0)
     left = subprocess.run(["pgrep", "-f", str(tmp_path)], capture_output=True, text=True).stdout.split()
     assert left == [], f"processes left behind: {left}"

@@ -57,12 +57,14 @@ class LocalBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         stamp = time.time()
-        others = [bus for bus in self.segment if bus is not self]
-        if len(others) == 1:
+        segment = self.segment
+        if len(segment) == 2 and self in segment:      # one listener: the frame itself
             msg.timestamp, msg.channel, msg.is_rx = stamp, self.name, True
-            others[0].queue.append(msg)
+            (segment[1] if segment[0] is self else segment[0]).queue.append(msg)
             return
-        for bus in others:
+        for bus in segment:
+            if bus is self:
+                continue
             bus.queue.append(can.Message(
                 timestamp=stamp, arbitration_id=msg.arbitration_id,
                 is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,

@@ -125,6 +125,32 @@ def test_in_process_equals_the_two_process_lockstep_run(tmp_path):
         assert ra == rb
 
 
+def test_the_in_process_bus_hands_each_listener_the_frame_as_python_cans_virtual_bus_does():
+    """abs_bench.inprocess.LocalBus: a frame reaches every other bus of its segment, stamped
+    as received, never the sender; one listener gets the frame itself (no copy), several get
+    a copy each, with the sender's data."""
+    import can
+    pair = [inprocess.LocalBus("test-pair") for _ in range(2)]
+    trio = [inprocess.LocalBus("test-trio") for _ in range(3)]
+    try:
+        msg = can.Message(arbitration_id=0x100, data=b"\x01\x02", is_extended_id=False)
+        pair[0].send(msg)
+        got = pair[1].recv(0.0)
+        assert got is msg and got.is_rx and got.channel == "test-pair" and got.timestamp > 0
+        assert pair[0].recv(0.0) is None and pair[1].recv(0.0) is None
+        other = can.Message(arbitration_id=0x101, data=b"\x03", is_extended_id=False)
+        trio[1].send(other)
+        copies = [trio[0].recv(0.0), trio[2].recv(0.0)]
+        assert trio[1].recv(0.0) is None
+        assert all(c is not None and c is not other and c.arbitration_id == 0x101
+                   and bytes(c.data) == b"\x03" and c.is_rx for c in copies)
+        assert copies[0] is not copies[1]
+    finally:
+        for bus in pair + trio:
+            bus.shutdown()
+
+
+
 @pytest.mark.parametrize("timing", [None, {"schedule": "clock", "sensor_jitter_us": 500.0, "seed": 3}],
                          ids=["lockstep", "virtual-time"])
 def test_an_in_process_run_is_the_same_however_long_its_process_is_descheduled(tmp_path, monkeypatch, timing):

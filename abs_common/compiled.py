@@ -24,7 +24,8 @@ the dataclass's, each field stored straight into the C struct. It is written int
 copy of the source, on the blank line after the class (no line moves, so a compiled module's
 tracebacks name the lines of the checked-in file); the checked-in source has no second copy of
 any field. A record the transform cannot write the same ``__init__`` for (a base class, a
-default factory, ``kw_only``, ``InitVar``, an ``__init__`` of its own) keeps the dataclass's.
+default factory, ``kw_only``, ``InitVar``, an ``__init__`` of its own, a subclass of its
+own in the module) keeps the dataclass's.
 ``tests/test_compiled.py`` holds the written ``__init__`` to the dataclass's signature on every
 compiled record; the same-runs digests and ``tests/test_records.py`` on a compiled build hold
 what it builds.
@@ -38,7 +39,8 @@ import ast
 import importlib.machinery
 import importlib.util
 
-# the hot modules of a cycle: the ECU's pure core and its helpers, the plant's physics, SecOC's
+# the hot modules of a cycle: the ECU's pure core and its helpers (its parameters and the
+# built-in control laws among them: read every step), the plant's physics, SecOC's
 # MAC and the freshness bookkeeping (two MACs a frame), the codec and the receive gate, and the
 # two nodes around them. What is compiled must type-check
 # under mypy (no errors), and its classes must keep to fixed attributes (docs/maintainers.md,
@@ -47,6 +49,7 @@ MODULES = (
     "abs_common.regen",
     "plant_emulator.physics",
     "ecu.smc",
+    "ecu.laws",
     "ecu.observers",
     "ecu.setpoint",
     "ecu.distribution",
@@ -54,6 +57,7 @@ MODULES = (
     "ecu.plausibility",
     "ecu.frames",
     "ecu.dtc",
+    "ecu.params",
     "ecu.core",
     "abs_common.secoc",
     "abs_common.freshness",
@@ -143,9 +147,12 @@ def native_inits(source: str) -> str:
     every other line keeps its number."""
     lines = source.splitlines(keepends=True)
     tree = ast.parse(source)
-    for node in sorted((n for n in tree.body if isinstance(n, ast.ClassDef)),
-                       key=lambda n: n.lineno, reverse=True):
-        init = native_init(node)
+    classes = [n for n in tree.body if isinstance(n, ast.ClassDef)]
+    # a base of another class keeps the dataclass's: mypyc's constructor of a subclass passes
+    # a base's compiled __init__ the wrong arguments (its C does not compile)
+    bases = {b.id for n in classes for b in n.bases if isinstance(b, ast.Name)}
+    for node in sorted(classes, key=lambda n: n.lineno, reverse=True):
+        init = native_init(node) if node.name not in bases else None
         if init is None:
             continue
         at = node.end_lineno or node.lineno      # 0-based index of the line after the class

@@ -1,5 +1,6 @@
 """Control laws as plug-ins: the :class:`Controller` protocol, the two built-in laws that
-implement it, and the loader that finds one by name or by ``package.module:Name``.
+implement it (written in ecu.laws, which is compiled with the core: the same classes), and
+the loader that finds one by name or by ``package.module:Name``.
 
 A controller is a pure step: ``step(state, inputs, params) -> (state, outputs)``, on frozen
 values, with time passed in (``inputs.t_s``). The ECU around it is the same for every law:
@@ -25,44 +26,15 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 from abs_common.errors import ConfigError
 from abs_common.plugins import controller_problem, registered_controllers
-from abs_common.records import record
 
-from .smc import smc_torque_nm
+# the built-in laws and what a law sees and returns, compiled there (ecu.laws): the plug-in
+# API names them here
+from .laws import AFTSMC, SMC, ControlInputs, ControlOutputs
 
 if TYPE_CHECKING:
     from .params import EcuParams
 
-
-@record
-class ControlInputs:
-    """What a controller sees each step (SI units; ``params.model`` holds R, J, m_hat ...)."""
-    t_s: float                 # time since the drive began (k Ts)
-    omega_radps: float         # the wheel speed to control on: omega_hat if the controller
-    V_mps: float               # uses estimates or the ECU is in ObserverBridge, else measured
-    F_x_n: float               # the tyre force to control on: F_x_hat, or the mean (18)
-    lam_ref: float             # this step's slip set-point (fixed, or the road's peak)
-    omega_meas_radps: float    # measured, less nothing (a lost signal holds its last value)
-    V_meas_mps: float
-    omega_hat_radps: float     # the observers' estimates, eqs (20)-(27)
-    V_hat_mps: float
-    F_x_hat_n: float
-    f_ah_hat_nm: float         # estimated faults: hydraulic and motor actuator biases,
-    f_am_hat_nm: float         # vehicle- and wheel-speed sensor offsets
-    f_sv_hat_mps: float
-    f_sw_hat_radps: float
-    T_h_meas_nm: float         # measured actuator torques
-    T_m_meas_nm: float
-    T_mavail_nm: float         # regenerative torque the motor can give now
-    omega_ok: bool             # each signal usable (receive gate, deadline, stuck detection)
-    V_ok: bool
-    brake_ok: bool
-    degraded: str              # "normal" | "bridge" (ecu.degrade); FailSafe never calls a controller
-
-
-@record
-class ControlOutputs:
-    T_breq_nm: float           # total braking torque wanted at the wheel (>= 0 brakes)
-    lam: float                 # the slip this step controlled on (reported on the bus)
+__all__ = ["AFTSMC", "SMC", "ControlInputs", "ControlOutputs", "Controller", "available", "load"]
 
 
 @runtime_checkable
@@ -76,31 +48,6 @@ class Controller(Protocol):
 
     def step(self, state: Any, u: ControlInputs, params: EcuParams) -> tuple[Any, ControlOutputs]:
         """One period ``params.Ts_s``: the next state and the torque wanted."""
-
-
-@record
-class SMC:
-    """The paper's sliding-mode slip controller, eqs (13)-(19), with the sign of (17)
-    corrected (ecu.smc): on the measured speeds and the mean-parameter force (18). Its
-    gains are the ECU's ``params.smc`` (abs-ecu --smc-k, --smc-epsilon)."""
-    name: str = "smc"
-    uses_estimates: bool = False
-
-    def initial(self, params: EcuParams) -> None:
-        return None
-
-    def step(self, state: None, u: ControlInputs, params: EcuParams) -> tuple[None, ControlOutputs]:
-        T_breq, _, lam = smc_torque_nm(u.omega_radps, u.V_mps, u.F_x_n, params.model, params.smc,
-                                       setpoint=u.lam_ref)
-        return None, ControlOutputs(T_breq, lam)
-
-
-@record
-class AFTSMC(SMC):
-    """The active fault-tolerant SMC (the paper's Fig. 5): the same law on the observers'
-    omega_hat, V_hat and F_x_hat, with the estimated actuator faults compensated."""
-    name: str = "aftsmc"
-    uses_estimates: bool = True
 
 
 def _check(obj: Any, spec: str) -> Controller:

@@ -30,7 +30,7 @@ from abs_common.regen import available_regen_torque_nm
 
 from . import observers as obs, setpoint
 from .degrade import BRIDGE, FAILSAFE, NORMAL
-from .controllers import ControlInputs
+from .laws import ControlInputs
 from .distribution import distribute
 from .params import EcuParams
 from .smc import mean_friction_force_n

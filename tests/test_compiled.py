@@ -101,7 +101,7 @@ UNIT_TESTS = ("test_gate.py", "test_receive_rules.py", "test_dbc.py", "test_ecu_
               "test_observers.py", "test_physics.py", "test_diagnostics.py", "test_verdicts.py",
               "test_freshness.py", "test_secoc.py", "test_records.py", "test_steplog.py",
               "test_time_triggered.py", "test_virtual_time.py", "test_end_to_end.py",
-              "test_bus_faults.py")
+              "test_bus_faults.py", "test_controllers.py")
 MONKEYPATCHED = {   # name: how many tests it is (parameters)
     "test_an_exception_inside_the_gate_is_counted_not_raised": 1,                # test_gate.py
     "test_a_gate_without_a_trip_accepts_nothing_and_one_mac_is_tried_per_frame": 1,  # test_freshness.py
@@ -120,8 +120,8 @@ def test_the_compiled_modules_pass_their_unit_tests_compiled(tmp_path):
             "from abs_common import compiled\n"
             "assert all(compiled.loaded().values()), compiled.describe()\n"
             "sys.exit(pytest.main(sys.argv[1:]))\n")
-    done = subprocess.run(
-        [sys.executable, "-c", code, "-q", "-p", "no:cacheprovider", "-W", "ignore",
+    done = subprocess.run(       # -P: no working folder on sys.path, as under python -m pytest
+        [sys.executable, "-P", "-c", code, "-q", "-p", "no:cacheprovider", "-W", "ignore",
          f"--rootdir={tmp_path}", *(str(here / t) for t in UNIT_TESTS),
          "-k", " and ".join(f"not {name}" for name in MONKEYPATCHED)],
         cwd=tmp_path, env=_env(), capture_output=True, text=True)
@@ -188,7 +188,8 @@ def test_a_compiled_modules_records_name_their_field_types_as_mypyc_finds_them(m
 
 HOT_RECORDS = {"ecu.core": {"EcuInputs", "EcuOutputs", "EcuState"}, "ecu.setpoint": {"PeakState"},
                "ecu.observers": {"ObserverState", "VehicleState", "WheelState", "HydraulicState"},
-               "plant_emulator.physics": {"PlantState"}, "abs_common.codec": {"Decoded"}}
+               "plant_emulator.physics": {"PlantState"}, "abs_common.codec": {"Decoded"},
+               "ecu.laws": {"ControlInputs", "ControlOutputs"}}
 
 
 @pytest.mark.parametrize("module", compiled.MODULES)

@@ -16,6 +16,7 @@ import os
 import runpy
 import shutil
 import sys
+import tomllib
 from pathlib import Path
 
 from setuptools import setup
@@ -63,7 +64,8 @@ def _build_source() -> Path:
     (abs_common.compiled.native_inits; every line keeps its number)."""
     copy = HERE / "build" / "mypyc-source"
     shutil.rmtree(copy, ignore_errors=True)
-    for package in ("abs_common", "abs_bench", "dbc", "ecu", "plant_emulator"):
+    packages = tomllib.loads((HERE / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    for package in sorted({name.split(".")[0] for name in packages}):     # the project's, whole
         shutil.copytree(HERE / package, copy / package,
                         ignore=shutil.ignore_patterns("__pycache__", "*.so", "*.c"))
     for module in COMPILED["MODULES"]:

@@ -150,7 +150,6 @@ def test_the_in_process_bus_hands_each_listener_the_frame_as_python_cans_virtual
             bus.shutdown()
 
 
-
 @pytest.mark.parametrize("timing", [None, {"schedule": "clock", "sensor_jitter_us": 500.0, "seed": 3}],
                          ids=["lockstep", "virtual-time"])
 def test_an_in_process_run_is_the_same_however_long_its_process_is_descheduled(tmp_path, monkeypatch, timing):

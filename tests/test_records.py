@@ -140,7 +140,8 @@ def test_a_record_rejects_what_the_dataclass_rejects(cls):
 @pytest.mark.parametrize("cls", RECORDS, ids=lambda cls: cls.__qualname__)
 def test_a_record_pickles_and_copies_as_it_was_built(cls):
     """Campaign workers and Dask send records by pickle; a compiled (native) record pickles
-    field by field (abs_common.records), a Python one as the dataclass does."""
+    through its written __init__, or field by field where it has none (abs_common.records),
+    a Python one as the dataclass does."""
     args, kwargs = arguments(cls, with_defaults=True)
     args = [("required", n) if type(a) is object else a for n, a in enumerate(args)]
     try:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import can
 import cantools
@@ -43,7 +43,7 @@ from .files import read_limited
 from .records import record
 from .secoc import FV_MODULO_LOW, Authenticator
 
-MAX_DBC_BYTES = 1 << 20
+MAX_DBC_BYTES: Final = 1 << 20
 
 
 def load_dbc(path: Path):
@@ -77,11 +77,11 @@ def _parse_dbc(path: Path, raw: bytes):
     return db
 
 
-REASONS = ("unknown_id", "bad_dlc", "bad_crc", "decode", "out_of_range")
-COUNTER_MODULO = FV_MODULO_LOW  # P01 counter runs 0..14
-SECOC_FIELDS = ("Counter", "FreshnessHigh", "MAC")
-SYNC_PROFILE = "CMAC24-SYNC"    # freshness management frames (abs_common.freshness)
-MSG_MASK = (1 << 32) - 1        # an FV is trip counter << 32 | message counter
+REASONS: Final = ("unknown_id", "bad_dlc", "bad_crc", "decode", "out_of_range")
+COUNTER_MODULO: Final = FV_MODULO_LOW  # P01 counter runs 0..14
+SECOC_FIELDS: Final = ("Counter", "FreshnessHigh", "MAC")
+SYNC_PROFILE: Final = "CMAC24-SYNC"    # freshness management frames (abs_common.freshness)
+MSG_MASK: Final = (1 << 32) - 1        # an FV is trip counter << 32 | message counter
 
 
 @record
@@ -101,8 +101,33 @@ class FrameSpec:
     cyclic: bool = True         # GenMsgSendType Cyclic (else event-driven; cycle_s its minimum interval)
 
 
-_SIGNAL, _COUNTER, _HIGH, _ZERO = range(4)
-_PROTECTION = {"Counter": _COUNTER, "FreshnessHigh": _HIGH, "CRC": _ZERO}
+# a field's part in the codec's pass (Layout.plan)
+_SIGNAL: Final = 0
+_COUNTER: Final = 1
+_HIGH: Final = 2
+_ZERO: Final = 3
+_PROTECTION: Final = {"Counter": _COUNTER, "FreshnessHigh": _HIGH, "CRC": _ZERO}
+
+
+@record
+class PlannedField:
+    """One field of the codec's pass over a frame (:attr:`Layout.plan`), its numbers typed:
+    where its bits are, what they mean, and where a signal's value comes from (``kind``: a
+    signal from the caller, saturated to ``[low, high]``, the DBC's range; the Counter or
+    FreshnessHigh from the FV; a CRC 0). ``integral``: an integer scale and offset, so that the
+    physical value is an int, as cantools decodes it (``int_scale``, ``int_offset``)."""
+    name: str
+    start: int
+    mask: int
+    sign: int               # the sign bit's value; 0: unsigned
+    scale: float
+    offset: float
+    integral: bool
+    int_scale: int
+    int_offset: int
+    kind: int
+    low: float
+    high: float
 
 
 class Layout:
@@ -111,7 +136,7 @@ class Layout:
     frame) is not a field: it is the frame's last bytes."""
 
     def __init__(self, message, ranges: dict[str, tuple[float, float]]) -> None:
-        self.fields = []
+        self.fields: list[tuple[str, int, int, int, Any, Any]] = []
         for sig in message.signals:
             if sig.name == "MAC":
                 continue
@@ -122,11 +147,18 @@ class Layout:
 
         # the codec's own pass over the fields (Codec.encode, Codec.decode_data): a signal's
         # value from the caller, saturated to its DBC range (``ranges``, the codec's); the
-        # protection fields from the FV
-        self.plan = tuple((name, start, mask, sign, scale, offset, kind,
-                           *(ranges[name] if kind == _SIGNAL else (0.0, 0.0)))
-                          for name, start, mask, sign, scale, offset in self.fields
-                          for kind in (_PROTECTION.get(name, _SIGNAL),))
+        # protection fields from the FV. Arithmetic on the values is the same as on the
+        # DBC's numbers (int and float scales alike: a signal's raw and physical values are
+        # exact in a double), so the bits and the types are cantools' (tests/test_dbc.py)
+        plan = []
+        for name, start, mask, sign, scale, offset in self.fields:
+            kind = _PROTECTION.get(name, _SIGNAL)
+            low, high = ranges[name] if kind == _SIGNAL else (0.0, 0.0)
+            integral = _is_int(scale) and _is_int(offset)
+            plan.append(PlannedField(name, start, mask, sign, float(scale), float(offset), integral,
+                                     int(scale) if integral else 0, int(offset) if integral else 0,
+                                     kind, low, high))
+        self.plan: tuple[PlannedField, ...] = tuple(plan)
 
     @staticmethod
     def expressible(message) -> bool:
@@ -146,36 +178,43 @@ class Layout:
         refused) saturated to its DBC range, Counter ``counter``, FreshnessHigh ``high``, a
         CRC 0; the same integer, without building the dict of physical values first."""
         word = 0
-        for name, start, mask, _, scale, offset, kind, low, high_limit in self.plan:
+        for f in self.plan:
+            kind = f.kind
             if kind == _SIGNAL:
-                value = values.get(name, 0.0)
+                value = float(values.get(f.name, 0.0))
                 if value != value:  # NaN never goes on the bus
-                    raise ValueError(f"{frame}.{name} is NaN")
-                value = low if value < low else high_limit if value > high_limit else value
+                    raise ValueError(f"{frame}.{f.name} is NaN")
+                value = f.low if value < f.low else f.high if value > f.high else value
             elif kind == _COUNTER:
-                value = counter
+                value = float(counter)
             elif kind == _HIGH:
-                value = high
+                value = float(high)
             else:
-                value = 0
-            word |= (round((value - offset) / scale) & mask) << start
+                value = 0.0
+            word |= (round((value - f.offset) / f.scale) & f.mask) << f.start
         return word
 
     def unpack_frame(self, data: bytes) -> tuple[dict, int]:
         """``unpack`` without the protection fields: (the signals' physical values, Counter)."""
         word = int.from_bytes(data, "little")
-        values = {}
+        values: dict[str, Any] = {}
         counter = 0
-        for name, start, mask, sign, scale, offset, kind, _, _ in self.plan:
+        for f in self.plan:
+            kind = f.kind
             if kind != _SIGNAL and kind != _COUNTER:
                 continue
-            raw = (word >> start) & mask
-            if raw & sign:
-                raw -= sign << 1
+            raw = (word >> f.start) & f.mask
+            if raw & f.sign:
+                raw -= f.sign << 1
             if kind == _SIGNAL:
-                values[name] = raw * scale + offset
+                if f.integral:
+                    values[f.name] = raw * f.int_scale + f.int_offset
+                else:
+                    values[f.name] = raw * f.scale + f.offset
+            elif f.integral:
+                counter = raw * f.int_scale + f.int_offset
             else:
-                counter = raw * scale + offset
+                counter = int(raw * f.scale + f.offset)
         return values, counter
 
     def unpack(self, data: bytes) -> dict:
@@ -188,6 +227,10 @@ class Layout:
                 raw -= sign << 1
             values[name] = raw * scale + offset
         return values
+
+
+def _is_int(number: Any) -> bool:
+    return isinstance(number, int) and not isinstance(number, bool)
 
 
 @record
@@ -348,7 +391,7 @@ class Codec:
         return values, int(counter)
 
 
-_CONTRACTS: dict[bytes, dict] = {}      # DBC bytes -> a Codec's tables (Codec.__init__)
+_CONTRACTS: Final[dict[bytes, dict]] = {}      # DBC bytes -> a Codec's tables (Codec.__init__)
 
 
 def _contract(path: Path, raw: bytes) -> dict:
@@ -469,7 +512,7 @@ def dbc_with_p01_status(path: Path | None = None) -> str:
     return text.replace('BA_ "SecOCProfile" BO_ 512 "CMAC24-FV";', 'BA_ "E2EProfile" BO_ 512 "P01";')
 
 
-CONTROL_FRAMES = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback")
+CONTROL_FRAMES: Final = ("TorqueCommand", "WheelSpeed", "VehicleSpeed", "BrakeFeedback")
 
 
 def dbc_with_cycle(ms: int, path: Path | None = None) -> str:

@@ -40,14 +40,17 @@ import importlib.machinery
 import importlib.util
 
 # the hot modules of a cycle: the ECU's pure core and its helpers (its parameters and the
-# built-in control laws among them: read every step), the plant's physics, SecOC's
-# MAC and the freshness bookkeeping (two MACs a frame), the codec and the receive gate, and the
-# two nodes around them. What is compiled must type-check
-# under mypy (no errors), and its classes must keep to fixed attributes (docs/maintainers.md,
-# "The compiled core")
+# built-in control laws among them: read every step), the plant's physics, faults, sensors
+# and road (each step), SecOC's MAC and the freshness bookkeeping (two MACs a frame), the
+# frame counts, the codec and the receive gate, and the two nodes around them. What is
+# compiled must type-check under mypy (no errors), and its classes must keep to fixed
+# attributes (docs/maintainers.md, "The compiled core")
 MODULES = (
     "abs_common.regen",
     "plant_emulator.physics",
+    "plant_emulator.faults",
+    "plant_emulator.sensors",
+    "plant_emulator.config",
     "ecu.smc",
     "ecu.laws",
     "ecu.observers",
@@ -60,6 +63,7 @@ MODULES = (
     "ecu.params",
     "ecu.core",
     "abs_common.secoc",
+    "abs_common.stats",
     "abs_common.freshness",
     "abs_common.codec",
     "abs_common.gate",
@@ -143,8 +147,9 @@ def native_init(node: ast.ClassDef) -> str | None:
 
 def native_inits(source: str) -> str:
     """``source`` with an ``__init__`` written into every record :func:`native_init` can write
-    one for, each on the first blank line after its class (only comments between), so that
-    every other line keeps its number."""
+    one for, each on the first blank line after its class (only comments between), or after
+    the last line for a record that ends the module, so that every other line keeps its
+    number."""
     lines = source.splitlines(keepends=True)
     tree = ast.parse(source)
     classes = [n for n in tree.body if isinstance(n, ast.ClassDef)]

@@ -13,7 +13,7 @@ import struct
 import tomllib
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Final, Literal
 
 import msgspec
 from msgspec import Struct
@@ -26,15 +26,15 @@ CATALOGUE_PATH = DBC_PATH.with_name("dtcs.toml")
 DIAG_KEY_ENV = "ABS_DIAG_KEY"
 
 # DTC status bits, ISO 14229-1 D.2 (udsoncan.Dtc.Status names them the same)
-TEST_FAILED = 0x01
-TEST_FAILED_THIS_CYCLE = 0x02
-PENDING = 0x04
-CONFIRMED = 0x08
-NOT_COMPLETED_SINCE_CLEAR = 0x10
-FAILED_SINCE_CLEAR = 0x20
-NOT_COMPLETED_THIS_CYCLE = 0x40
-WARNING_INDICATOR = 0x80
-STATUS_AVAILABILITY = 0xFF          # every bit is supported
+TEST_FAILED: Final = 0x01
+TEST_FAILED_THIS_CYCLE: Final = 0x02
+PENDING: Final = 0x04
+CONFIRMED: Final = 0x08
+NOT_COMPLETED_SINCE_CLEAR: Final = 0x10
+FAILED_SINCE_CLEAR: Final = 0x20
+NOT_COMPLETED_THIS_CYCLE: Final = 0x40
+WARNING_INDICATOR: Final = 0x80
+STATUS_AVAILABILITY: Final = 0xFF          # every bit is supported
 CLEARED = NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE   # after ClearDiagnosticInformation
 MONITORS = ("estimate", "mass_bound", "stuck", "implausible", "lost", "authentication", "mode")
 

@@ -48,6 +48,7 @@ import math
 import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Final
 
 import can
 
@@ -55,9 +56,12 @@ from .codec import MSG_MASK, Codec
 from .errors import FrameError
 from .secoc import FreshnessStore
 
-TRIP_SHIFT = 32
-REASON_START, REASON_LOST, REASON_BEHIND = 0, 1, 2
-SYNC, REQUEST = "FreshnessSync", "FreshnessRequest"
+TRIP_SHIFT: Final = 32
+REASON_START: Final = 0
+REASON_LOST: Final = 1
+REASON_BEHIND: Final = 2
+SYNC: Final = "FreshnessSync"
+REQUEST: Final = "FreshnessRequest"
 
 
 def join(trip: int, msg: int) -> int:

@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
+from typing import Final
 
 import can
 
@@ -49,9 +50,16 @@ from .records import record
 from .secoc import nearest
 from .stats import FrameStats
 
-OK, REPEATED, WRONGSEQUENCE, ERROR, NONEWDATA = "OK", "REPEATED", "WRONGSEQUENCE", "ERROR", "NONEWDATA"
-NODATA, INIT, VALID, INVALID = "NODATA", "INIT", "VALID", "INVALID"
-NOISE = ("bad_dlc", "bad_crc", "bad_mac", "replayed", "repeated", "decode", "unsynchronised")
+OK: Final = "OK"
+REPEATED: Final = "REPEATED"
+WRONGSEQUENCE: Final = "WRONGSEQUENCE"
+ERROR: Final = "ERROR"
+NONEWDATA: Final = "NONEWDATA"
+NODATA: Final = "NODATA"
+INIT: Final = "INIT"
+VALID: Final = "VALID"
+INVALID: Final = "INVALID"
+NOISE: Final = ("bad_dlc", "bad_crc", "bad_mac", "replayed", "repeated", "decode", "unsynchronised")
 
 
 @record

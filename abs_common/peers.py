@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Final
 
 # /proc/PID/task/TID/stat's state: S asleep (interruptible), I an idle kernel thread; Z, X
 # gone. Anything else (R running or runnable, D in the kernel, T/t stopped, W paging) may
@@ -32,7 +33,7 @@ IDLE_STATES = frozenset(b"SIZX")
 PROC = Path("/proc")
 # how often a waiting plant looks at its peers (only while no command has come: an answer in
 # time costs nothing)
-PEER_SLICE_S = 0.002
+PEER_SLICE_S: Final = 0.002
 
 
 class Peers:

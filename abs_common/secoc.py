@@ -34,17 +34,23 @@ import socket
 import stat
 import struct
 from pathlib import Path
+from typing import Final
 
 from cryptography.hazmat.primitives import cmac
 from cryptography.hazmat.primitives.ciphers import algorithms
 
 from .errors import ConfigError
 
-KEY_ENV = "ABS_SECOC_KEY"
-KEY_FILE_ENV = "ABS_SECOC_KEY_FILE"
-KEY_BYTES = 16
-NO_AUTH_KEY = bytes(KEY_BYTES)       # --no-auth: public, integrity only
-FV_MODULO_LOW = 15                   # the E2E P01 counter carries FV mod 15
+KEY_ENV: Final = "ABS_SECOC_KEY"
+KEY_FILE_ENV: Final = "ABS_SECOC_KEY_FILE"
+KEY_BYTES: Final = 16
+NO_AUTH_KEY: Final = bytes(KEY_BYTES)       # --no-auth: public, integrity only
+FV_MODULO_LOW: Final = 15                   # the E2E P01 counter carries FV mod 15
+
+
+# the MAC's input around the PDU: data ID (2 bytes) and full freshness value (8), big-endian
+_DATA_ID_BYTES: Final = struct.Struct(">H").pack
+_FV_BYTES: Final = struct.Struct(">Q").pack
 
 
 class Authenticator:
@@ -64,7 +70,7 @@ class Authenticator:
 
     def mac(self, data_id: int, pdu: bytes, fv: int, length: int) -> bytes:
         """The truncated MAC (``length`` bytes) of ``pdu`` under data ID and full FV."""
-        return self.cmac(data_id.to_bytes(2, "big") + bytes(pdu) + fv.to_bytes(8, "big"))[:length]
+        return self.cmac(_DATA_ID_BYTES(data_id) + pdu + _FV_BYTES(fv))[:length]
 
     def verify(self, data_id: int, pdu: bytes, fv: int, tag: bytes) -> bool:
         return hmac.compare_digest(self.mac(data_id, pdu, fv, len(tag)), bytes(tag))
@@ -98,7 +104,7 @@ def load_key(key_file: str | None, no_auth: bool = False, environ=os.environ) ->
                       "--key-file FILE, or run unauthenticated with --no-auth")
 
 
-MAX_KEY_FILE_BYTES = 256
+MAX_KEY_FILE_BYTES: Final = 256
 
 
 def optional_key(key_file: str | None, environ=os.environ) -> bytes | None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
+from typing import Any, Final
 
 from abs_common.contract import ECU_MODES, mode_number
 from abs_common.records import record
@@ -36,11 +36,15 @@ from .params import EcuParams
 from .smc import mean_friction_force_n
 
 # the DBC's value tables number the modes and name the kinds (abs_common.contract)
-MODE_STANDBY, MODE_SMC, MODE_AFTSMC, MODE_BRIDGE, MODE_FAILSAFE, MODE_CUSTOM = (
-    mode_number(n) for n in ("Standby", "SMC", "AFTSMC", "ObserverBridge", "FailSafe", "Custom"))
-MODE_NAMES = ECU_MODES
-_NORMAL_MODE = {"smc": MODE_SMC, "aftsmc": MODE_AFTSMC}     # a plug-in's: Custom
-_T_B_CYCLES = 6       # plant cycles of brake torque kept for the road's samples (EcuState.T_b_cycles)
+MODE_STANDBY: Final = mode_number("Standby")
+MODE_SMC: Final = mode_number("SMC")
+MODE_AFTSMC: Final = mode_number("AFTSMC")
+MODE_BRIDGE: Final = mode_number("ObserverBridge")
+MODE_FAILSAFE: Final = mode_number("FailSafe")
+MODE_CUSTOM: Final = mode_number("Custom")
+MODE_NAMES: Final = ECU_MODES
+_NORMAL_MODE: Final = {"smc": MODE_SMC, "aftsmc": MODE_AFTSMC}     # a plug-in's: Custom
+_T_B_CYCLES: Final = 6       # plant cycles of brake torque kept for the road's samples (EcuState.T_b_cycles)
 
 
 def normal_mode(p: EcuParams) -> int:

@@ -19,9 +19,13 @@ that still signs its frames).
 
 from __future__ import annotations
 
+from typing import Final
+
 from abs_common.records import record
 
-NORMAL, BRIDGE, FAILSAFE = "normal", "bridge", "failsafe"
+NORMAL: Final = "normal"
+BRIDGE: Final = "bridge"
+FAILSAFE: Final = "failsafe"
 
 
 @record

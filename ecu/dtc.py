@@ -15,7 +15,7 @@ No bus and no clock: ecu.node gathers the observations and passes the time in.
 from __future__ import annotations
 
 from dataclasses import field, replace
-from typing import Any, Callable
+from typing import Any, Callable, Final
 
 from abs_common.contract import ECU_MODES, mode_number
 from abs_common.diagnostics import (CLEARED, CONFIRMED, FAILED_SINCE_CLEAR, NOT_COMPLETED_SINCE_CLEAR,
@@ -23,9 +23,9 @@ from abs_common.diagnostics import (CLEARED, CONFIRMED, FAILED_SINCE_CLEAR, NOT_
                                     TEST_FAILED_THIS_CYCLE, WARNING_INDICATOR, Catalogue)
 from abs_common.records import record
 
-FAILED_BITS = TEST_FAILED | TEST_FAILED_THIS_CYCLE | PENDING | CONFIRMED | FAILED_SINCE_CLEAR | WARNING_INDICATOR
-COMPLETED = ~(NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE) & 0xFF
-AUTH_REASONS = ("bad_mac", "replayed", "unsynchronised")
+FAILED_BITS: Final = TEST_FAILED | TEST_FAILED_THIS_CYCLE | PENDING | CONFIRMED | FAILED_SINCE_CLEAR | WARNING_INDICATOR
+COMPLETED: Final = ~(NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE) & 0xFF
+AUTH_REASONS: Final = ("bad_mac", "replayed", "unsynchronised")
 
 
 @record
@@ -68,12 +68,37 @@ class Memory:
     cycle: int = 0                     # operation cycles (drives) since the ECU started
 
 
+# what a DTC's monitor looks at (abs_common.diagnostics.MONITORS)
+_ESTIMATE: Final = 0
+_MASS_BOUND: Final = 1
+_STUCK: Final = 2
+_IMPLAUSIBLE: Final = 3
+_LOST: Final = 4
+_AUTHENTICATION: Final = 5
+_MODE: Final = 6
+_KINDS: Final = {"estimate": _ESTIMATE, "mass_bound": _MASS_BOUND, "stuck": _STUCK,
+                 "implausible": _IMPLAUSIBLE, "lost": _LOST, "authentication": _AUTHENTICATION,
+                 "mode": _MODE}
+
+
+@record
+class Test:
+    """One DTC's monitor, read from its catalogue entry (:func:`result` runs it)."""
+    kind: int                       # _ESTIMATE ... _MODE
+    signal: str = ""                # estimate: the EcuOutputs field it tests
+    threshold: float = 0.0          # ... against |that| > this
+    enable_s: float = 0.0           # estimate, mass_bound: run from this drive time on
+    above_mps: float = 0.0          # ... and above this estimated speed
+    frame: str = ""                 # stuck, implausible, lost: the sensor frame
+    modes: frozenset[int] = frozenset()     # mode: the EcuModes that fail it
+
+
 @record
 class Monitors:
     """The catalogue, compiled for one Ts: what each DTC tests, and its debounce."""
     catalogue: Catalogue
     limits: tuple[Limits, ...]
-    tests: tuple[Callable[[Observations], bool | None], ...] = field(repr=False)
+    tests: tuple[Test, ...] = field(repr=False)
 
 
 def compile_monitors(catalogue: Catalogue, Ts_s: float) -> Monitors:
@@ -87,27 +112,34 @@ def compile_monitors(catalogue: Catalogue, Ts_s: float) -> Monitors:
     return Monitors(catalogue, tuple(limits), tuple(tests))
 
 
-def _test(d) -> Callable[[Observations], bool | None]:
-    if d.monitor == "estimate":
-        signal, threshold, enable_s = d.signal, d.threshold, d.enable_after_ms * 1e-3 - 1e-9
-        above = d.enable_above_mps
-        return lambda o: abs(getattr(o.estimates, signal)) > threshold \
-            if o.moving and o.drive_s >= enable_s and o.estimates.V_hat_mps > above else None
-    if d.monitor == "mass_bound":
-        enable_s, above = d.enable_after_ms * 1e-3 - 1e-9, d.enable_above_mps
-        return lambda o: o.mass_at_bound \
-            if o.moving and o.drive_s >= enable_s and o.estimates.V_hat_mps > above else None
-    frame = d.frame                   # None but for the three monitors of a frame
-    if d.monitor == "stuck":
-        return lambda o: o.stuck.get(frame, False)
-    if d.monitor == "implausible":
-        return lambda o: o.implausible.get(frame, False)
-    if d.monitor == "lost":
-        return lambda o: not o.usable.get(frame, True)
-    if d.monitor == "authentication":
-        return lambda o: o.auth_failed
-    modes = frozenset(mode_number(m, ECU_MODES) for m in d.modes)
-    return lambda o: o.mode in modes
+def _test(d) -> Test:
+    kind = _KINDS[d.monitor]
+    if kind == _ESTIMATE or kind == _MASS_BOUND:
+        return Test(kind, d.signal or "", float(d.threshold or 0.0), d.enable_after_ms * 1e-3 - 1e-9,
+                    d.enable_above_mps)
+    if kind == _MODE:
+        return Test(kind, modes=frozenset(mode_number(m, ECU_MODES) for m in d.modes))
+    return Test(kind, frame=d.frame or "")     # a frame's three monitors name it
+
+
+def result(t: Test, o: Observations) -> bool | None:
+    """A monitor's test this step: failing, passing, or None (not run: not enabled)."""
+    kind = t.kind
+    if kind == _ESTIMATE or kind == _MASS_BOUND:
+        if not (o.moving and o.drive_s >= t.enable_s and o.estimates.V_hat_mps > t.above_mps):
+            return None
+        if kind == _MASS_BOUND:
+            return o.mass_at_bound
+        return abs(getattr(o.estimates, t.signal)) > t.threshold
+    if kind == _STUCK:
+        return o.stuck.get(t.frame, False)
+    if kind == _IMPLAUSIBLE:
+        return o.implausible.get(t.frame, False)
+    if kind == _LOST:
+        return not o.usable.get(t.frame, True)
+    if kind == _AUTHENTICATION:
+        return o.auth_failed
+    return o.mode in t.modes
 
 
 def new_memory(monitors: Monitors) -> Memory:
@@ -120,14 +152,15 @@ def step(memory: Memory, monitors: Monitors, o: Observations, t_s: float,
     first detected since its last clear."""
     records = memory.records
     changed: list[Record] | None = None
-    for i, test in enumerate(monitors.tests):
-        result = test(o)
-        if result is None:
+    tests = monitors.tests
+    for i in range(len(tests)):
+        failing = result(tests[i], o)
+        if failing is None:
             continue
         record = records[i]
-        if not result and record.counter == -1 and not record.status:
+        if not failing and record.counter == -1 and not record.status:
             continue                                   # the steady state: passed, nothing to heal
-        new = _debounce(record, monitors.limits[i], result, t_s, snapshot)
+        new = _debounce(record, monitors.limits[i], failing, t_s, snapshot)
         if new is not record:
             if changed is None:
                 changed = list(records)

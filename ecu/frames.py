@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Final
 
 from abs_common.codec import COUNTER_MODULO
 from abs_common.contract import PLANT_MODES, mode_number
@@ -18,10 +18,10 @@ from abs_common.records import record
 
 from . import core, degrade
 
-SENSOR_FRAMES = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
-SPEED_SIGNALS = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
-PLANT_NORMAL = mode_number("Normal", PLANT_MODES)      # the DBC's value table
-MAX_SAMPLE_LAG = 4      # plant cycles a measurement may be older than the step's instant
+SENSOR_FRAMES: Final = ("WheelSpeed", "VehicleSpeed", "BrakeFeedback", "VehicleStatus")
+SPEED_SIGNALS: Final = {"WheelSpeed": "WheelOmega", "VehicleSpeed": "VehicleSpeed"}
+PLANT_NORMAL: Final = mode_number("Normal", PLANT_MODES)      # the DBC's value table
+MAX_SAMPLE_LAG: Final = 4      # plant cycles a measurement may be older than the step's instant
 
 
 def health_of(usable: dict[str, bool]) -> degrade.Health:
@@ -33,8 +33,8 @@ def health_of(usable: dict[str, bool]) -> degrade.Health:
 
 # the step's timing among its inputs (step_instant's cycles, and the node's schedule), and
 # their values for a step that starts or resynchronises a drive: EcuInputs' defaults
-TIMING = ("advance", "sample_lag", "V_lag", "brake_lag", "brake_lead", "command_split", "plant_waits")
-AT_REST: dict[str, Any] = {f.name: f.default for f in dataclasses.fields(core.EcuInputs) if f.name in TIMING}
+TIMING: Final = ("advance", "sample_lag", "V_lag", "brake_lag", "brake_lead", "command_split", "plant_waits")
+AT_REST: Final[dict[str, Any]] = {f.name: f.default for f in dataclasses.fields(core.EcuInputs) if f.name in TIMING}
 
 
 def inputs_of(latest: dict[str, dict], health: degrade.Health, degraded: str,

@@ -29,7 +29,7 @@ import random
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, Final
 
 import can
 from mypy_extensions import mypyc_attr
@@ -47,9 +47,9 @@ from .frames import SENSOR_FRAMES, SPEED_SIGNALS
 from .params import EcuParams
 from .schedule import ClockSchedule
 
-log = logging.getLogger(__name__)
+log: Final = logging.getLogger(__name__)
 
-MAX_BATCH = 4096        # frames taken in one turn of the frame schedule's receive loop
+MAX_BATCH: Final = 4096        # frames taken in one turn of the frame schedule's receive loop
 
 
 def _version() -> str:
@@ -60,8 +60,8 @@ def _version() -> str:
         return "unknown"
 
 
-SOFTWARE_VERSION = _version()
-_DBC_HASHES: dict[str, str] = {}
+SOFTWARE_VERSION: Final = _version()
+_DBC_HASHES: Final[dict[str, str]] = {}
 
 
 def _dbc_hash(codec: Codec) -> str:
@@ -145,6 +145,7 @@ class EcuNode:
         self._auth_failures = 0
         self.resets = 0
         self.diag: diag.DiagLink | None = None
+        self._diag_ids: frozenset[int] = frozenset()    # the tester's requests' IDs (DiagLink.accepts)
         if all(n in codec.diagnostic for n in (self.catalogue.uds.physical_request,
                                                self.catalogue.uds.functional_request,
                                                self.catalogue.uds.response)):
@@ -152,12 +153,14 @@ class EcuNode:
                                      random.SystemRandom())
             self.diag = diag.DiagLink(services, codec.diagnostic, self._send_raw)
             self.diag.on_reset = self.soft_reset
+            self._diag_ids = frozenset(self.diag.rx_ids)
 
     # --- receive -------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float, trigger: bool = True) -> None:
         """Process one received frame. Never raises: a bad frame is counted and dropped.
         ``trigger``: a WheelSpeed frame runs a control step (the frame schedule)."""
-        if self.diag is not None and self.diag.accepts(msg):   # a tester's: served when idle
+        if msg.arbitration_id in self._diag_ids and self.diag is not None and self.diag.accepts(msg):
+            # a tester's: served when idle
             self._log_frame(msg)
             self.stats.diagnostic += 1
             self.diag.on_frame(msg)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Final
 
 import numpy as np
 
@@ -340,7 +341,7 @@ def anchor(s: VehicleState, V_meas: float, V_true: float, g: VehicleGains,
                    f_anchor=f_sv)
 
 
-DRIFT_FOUND_MPS2 = 0.05    # a drift rate the anchors measured that the monitor reports
+DRIFT_FOUND_MPS2: Final = 0.05    # a drift rate the anchors measured that the monitor reports
 
 
 def drift_found(s: VehicleState, model: VehicleModel) -> bool:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import field
+from typing import Final
 
 import numpy as np
 from numpy import ndarray   # a record's field type by its own name (abs_common.compiled)
@@ -110,9 +111,9 @@ class PeakState:
     pending: tuple[tuple[float, float], ...] = ()   # samples (lam, y) not yet in S
 
 
-_LAM_GRID = np.geomspace(0.008, 0.3, 91)      # slips the robust set-point is chosen from (4 % apart)
+_LAM_GRID: Final = np.geomspace(0.008, 0.3, 91)      # slips the robust set-point is chosen from (4 % apart)
 
-_GRIDS: dict[int, tuple[tuple[float, ...], np.ndarray, list[list[float]]]] = {}
+_GRIDS: Final[dict[int, tuple[tuple[float, ...], np.ndarray, list[list[float]]]]] = {}
 
 
 def _grid(C2_grid: tuple[float, ...]) -> tuple[tuple[float, ...], np.ndarray, list[list[float]]]:
@@ -284,7 +285,7 @@ def _argmax(values: list[float]) -> int:
     return _argmin([-v for v in values])
 
 
-_LAM: tuple[float, ...] = tuple(float(x) for x in _LAM_GRID)
+_LAM: Final[tuple[float, ...]] = tuple(float(x) for x in _LAM_GRID)
 
 
 def _absorb(S: np.ndarray, S_bb: float, S_by: float, samples: tuple, beta: float,

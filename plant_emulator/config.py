@@ -45,4 +45,6 @@ class PlantConfig:
         for segment in self.road:
             if segment.begins_by(t_s, x_m):
                 tyre = segment.tyre
-        return self.params if tyre == self.params.tyre else replace(self.params, tyre=tyre)
+        if tyre is self.params.tyre or tyre == self.params.tyre:
+            return self.params
+        return replace(self.params, tyre=tyre)

@@ -11,11 +11,13 @@ wheel-speed sensor.
 
 from __future__ import annotations
 
+from typing import Final
+
 from abs_common.records import record
 
 
-FAULT_TARGETS = ("hydraulic_actuator", "motor_actuator", "vehicle_speed_sensor", "wheel_speed_sensor")
-FAULT_KINDS = ("bias", "drift")
+FAULT_TARGETS: Final = ("hydraulic_actuator", "motor_actuator", "vehicle_speed_sensor", "wheel_speed_sensor")
+FAULT_KINDS: Final = ("bias", "drift")
 
 
 @record
@@ -48,8 +50,25 @@ class FaultVector:
     wheel_speed_sensor: float = 0.0
 
 
+NO_FAULTS: Final = FaultVector()
+
+
 def active(faults: tuple[Fault, ...], t_s: float) -> FaultVector:
-    sums = dict.fromkeys(FAULT_TARGETS, 0.0)
+    """The offsets of ``faults`` at ``t_s``, each target's summed in the faults' order."""
+    if not faults:
+        return NO_FAULTS
+    hydraulic = motor = vehicle_speed = wheel_speed = 0.0
     for fault in faults:
-        sums[fault.target] += fault.offset(t_s)
-    return FaultVector(**sums)
+        offset, target = fault.offset(t_s), fault.target
+        if target == "hydraulic_actuator":
+            hydraulic += offset
+        elif target == "motor_actuator":
+            motor += offset
+        elif target == "vehicle_speed_sensor":
+            vehicle_speed += offset
+        elif target == "wheel_speed_sensor":
+            wheel_speed += offset
+        else:
+            raise ValueError(f"fault target {target!r}: not one of {', '.join(FAULT_TARGETS)}")
+    return FaultVector(hydraulic_actuator=hydraulic, motor_actuator=motor,
+                       vehicle_speed_sensor=vehicle_speed, wheel_speed_sensor=wheel_speed)

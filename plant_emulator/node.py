@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, TextIO, cast
+from typing import Final, Protocol, TextIO, cast
 
 import can
 from mypy_extensions import mypyc_attr
@@ -52,15 +52,16 @@ from .config import PlantConfig
 from .faults import FaultVector, active
 from .sensors import Measurements, measure
 
-log = logging.getLogger(__name__)
+log: Final = logging.getLogger(__name__)
 
-TRACE_COLUMNS = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm",
+TRACE_COLUMNS: Final = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm",
                  "V_meas_mps", "omega_meas_radps", "T_mf_cmd_nm", "T_hf_cmd_nm", "cmd_ok",
                  "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
                  "fault_ah_nm", "fault_sv_mps", "plant_mode")
-PLANT_NORMAL, PLANT_BASE_BRAKING = mode_number("Normal", PLANT_MODES), mode_number("BaseBraking", PLANT_MODES)
-STANDBY = mode_number("Standby", COMMAND_MODES)    # the ECU hands the brake back
-ECU_STANDBY = mode_number("Standby", ECU_MODES)    # an EcuStatus between drives (a heartbeat)
+PLANT_NORMAL: Final = mode_number("Normal", PLANT_MODES)
+PLANT_BASE_BRAKING: Final = mode_number("BaseBraking", PLANT_MODES)
+STANDBY: Final = mode_number("Standby", COMMAND_MODES)    # the ECU hands the brake back
+ECU_STANDBY: Final = mode_number("Standby", ECU_MODES)    # an EcuStatus between drives (a heartbeat)
 
 
 @record

@@ -189,7 +189,8 @@ def test_a_compiled_modules_records_name_their_field_types_as_mypyc_finds_them(m
 HOT_RECORDS = {"ecu.core": {"EcuInputs", "EcuOutputs", "EcuState"}, "ecu.setpoint": {"PeakState"},
                "ecu.observers": {"ObserverState", "VehicleState", "WheelState", "HydraulicState"},
                "plant_emulator.physics": {"PlantState"}, "abs_common.codec": {"Decoded"},
-               "ecu.laws": {"ControlInputs", "ControlOutputs"}}
+               "ecu.laws": {"ControlInputs", "ControlOutputs"}, "plant_emulator.faults": {"FaultVector"},
+               "plant_emulator.sensors": {"Measurements"}}
 
 
 @pytest.mark.parametrize("module", compiled.MODULES)
@@ -201,8 +202,10 @@ def test_the_build_writes_each_compiled_record_the_dataclasss_init(module):
     source = (ROOT / compiled.source_file(module)).read_text()
     written = compiled.native_inits(source)
     old, new = source.splitlines(), written.splitlines()
-    assert len(new) == len(old), "a record's __init__ moved the lines after it (no blank line?)"
-    assert all(not old[i].strip() for i in range(len(old)) if old[i] != new[i])
+    # written on a blank line, or after the last line (a record that ends the module)
+    assert len(new) >= len(old), "a record's __init__ moved the lines after it (no blank line?)"
+    assert all(not old[i].strip() for i in range(len(old)) if old[i] != new[i]), \
+        "a record's __init__ moved the lines after it (no blank line?)"
     namespace = vars(importlib.import_module(module))
     wrote = set()
     for node in (n for n in ast.parse(written).body if isinstance(n, ast.ClassDef)):

@@ -44,7 +44,6 @@ from dataclasses import field
 from typing import Final
 
 import numpy as np
-from numpy import ndarray   # a record's field type by its own name (abs_common.compiled)
 
 from abs_common.records import record
 
@@ -93,7 +92,8 @@ class PeakParams:
 
 @record
 class PeakState:
-    S: ndarray             # rows [sum a a, sum a b, sum a y], a column per C2: a = 1-exp(-C2 lam), b = -lam
+    # the sums per C2 (one element each): sum a a, sum a b, sum a y; a = 1-exp(-C2 lam), b = -lam
+    S: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]
     Syy: float
     W: float               # forgotten sample weight
     S_lam: float
@@ -113,11 +113,11 @@ class PeakState:
 
 _LAM_GRID: Final = np.geomspace(0.008, 0.3, 91)      # slips the robust set-point is chosen from (4 % apart)
 
-_GRIDS: Final[dict[int, tuple[tuple[float, ...], np.ndarray, list[list[float]]]]] = {}
+_GRIDS: Final[dict[int, tuple[tuple[float, ...], tuple[float, ...], list[list[float]]]]] = {}
 
 
-def _grid(C2_grid: tuple[float, ...]) -> tuple[tuple[float, ...], np.ndarray, list[list[float]]]:
-    """(the grid, -C2 as an array, e^(-C2 lam) for every slip of the set-point's grid (rows)
+def _grid(C2_grid: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...], list[list[float]]]:
+    """(the grid, -C2 of each, e^(-C2 lam) for every slip of the set-point's grid (rows)
     and every C2 (columns)), made once per grid (not on every step of the ECU; a cache keyed
     by the tuple would hash its 40 floats on every call). The table is numpy's exp of the
     products, so a fit reading it has the bits of one computing them as arrays."""
@@ -126,16 +126,18 @@ def _grid(C2_grid: tuple[float, ...]) -> tuple[tuple[float, ...], np.ndarray, li
         if len(_GRIDS) > 8:
             _GRIDS.clear()
         neg = -np.asarray(C2_grid)
-        hit = _GRIDS[id(C2_grid)] = (C2_grid, neg, np.exp(np.multiply.outer(_LAM_GRID, neg)).tolist())
+        hit = _GRIDS[id(C2_grid)] = (C2_grid, tuple(float(c) for c in neg),
+                                     np.exp(np.multiply.outer(_LAM_GRID, neg)).tolist())
     return hit
 
 
-def _neg_grid(C2_grid: tuple[float, ...]) -> np.ndarray:
-    return _grid(C2_grid)[1]
+def _no_sums(C2_grid: tuple[float, ...]) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    zeros = (0.0,) * len(C2_grid)
+    return zeros, zeros, zeros
 
 
 def initial(p: PeakParams) -> PeakState:
-    return PeakState(np.zeros((3, len(p.C2_grid))), 0.0, 0.0, 0.0, 0.0, p.lam_init, p.lam_init,
+    return PeakState(_no_sums(p.C2_grid), 0.0, 0.0, 0.0, 0.0, p.lam_init, p.lam_init,
                      lam_base=p.lam_init)
 
 
@@ -193,9 +195,7 @@ def _fit(s: PeakState, p: PeakParams, C4V: float) -> tuple[float, tuple[float, f
     mean = s.S_lam / s.W
     if s.S_lam2 / s.W - mean * mean < p.min_spread ** 2:
         return None
-    aa_g: list[float] = s.S[0].tolist()
-    ab_g: list[float] = s.S[1].tolist()
-    ay_g: list[float] = s.S[2].tolist()
+    aa_g, ab_g, ay_g = s.S
     bb, by, Syy = s.S_bb, s.S_by, s.Syy
     r = p.c3_max_ratio
     inf = math.inf
@@ -288,19 +288,44 @@ def _argmax(values: list[float]) -> int:
 _LAM: Final[tuple[float, ...]] = tuple(float(x) for x in _LAM_GRID)
 
 
-def _absorb(S: np.ndarray, S_bb: float, S_by: float, samples: tuple, beta: float,
-            C2_grid: tuple[float, ...]) -> tuple[np.ndarray, float, float]:
+def _absorb(S: tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]], S_bb: float, S_by: float,
+            samples: tuple[tuple[float, float], ...], beta: float, C2_grid: tuple[float, ...]
+            ) -> tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]], float, float]:
     """The forgetting sums after ``samples`` (oldest first), each forgetting by ``beta``:
-    S_n = beta^n S + sum_j beta^(n-1-j) [a_j a_j, a_j b_j, a_j y_j], b = -lam. One batch of
-    array operations per fit instead of one per step (the same sums, to rounding)."""
+    S_n = beta^n S + sum_j beta^(n-1-j) [a_j a_j, a_j b_j, a_j y_j], b = -lam, the sum over j
+    taken oldest first, for each C2 in turn. Once per fit instead of once per step (the same
+    sums, to rounding). Plain float arithmetic and libm's exp: the same bits on any machine
+    (numpy's dot products went through the BLAS kernel of the CPU, its exp through SIMD code
+    chosen per CPU)."""
     n = len(samples)
-    lam = np.fromiter((sample[0] for sample in samples), float, n)
-    y = np.fromiter((sample[1] for sample in samples), float, n)
-    w = beta ** np.arange(n - 1, -1, -1, dtype=float)
-    a = 1.0 - np.exp(np.multiply.outer(lam, _neg_grid(C2_grid)))       # (n, grid)
-    wb, wy = -w * lam, w * y
-    S = beta ** n * S + np.stack(((w[:, None] * a * a).sum(axis=0), wb @ a, wy @ a))
-    return S, beta ** n * S_bb + float(wb @ -lam), beta ** n * S_by + float(wb @ y)
+    w = [1.0] * n                       # beta^(n-1-j), by repeated products
+    for j in range(n - 2, -1, -1):
+        w[j] = w[j + 1] * beta
+    decay = w[0] * beta if n else 1.0   # beta^n
+    lams = [sample[0] for sample in samples]
+    wbs = [-w[j] * lams[j] for j in range(n)]
+    wys = [w[j] * samples[j][1] for j in range(n)]
+    neg = _grid(C2_grid)[1]
+    S_aa, S_ab, S_ay = S
+    aa: list[float] = []
+    ab: list[float] = []
+    ay: list[float] = []
+    for g in range(len(neg)):
+        c = neg[g]
+        s_aa = s_ab = s_ay = 0.0
+        for j in range(n):
+            a = 1.0 - math.exp(lams[j] * c)
+            s_aa += w[j] * a * a
+            s_ab += wbs[j] * a
+            s_ay += wys[j] * a
+        aa.append(decay * S_aa[g] + s_aa)
+        ab.append(decay * S_ab[g] + s_ab)
+        ay.append(decay * S_ay[g] + s_ay)
+    s_bb = s_by = 0.0
+    for j in range(n):
+        s_bb += wbs[j] * -lams[j]
+        s_by += wbs[j] * samples[j][1]
+    return (tuple(aa), tuple(ab), tuple(ay)), decay * S_bb + s_bb, decay * S_by + s_by
 
 
 def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
@@ -320,7 +345,7 @@ def step(s: PeakState, lam: float, mu_obs: float, V_mps: float, sample_ok: bool,
             misses = misses + 1 if abs(y - fit_y) > p.change_residual * max(fit_y, 1e-3) else 0
             missed = misses > 0
         if misses >= p.change_steps:                  # a new road: forget the old, look around
-            S, Syy, W, S_lam, S_lam2, S_bb, S_by = np.zeros_like(S), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            S, Syy, W, S_lam, S_lam2, S_bb, S_by = _no_sums(p.C2_grid), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
             E, misses, probe, pending = (0.0,) * 6, 0, round(p.probe_s / Ts_s), ()
             grippier = y > p.grip_ratio * curve(C1, C2, C3, 0.0, peak_of(C1, C2, C3, 0.0))
             s = PeakState(S=S, Syy=Syy, W=W, S_lam=S_lam, S_lam2=S_lam2, lam_fit=s.lam_fit,

@@ -177,7 +177,7 @@ def _fit_as_arrays(s, p, C4V):
     mean = s.S_lam / s.W
     if s.S_lam2 / s.W - mean * mean < p.min_spread ** 2:
         return None
-    aa, ab, ay = s.S
+    aa, ab, ay = (np.asarray(row) for row in s.S)
     bb, by = s.S_bb, s.S_by
     det = aa * bb - ab * ab
     safe = np.where(np.abs(det) > 1e-12, det, np.inf)
@@ -241,3 +241,33 @@ def test_the_set_points_curve_fit_gives_the_bits_of_its_array_form():
                 assert s.lam_fit == theirs[0]                # what the step itself used
                 near_many += theirs[0] != setpoint.peak_of(*theirs[1], C4V)   # many near curves
     assert fits > 1000 and near_many > 50          # both branches: one curve, and many near
+
+
+def test_the_set_points_batched_sums_are_the_step_by_step_forgetting_sums():
+    """ecu.setpoint._absorb takes a fit's pending samples at once: it must give the sums that
+    forgetting each sample as it came would (S <- beta S + [a a, a b, a y], b = -lam), to
+    rounding, and the array form it replaced (numpy's exp and dot products) to rounding."""
+    from ecu import setpoint
+    rng = np.random.default_rng(7)
+    grid = setpoint.C2_GRID
+    beta = math.exp(-0.002 / 0.3)
+    for trial in range(200):
+        S = tuple(tuple(rng.uniform(0.0, 5.0, len(grid))) for _ in range(3))
+        S_bb, S_by = rng.uniform(0.0, 1.0), rng.uniform(-1.0, 0.0)
+        samples = tuple((float(rng.uniform(0.003, 0.3)), float(rng.uniform(0.0, 1.3)))
+                        for _ in range(int(rng.integers(1, 9))))
+        batch = setpoint._absorb(S, S_bb, S_by, samples, beta, grid)
+        one = (S, S_bb, S_by)
+        for sample in samples:
+            one = setpoint._absorb(*one, (sample,), beta, grid)
+        lam = np.array([x for x, _ in samples])
+        y = np.array([v for _, v in samples])
+        w = beta ** np.arange(len(samples) - 1, -1, -1, dtype=float)
+        a = 1.0 - np.exp(np.multiply.outer(lam, -np.asarray(grid)))
+        arrays = (beta ** len(samples) * np.asarray(S) + np.stack(((w[:, None] * a * a).sum(axis=0),
+                                                                   (-w * lam) @ a, (w * y) @ a)),
+                  beta ** len(samples) * S_bb + float((-w * lam) @ -lam),
+                  beta ** len(samples) * S_by + float((-w * lam) @ y))
+        for other in (one, arrays):
+            assert np.allclose(np.asarray(batch[0]), np.asarray(other[0]), rtol=1e-12, atol=0.0), trial
+            assert batch[1] == pytest.approx(other[1], rel=1e-12) and batch[2] == pytest.approx(other[2], rel=1e-12)

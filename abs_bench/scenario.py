@@ -247,20 +247,17 @@ class Scenario(Struct, forbid_unknown_fields=True, frozen=True):
         v = self.vehicle
         return PlantParams(m_kg=v.mass_kg, soc=v.state_of_charge, tyre=self.road.tyre)
 
-    def road_segments(self, tyre: TyreParams | None = None) -> tuple[RoadSegment, ...]:
-        """The road's segments; ``tyre``: the first one's (the road's own tyre, and the same
-        object as the plant's parameters hold, so the plant finds it unchanged by identity)."""
-        segments = [RoadSegment(tyre if tyre is not None else self.road.tyre)]
+    def road_segments(self) -> tuple[RoadSegment, ...]:
+        segments = [RoadSegment(self.road.tyre)]
         for c in self.road.change:
             segments.append(RoadSegment(c.tyre, at_s=c.at_s, at_m=c.at_m))
         return tuple(segments)
 
     def plant_config(self) -> PlantConfig:
-        params = self.plant_params()
-        return PlantConfig(params=params, initial_speed_mps=self.vehicle.initial_speed_mps,
+        return PlantConfig(params=self.plant_params(), initial_speed_mps=self.vehicle.initial_speed_mps,
                            duration_s=self.duration_s, end_speed_mps=self.end_speed_mps,
                            driver_demand_nm=self.driver.brake_demand_nm, faults=self.faults,
-                           road=self.road_segments(params.tyre))
+                           road=self.road_segments())
 
 
 # --- reading files ------------------------------------------------------------------------

@@ -7,6 +7,7 @@ itself never reads a scenario file's structure.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Final
 
 from abs_common.records import record
 
@@ -45,6 +46,22 @@ class PlantConfig:
         for segment in self.road:
             if segment.begins_by(t_s, x_m):
                 tyre = segment.tyre
-        if tyre is self.params.tyre or tyre == self.params.tyre:
-            return self.params
-        return replace(self.params, tyre=tyre)
+        return _with_tyre(self.params, tyre)
+
+
+# (params, tyre, params with that tyre) by id(tyre): the plant asks every cycle, and a new
+# PlantParams each time a road changed cost 7.7 us a cycle compiled; an equal tyre that is
+# another object (the scenario builds the road's and the car's apart) cost a dataclass __eq__
+_WITH_TYRE: Final[dict[int, tuple[PlantParams, TyreParams, PlantParams]]] = {}
+
+
+def _with_tyre(p: PlantParams, tyre: TyreParams) -> PlantParams:
+    """``p`` with ``tyre`` (``p`` itself if it has that tyre), made once per pair."""
+    if tyre is p.tyre:
+        return p
+    hit = _WITH_TYRE.get(id(tyre))
+    if hit is None or hit[0] is not p or hit[1] is not tyre:
+        if len(_WITH_TYRE) > 16:
+            _WITH_TYRE.clear()
+        hit = _WITH_TYRE[id(tyre)] = (p, tyre, p if tyre == p.tyre else replace(p, tyre=tyre))
+    return hit[2]

@@ -55,9 +55,9 @@ from .sensors import Measurements, measure
 log: Final = logging.getLogger(__name__)
 
 TRACE_COLUMNS: Final = ("t_s", "V_mps", "omega_radps", "slip", "x_m", "T_m_nm", "T_h_nm",
-                 "V_meas_mps", "omega_meas_radps", "T_mf_cmd_nm", "T_hf_cmd_nm", "cmd_ok",
-                 "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
-                 "fault_ah_nm", "fault_sv_mps", "plant_mode")
+                        "V_meas_mps", "omega_meas_radps", "T_mf_cmd_nm", "T_hf_cmd_nm", "cmd_ok",
+                        "ecu_mode", "ecu_slip", "f_ah_hat_nm", "f_sv_hat_mps",
+                        "fault_ah_nm", "fault_sv_mps", "plant_mode")
 PLANT_NORMAL: Final = mode_number("Normal", PLANT_MODES)
 PLANT_BASE_BRAKING: Final = mode_number("BaseBraking", PLANT_MODES)
 STANDBY: Final = mode_number("Standby", COMMAND_MODES)    # the ECU hands the brake back

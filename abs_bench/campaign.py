@@ -21,6 +21,7 @@ import argparse
 import concurrent.futures as cf
 import csv
 import ctypes
+import gc
 import hashlib
 import json
 import math
@@ -238,6 +239,7 @@ _SLOT: list[int] | None = None     # the CPUs of this worker process
 
 _FROZEN = False
 _POOL_WORKER = False               # a local campaign's worker process (_init_worker)
+_FLOOR = None                      # ... the store's floor it reads (a shared double)
 
 
 def _end_worker(signum, _frame) -> None:
@@ -245,8 +247,9 @@ def _end_worker(signum, _frame) -> None:
     os._exit(128 + signum)
 
 
-def _init_worker(slots) -> None:
-    global _SLOT, _POOL_WORKER
+def _init_worker(slots, floor=None) -> None:
+    global _SLOT, _POOL_WORKER, _FLOOR
+    _FLOOR = floor               # the store's floor, shared (storage.Storage.floor)
     signal.signal(signal.SIGINT, signal.SIG_IGN)     # the parent handles Ctrl-C ...
     # ... and SIGTERM: a worker that gets one (a SIGTERM to the process group, what `timeout`
     # and schedulers send, or the parent stopping the pool) ends; the parent records what
@@ -296,6 +299,8 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
 
 def _execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float,
              cpus: list[int] | None, prepare: storage_mod.Prepare) -> dict:
+    gc.collect()      # the last run's garbage, before this one builds anything (a frozen worker:
+    # only what its runs made is scanned, abs_common.timing.freeze_process)
     with tempfile.TemporaryDirectory(prefix="abs-campaign-") as tmp:
         folder = Path(tmp)
         sc_path = folder / "scenario.toml"
@@ -312,6 +317,8 @@ def _execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: floa
         # in one process the trace and the bus log stay in memory: the store writes them only
         # for the runs it keeps (abs_bench.storage)
         recording = Recording() if one else None
+        if one:           # off for the run: its nodes' loop then collects nothing on entry, where
+            gc.disable()  # it would scan everything this run has built (timing.no_cyclic_gc)
         try:
             if one and cpus and hasattr(os, "sched_setaffinity"):
                 os.sched_setaffinity(0, set(cpus))
@@ -320,12 +327,15 @@ def _execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: floa
                                    recording=recording))
         except Exception as exc:          # recorded with its error; the campaign goes on
             error = f"{type(exc).__name__}: {exc}"
+        finally:
+            if one:
+                gc.enable()
         files: dict[str, Any] = {}
         for name in ("result.json", "trace.csv", "bus.asc"):
             if (out / name).exists():
                 files[name] = (out / name).read_text(errors="replace")
         files["scenario.toml"] = sc_path.read_text()
-        files = prepare.worker_files(files, recording)
+        files = prepare.worker_files(files, recording, _FLOOR.value if _FLOOR is not None else -math.inf)
         if error is not None or "result.json" not in files:
             files["result.json"] = json.dumps({"scenario": task.name, "controller": task.controller,
                                                "status": "failed", "reason": error or "no result"})
@@ -540,7 +550,8 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
                                        kept.in_worker()))
         elif todo:
             _run_local(workers or max(1, (os.cpu_count() or 2) // (1 if in_process else 2)),
-                       todo, in_process, dbc_text, camp.lockstep_timeout_s, finished, kept.in_worker())
+                       todo, in_process, dbc_text, camp.lockstep_timeout_s, finished, kept.in_worker(),
+                       kept.floor)
     except KeyboardInterrupt as error:
         summary.interrupted = True
         summary.signum = getattr(error, "signum", None)
@@ -563,7 +574,7 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
 
 
 def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeout_s, finished,
-               prepare: storage_mod.Prepare) -> None:
+               prepare: storage_mod.Prepare, floor_of=None) -> None:
     # fork: a worker starts as a copy of this process, with numpy, cantools, python-can and the
     # nodes already imported (spawning re-imports them in every worker: about a second each,
     # which dominated short campaigns). tqdm's monitor thread is off, so no thread is forked
@@ -572,13 +583,18 @@ def _run_local(workers: int, todo: list[Task], in_process: bool, dbc_text, timeo
     slots = ctx.Queue()
     for slot in cpu_slots(workers):
         slots.put(slot)
+    # the store's floor (storage.Storage.floor), which the workers read: one double, written
+    # here only, after each run stored
+    floor = ctx.Value("d", floor_of() if floor_of is not None else -math.inf, lock=False)
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                  initargs=(slots,))
+                                  initargs=(slots, floor))
     futures = {pool.submit(execute, t, in_process, dbc_text, timeout_s, None, prepare): t for t in todo}
     try:
         for future in cf.as_completed(futures):
             check_interrupted()
             finished(futures[future], _files_of(futures[future], future))
+            if floor_of is not None:
+                floor.value = floor_of()
     except BaseException:
         # a signal, or a store that failed: stop the pool without waiting on a worker that
         # may be blocked writing to it, and never leave one behind

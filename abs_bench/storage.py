@@ -29,6 +29,8 @@ import csv
 import gzip
 import heapq
 import io
+import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,11 +72,26 @@ class Storage:
         return Prepare("write" if self.keep == "all" else "drop" if self.keep == "none" else "defer",
                        self.trace_format, self.compress)
 
+    def floor(self) -> float:
+        """The distance ratio at or below which a run that needs no keeping (completed and
+        stopped) is not kept, from now to the campaign's end: the lowest of a full ``worst``
+        (it only rises), +inf where only such runs are never kept (``failed``), -inf while
+        any may be. A pool's workers read it before they send a recording back
+        (Prepare.worker_files): one the store would not keep stays in the worker."""
+        if self.keep == "failed" or self.keep == "none":
+            return math.inf
+        if self.keep == "worst" and len(self._heap) >= self.worst:
+            return self._heap[0][0]
+        return -math.inf
+
     def admit(self, key: str, result: dict, files: dict) -> tuple[dict, list[str]]:
         """The files to store for this run, and the runs whose bulky files go now."""
         keep, evict = self._decide(key, result)
         files = dict(files)
         recording = files.pop("recording", None)       # an in-process run's, in memory
+        if files.pop("recording_left", False) and keep:
+            raise RuntimeError(f"campaign: run {key}'s recording was left in its worker, "
+                               "below the floor, yet the store keeps it")
         if recording is not None and keep:
             files.update(written(recording, self.trace_format))
         out = {name: content for name, content in files.items() if keep or name not in STORED_AS}
@@ -118,11 +135,18 @@ class Prepare:
     trace_format: str = "csv"
     compress: bool = True
 
-    def worker_files(self, files: dict, recording) -> dict:
-        """A worker's files to send back, its recording (if any) handled as ``action`` says."""
+    def worker_files(self, files: dict, recording, floor: float = -math.inf) -> dict:
+        """A worker's files to send back, its recording (if any) handled as ``action`` says.
+        ``floor`` (Storage.floor, as the campaign last shared it): a deferred recording of a
+        run at or below it is not sent (``recording_left``), since the store would not keep
+        it; pickling it here and unpickling it in the campaign cost about 3 ms a 2 s run."""
         if recording is None or self.action == "drop":
             return files
         if self.action == "defer":
+            if floor > -math.inf:
+                result = json.loads(files["result.json"])
+                if not _needs_keeping(result) and float(result["distance_ratio"]) <= floor:
+                    return {**files, "recording_left": True}
             return {**files, "recording": recording}
         return as_stored({**files, **written(recording, self.trace_format)}, self.trace_format,
                          self.compress)

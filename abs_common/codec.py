@@ -78,6 +78,42 @@ def _parse_dbc(path: Path, raw: bytes):
 
 
 REASONS: Final = ("unknown_id", "bad_dlc", "bad_crc", "decode", "out_of_range")
+
+# python-can's Message fields, which new_message sets (its __weakref__ slot is no field)
+_MESSAGE_FIELDS: Final = frozenset(("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
+                                    "is_error_frame", "channel", "is_fd", "is_rx", "bitrate_switch",
+                                    "error_state_indicator", "data", "dlc"))
+_DIRECT: Final = set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == _MESSAGE_FIELDS
+
+
+def new_message(arbitration_id: int, data: bytes | bytearray, dlc: int, timestamp: float = 0.0,
+                is_extended_id: bool = False, is_rx: bool = True, channel: Any = None,
+                is_error_frame: bool = False, is_remote_frame: bool = False) -> can.Message:
+    """``can.Message(arbitration_id=..., data=..., dlc=..., ..., check=False)``, its fields set
+    directly: every frame sent builds one, and the constructor's Python (its defaults, its
+    checks of ``data``) cost about 1,700 instructions a frame more, compiled. ``data`` is
+    copied (the constructor keeps a bytearray it is given: a log's copy shared the frame's).
+    With a python-can whose Message has other fields than these, the constructor builds it
+    (tests/test_transport.py holds the two equal, field by field)."""
+    if not _DIRECT:
+        return can.Message(timestamp=timestamp, arbitration_id=arbitration_id,
+                           is_extended_id=is_extended_id, is_remote_frame=is_remote_frame,
+                           is_error_frame=is_error_frame, channel=channel, dlc=dlc, data=data,
+                           is_rx=is_rx, check=False)
+    msg = can.Message.__new__(can.Message)
+    msg.timestamp = timestamp
+    msg.arbitration_id = arbitration_id
+    msg.is_extended_id = is_extended_id
+    msg.is_remote_frame = is_remote_frame
+    msg.is_error_frame = is_error_frame
+    msg.channel = channel
+    msg.is_fd = False
+    msg.is_rx = is_rx
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = bytearray() if is_remote_frame else bytearray(data)
+    msg.dlc = dlc
+    return msg
 COUNTER_MODULO: Final = FV_MODULO_LOW  # P01 counter runs 0..14
 SECOC_FIELDS: Final = ("Counter", "FreshnessHigh", "MAC")
 SYNC_PROFILE: Final = "CMAC24-SYNC"    # freshness management frames (abs_common.freshness)
@@ -191,7 +227,7 @@ class Layout:
                 value = float(high)
             else:
                 value = 0.0
-            word |= (round((value - f.offset) / f.scale) & f.mask) << f.start
+            word |= (round_half_even((value - f.offset) / f.scale) & f.mask) << f.start
         return word
 
     def unpack_frame(self, data: bytes) -> tuple[dict, int]:
@@ -227,6 +263,21 @@ class Layout:
                 raw -= sign << 1
             values[name] = raw * scale + offset
         return values
+
+
+_SHIFTER: Final = 6755399441055744.0        # 1.5 * 2**52: adding it leaves no fraction bits
+_EXACT: Final = 2251799813685248.0          # 2**51: below it in magnitude the sum rounds exactly
+
+
+def round_half_even(x: float) -> int:
+    """``round(x)``, which cantools packs with (half to even), without the call to Python's
+    builtin (compiled, a tenth of the codec's work): below 2**51 in magnitude, ``x + 1.5 *
+    2**52`` falls where a double has no fraction bits, so the sum is ``x`` rounded to the
+    nearest integer, ties to even, and taking the shift back off is exact
+    (tests/test_dbc.py holds it to ``round`` at ties, signs and the bound)."""
+    if -_EXACT < x < _EXACT:
+        return int((x + _SHIFTER) - _SHIFTER)
+    return round(x)
 
 
 def _is_int(number: Any) -> bool:
@@ -331,8 +382,7 @@ class Codec:
             data = bytearray(data)
             e2e_p01_protect(data, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
                             length=spec.dlc, increment_counter=False)
-        return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data,
-                           dlc=spec.dlc, timestamp=timestamp)
+        return new_message(spec.frame_id, data, spec.dlc, timestamp)
 
     def spec_of(self, msg: can.Message) -> FrameSpec | None:
         entry = self._by_id.get(msg.arbitration_id) if not msg.is_extended_id else None

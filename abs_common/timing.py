@@ -54,10 +54,14 @@ def no_cyclic_gc():
     left late) and the loops make no reference cycles (reference counting still frees
     everything). What the heap holds is collected first (objects frozen by
     :func:`freeze_process` are not scanned again: a campaign worker's runs do not pay a
-    full collection each); on exit the collector is back on."""
-    gc.collect()
+    full collection each); on exit the collector is back on. A caller that turned the
+    collector off itself owns it: nothing is collected here (a campaign worker collects
+    between its runs, when the last run's objects are garbage and the next one's not yet
+    made, instead of scanning the nodes it has just built: abs_bench.campaign)."""
     enabled = gc.isenabled()
-    gc.disable()
+    if enabled:
+        gc.collect()
+        gc.disable()
     try:
         yield
     finally:

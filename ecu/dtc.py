@@ -165,7 +165,7 @@ def step(memory: Memory, monitors: Monitors, o: Observations, t_s: float,
             if changed is None:
                 changed = list(records)
             changed[i] = new
-    return memory if changed is None else replace(memory, records=tuple(changed))
+    return memory if changed is None else Memory(tuple(changed), memory.cycle)
 
 
 def _debounce(r: Record, lim: Limits, failing: bool, t_s: float, snapshot) -> Record:
@@ -190,7 +190,15 @@ def _debounce(r: Record, lim: Limits, failing: bool, t_s: float, snapshot) -> Re
             status &= ~WARNING_INDICATOR
     if status == r.status and counter == r.counter:
         return r
-    return replace(r, status=status, counter=counter)
+    return counted(r, status, counter)
+
+
+def counted(r: Record, status: int, counter: int) -> Record:
+    """``replace(r, status=status, counter=counter)``, built directly: a debouncing DTC changes
+    its record every step, and ``dataclasses.replace`` is a Python call (tests/test_diagnostics.py holds
+    the two equal on a record with every field set)."""
+    return Record(status, counter, r.occurrences, r.cycles_since_failed, r.first_failed_s,
+                  r.last_failed_s, r.healed_s, r.snapshot)
 
 
 def new_cycle(memory: Memory) -> Memory:

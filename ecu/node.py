@@ -35,7 +35,7 @@ import can
 from mypy_extensions import mypyc_attr
 
 from abs_common import diagnostics
-from abs_common.codec import Codec
+from abs_common.codec import Codec, new_message
 from abs_common.contract import kind_number
 from abs_common.freshness import Slave, join, msg_of, trip_of
 from abs_common.gate import GateConfig, ReceiveGate, RxFreshness, freshness_slots
@@ -244,12 +244,11 @@ class EcuNode:
         if self.bus_log is None:
             return
         try:
-            self.bus_log.on_message_received(can.Message(
-                timestamp=self.log_time(fv), arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data, is_rx=is_rx,
-                channel=0, is_error_frame=msg.is_error_frame,   # CAN 1 in the file (the
-                # interface's channel is a multicast group or a device name, not a log channel)
-                is_remote_frame=msg.is_remote_frame, check=False))
+            self.bus_log.on_message_received(new_message(
+                msg.arbitration_id, msg.data, msg.dlc, self.log_time(fv), msg.is_extended_id, is_rx,
+                0,            # CAN 1 in the file (the interface's channel is a multicast group
+                              # or a device name, not a log channel)
+                msg.is_error_frame, msg.is_remote_frame))
         except Exception as error:
             self.log_errors += 1
             if self.log_errors == 1:

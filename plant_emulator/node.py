@@ -36,7 +36,7 @@ from typing import Final, Protocol, TextIO, cast
 import can
 from mypy_extensions import mypyc_attr
 
-from abs_common.codec import COUNTER_MODULO, Codec
+from abs_common.codec import COUNTER_MODULO, Codec, new_message
 from abs_common.contract import COMMAND_MODES, ECU_MODES, PLANT_MODES, mode_number
 from abs_common.errors import NodeError
 from abs_common.freshness import FvmStats, Master, join
@@ -133,10 +133,8 @@ class BusLog:
             return
         if self.writer is None:
             return
-        copy = can.Message(timestamp=self.epoch + t_s, arbitration_id=msg.arbitration_id,
-                           is_extended_id=msg.is_extended_id, dlc=msg.dlc, data=msg.data,
-                           is_rx=is_rx, channel=0, is_error_frame=msg.is_error_frame,
-                           is_remote_frame=msg.is_remote_frame, check=False)
+        copy = new_message(msg.arbitration_id, msg.data, msg.dlc, self.epoch + t_s, msg.is_extended_id,
+                           is_rx, 0, msg.is_error_frame, msg.is_remote_frame)
         try:
             self.writer.on_message_received(copy)
         except Exception as error:          # a full disk must not stop the plant
@@ -180,10 +178,8 @@ def bus_log_text(frames: list[tuple]) -> str:
     text = _Text()
     writer = can.ASCWriter(cast(TextIO, text))     # what the writer uses of a file: write, flush, close
     for stamp, arbitration_id, extended, dlc, data, is_rx, error, remote in frames:
-        writer.on_message_received(can.Message(
-            timestamp=stamp, arbitration_id=arbitration_id, is_extended_id=extended, dlc=dlc,
-            data=data, is_rx=is_rx, channel=0, is_error_frame=error, is_remote_frame=remote,
-            check=False))
+        writer.on_message_received(new_message(arbitration_id, data, dlc, stamp, extended, is_rx, 0,
+                                               error, remote))
     writer.stop()
     return text.getvalue()
 

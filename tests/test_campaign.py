@@ -252,6 +252,34 @@ def test_a_campaign_keeps_the_worst_runs_traces_compressed_and_the_same_runs_csv
         campaign.run_campaign(str(small), tmp_path / "x", keep="some", progress=False)
 
 
+def test_a_pool_worker_keeps_back_only_the_recordings_the_store_will_never_keep():
+    """A worker reads the store's floor (storage.Storage.floor) before it sends a recording
+    back: a stopped run at or below the lowest of a full ``worst`` stays in the worker, as
+    does every stopped run under ``failed``; a run that failed or did not stop, or one above
+    the floor, is sent. The store refuses to lose one it keeps."""
+    import math
+    from abs_bench import storage
+
+    def files(ratio, verdict="stopped", status="completed"):
+        return {"result.json": json.dumps({"status": status, "verdict": verdict, "distance_ratio": ratio})}
+
+    worst = storage.Storage("worst", worst=2)
+    assert worst.floor() == -math.inf                          # not full: any run may be kept
+    for key, ratio in (("a", 1.02), ("b", 1.05)):
+        worst.admit(key, json.loads(files(ratio)["result.json"]), files(ratio))
+    assert worst.floor() == 1.02
+    defer = storage.Prepare("defer")
+    rec = object()
+    assert defer.worker_files(files(1.01), rec, worst.floor()) == {**files(1.01), "recording_left": True}
+    assert defer.worker_files(files(1.02), rec, worst.floor())["recording_left"]      # a tie: not kept
+    for sent in (files(1.03), files(1.01, "not-stopped"), files(None, None, "failed")):
+        assert defer.worker_files(sent, rec, worst.floor())["recording"] is rec
+    assert defer.worker_files(files(1.01), rec)["recording"] is rec      # no floor shared (Dask)
+    with pytest.raises(RuntimeError, match="left in its worker"):
+        worst.admit("c", json.loads(files(1.03)["result.json"]), {**files(1.03), "recording_left": True})
+    assert storage.Storage("failed").floor() == math.inf and storage.Storage("all").floor() == -math.inf
+
+
 def _frames(text):
     """(ID, DLC, direction, signal bytes) of an ASC log's frames, and their times from the
     drive's first WheelSpeed frame (the handshake before it runs on the wall clock); a MAC and

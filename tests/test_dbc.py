@@ -6,7 +6,7 @@ import can
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from abs_common.codec import Codec, bus_load, frame_bits_worst_case
+from abs_common.codec import Codec, bus_load, frame_bits_worst_case, round_half_even
 from abs_common.errors import ConfigError, FrameError
 from dbc import DBC_PATH
 from testkeys import TEST_KEY
@@ -156,6 +156,18 @@ def test_the_compiled_layout_codes_every_frame_exactly_as_cantools(raw, fraction
         else:
             got = word.to_bytes(message.length, "little")
         assert got == expected, message.name
+
+
+@settings(max_examples=500, deadline=None)
+@given(x=st.one_of(st.floats(allow_nan=False, allow_infinity=False, min_value=-2.0 ** 60, max_value=2.0 ** 60),
+                   st.integers(-2 ** 53, 2 ** 53).map(lambda k: k / 2)))      # the ties, exactly
+def test_the_codecs_rounding_is_pythons_round_half_to_even(x):
+    """Layout.pack_frame rounds a raw value as cantools does, by round(): ties to even, on
+    both sides of 0 and of the shifter's bound (2**51)."""
+    assert round_half_even(x) == round(x)
+    for edge in (0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 2.0 ** 51 - 0.5, -(2.0 ** 51) + 0.5, 2.0 ** 51,
+                 2.0 ** 51 + 1.0, 2.0 ** 52 + 1.0, -0.0, 4503599627370495.5):
+        assert round_half_even(edge) == round(edge), edge
 
 
 def test_the_diagnostic_frames_are_uds_on_the_usual_ids_outside_e2e_and_secoc():

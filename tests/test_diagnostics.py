@@ -4,6 +4,7 @@ about the bus."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -98,6 +99,16 @@ def test_a_flickering_monitor_does_not_set_the_dtc():
         mem = dtc.step(mem, mon, on if k % 2 else _observe(), k * Ts, lambda: ())
     assert not any(r.status & dg.TEST_FAILED for r in mem.records)
 
+
+
+def test_a_debounce_step_keeps_every_field_of_the_record_but_status_and_counter():
+    # dtc.counted builds the record field by field (dataclasses.replace is a Python call): a
+    # field added to Record and not carried over would be lost at the next debounce step
+    full = {"status": dg.CONFIRMED, "counter": 3, "occurrences": 2, "cycles_since_failed": 4,
+            "first_failed_s": 0.5, "last_failed_s": 0.7, "healed_s": 0.9, "snapshot": (1.0, 2.0)}
+    assert {f.name for f in dataclasses.fields(dtc.Record)} == set(full)
+    r = dtc.Record(**full)
+    assert dtc.counted(r, dg.PENDING, -2) == dataclasses.replace(r, status=dg.PENDING, counter=-2)
 
 # --- the services, pure -------------------------------------------------------------------
 class FakeEcu:

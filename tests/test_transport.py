@@ -105,3 +105,25 @@ def test_python_can_config_environment_is_honoured(monkeypatch, channel):
         assert bus.channel_info == f"udp_loopback {channel}"
     finally:
         bus.shutdown()
+
+
+@pytest.mark.parametrize("kind", ["data", "extended", "remote", "error", "empty"])
+def test_a_frame_the_codec_builds_is_the_message_python_cans_constructor_builds(kind):
+    from abs_common import codec
+    # the codec sets a Message's fields directly (its constructor is Python, on every frame
+    # sent); where python-can's Message has other fields, the constructor builds it
+    assert codec._DIRECT, "python-can's Message fields changed: update codec._MESSAGE_FIELDS"
+    data = b"" if kind == "empty" else bytes(range(1, 9))
+    args = dict(arbitration_id=0x1ABCDE0 if kind == "extended" else 0x120, data=data, dlc=len(data),
+                timestamp=12.5, is_extended_id=kind == "extended", is_rx=kind != "data",
+                channel=0 if kind == "error" else None, is_error_frame=kind == "error",
+                is_remote_frame=kind == "remote")
+    built = codec.new_message(**args)
+    expected = can.Message(**args, check=False)
+    assert type(built) is can.Message
+    for name in codec._MESSAGE_FIELDS:
+        assert getattr(built, name) == getattr(expected, name), name
+        assert type(getattr(built, name)) is type(getattr(expected, name)), name
+    assert built.equals(expected) and repr(built) == repr(expected)
+    shared = bytearray(data)
+    assert codec.new_message(0x120, shared, len(shared)).data is not shared    # a copy, always

@@ -390,8 +390,10 @@ class EcuNode:
 
     def _diagnose(self, out: core.EcuOutputs) -> None:
         """This step's observations into the DTC memory (ecu.dtc)."""
-        reasons = self.stats.rejected_by_reason
-        auth = sum(reasons[r] for r in dtc.AUTH_REASONS)
+        reasons = self.stats.rejected_by_reason          # a Counter: get, not its Python __missing__
+        auth = 0
+        for reason in dtc.AUTH_REASONS:
+            auth += reasons.get(reason, 0)
         t = self.drive_time_s()
         state = self.state
         seen = dtc.Observations(

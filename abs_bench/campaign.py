@@ -150,6 +150,7 @@ def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
     if count > MAX_RUNS:
         raise ConfigError(f"{source}: axes: {count} runs is more than {MAX_RUNS}")
     dbc_hash = hashlib.sha256(codec.db.as_dbc_string().encode()).hexdigest()[:16]
+    built_by = version()      # once: reading the package's metadata is a millisecond each
     tasks = []
     names = list(axes)
     for combo, point in product(product(*axes.values()), points):
@@ -170,7 +171,7 @@ def load(path: str, codec: Codec) -> tuple[CampaignFile, list[Task]]:
             raise ConfigError(f"{source}: axes {shown}: {problem}") from None
         for controller in camp.controllers:
             doc_c = {**doc, "controller": {**doc.get("controller", {}), "kind": controller}}
-            canon = json.dumps({"scenario": doc_c, "version": version(), "dbc": dbc_hash},
+            canon = json.dumps({"scenario": doc_c, "version": built_by, "dbc": dbc_hash},
                                sort_keys=True, default=str)
             key = hashlib.sha256(canon.encode()).hexdigest()[:16]
             tasks.append(Task(key, controller, values, {**doc_c, "name": f"{camp.name}-{key}"},
@@ -240,6 +241,13 @@ _SLOT: list[int] | None = None     # the CPUs of this worker process
 _FROZEN = False
 _POOL_WORKER = False               # a local campaign's worker process (_init_worker)
 _FLOOR = None                      # ... the store's floor it reads (a shared double)
+# an in-process run's scratch folder (its scenario.toml and result.json, read back and
+# removed when it ends; its trace and bus log stay in memory): in memory where the system
+# has a tmpfs for it, where the result's fsync costs nothing (half a millisecond a run on
+# this VM's disk); else, for a run as processes (its logs), and where TMPDIR names one, the
+# system's temporary folder
+_SCRATCH = "/dev/shm" if not os.environ.get("TMPDIR") and os.path.isdir("/dev/shm") \
+    and os.access("/dev/shm", os.W_OK | os.X_OK) else None
 
 
 def _end_worker(signum, _frame) -> None:
@@ -299,9 +307,12 @@ def execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float
 
 def _execute(task: Task, in_process: bool, dbc_text: str | None, timeout_s: float,
              cpus: list[int] | None, prepare: storage_mod.Prepare) -> dict:
-    gc.collect()      # the last run's garbage, before this one builds anything (a frozen worker:
-    # only what its runs made is scanned, abs_common.timing.freeze_process)
-    with tempfile.TemporaryDirectory(prefix="abs-campaign-") as tmp:
+    # the last run's garbage, before this one builds anything: the young generations only,
+    # where a run's cycles are (it ran with the collector off). A full collection would scan
+    # every object made since the worker froze its heap (abs_common.timing.freeze_process):
+    # in a one-worker campaign, the campaign's own results, a scan that grew with every run
+    gc.collect(1)
+    with tempfile.TemporaryDirectory(prefix="abs-campaign-", dir=_SCRATCH if in_process else None) as tmp:
         folder = Path(tmp)
         sc_path = folder / "scenario.toml"
         sc_path.write_text(tomli_w.dumps(task.document))

@@ -56,7 +56,7 @@ from . import scenario as scenario_mod
 from . import storage as storage_mod
 from .report import campaign_report, fdi, results
 from .runner import (Interrupted, RunRequest, check_interrupted, execute as execute_run,
-                     raise_once)
+                     raise_once, shielded)
 
 tqdm.monitor_interval = 0          # no monitor thread: worker processes are forked
 
@@ -539,13 +539,17 @@ def run_campaign(path: str, out: Path, workers: int | None = None, scheduler: st
                    file=sys.stderr, dynamic_ncols=True)
 
     def finished(task: Task, files: dict) -> None:
-        files, evicted = kept.admit(task.key, json.loads(files["result.json"]), files)
-        result = store(out, task, files)
-        for key in evicted:                  # pushed out of the worst: its bulky files go
-            storage_mod.drop(out / "runs", key)
-        found[task.key] = result
-        summary.executed += 1
-        summary.failed += result.get("status") != "completed"
+        # a signal while a run is stored waits until it is counted: a SIGTERM between the
+        # store's rename and this record left a stored run out of runs.csv
+        with shielded():
+            files, evicted = kept.admit(task.key, json.loads(files["result.json"]), files)
+            result = store(out, task, files)
+            for key in evicted:                  # pushed out of the worst: its bulky files go
+                storage_mod.drop(out / "runs", key)
+            found[task.key] = result
+            summary.executed += 1
+            summary.failed += result.get("status") != "completed"
+        check_interrupted()
         if bar is not None:
             bar.update(1)
             bar.set_postfix(failed=summary.failed, refresh=False)

@@ -252,6 +252,33 @@ def test_a_campaign_keeps_the_worst_runs_traces_compressed_and_the_same_runs_csv
         campaign.run_campaign(str(small), tmp_path / "x", keep="some", progress=False)
 
 
+def test_a_signal_as_a_run_is_stored_leaves_it_in_runs_csv(tmp_path, small, monkeypatch):
+    """SIGTERM right after a finished run's folder is renamed into place: the campaign stops
+    (interrupted), and runs.csv lists that run, as it lists every run stored. The signal
+    used to land before the run was counted, leaving it stored but out of runs.csv."""
+    from abs_bench import runner
+
+    real = campaign.store
+
+    def store_then_signal(out, task, files):
+        stored = real(out, task, files)
+        signal.raise_signal(signal.SIGTERM)         # handled at the next bytecode, here
+        return stored
+
+    monkeypatch.setattr(campaign, "store", store_then_signal)
+    previous = signal.signal(signal.SIGTERM, runner.raise_interrupted)
+    runner._signalled.clear()
+    try:
+        summary = campaign.run_campaign(str(small), tmp_path / "out", workers=1, in_process=True,
+                                        progress=False, report=False)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        runner._signalled.clear()
+    assert summary.interrupted and summary.executed == 1
+    stored = [p.name for p in (tmp_path / "out" / "runs").iterdir() if not p.name.startswith(".")]
+    assert [r["key"] for r in _rows(tmp_path / "out" / "runs.csv")] == stored and len(stored) == 1
+
+
 def test_a_pool_worker_keeps_back_only_the_recordings_the_store_will_never_keep():
     """A worker reads the store's floor (storage.Storage.floor) before it sends a recording
     back: a stopped run at or below the lowest of a full ``worst`` stays in the worker, as

@@ -91,7 +91,8 @@ def new_message(arbitration_id: int, data: bytes | bytearray, dlc: int, timestam
                 is_error_frame: bool = False, is_remote_frame: bool = False) -> can.Message:
     """``can.Message(arbitration_id=..., data=..., dlc=..., ..., check=False)``, its fields set
     directly: every frame sent builds one, and the constructor's Python (its defaults, its
-    checks of ``data``) cost about 1,700 instructions a frame more, compiled. ``data`` is
+    checks of ``data``) cost about 1,700 instructions a frame more, compiled (a one-off
+    differenced callgrind of paper-fig8, docs/benchmarks.md's table). ``data`` is
     copied (the constructor keeps a bytearray it is given: a log's copy shared the frame's).
     With a python-can whose Message has other fields than these, the constructor builds it
     (tests/test_transport.py holds the two equal, field by field)."""
@@ -271,7 +272,8 @@ _EXACT: Final = 2251799813685248.0          # 2**51: below it in magnitude the s
 
 def round_half_even(x: float) -> int:
     """``round(x)``, which cantools packs with (half to even), without the call to Python's
-    builtin (compiled, a tenth of the codec's work): below 2**51 in magnitude, ``x + 1.5 *
+    builtin (compiled, that call was 11 M instructions of a paper-fig8 run, a one-off
+    differenced callgrind): below 2**51 in magnitude, ``x + 1.5 *
     2**52`` falls where a double has no fraction bits, so the sum is ``x`` rounded to the
     nearest integer, ties to even, and taking the shift back off is exact
     (tests/test_dbc.py holds it to ``round`` at ties, signs and the bound)."""

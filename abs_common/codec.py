@@ -41,7 +41,7 @@ from .contract import check_value_tables
 from .errors import ConfigError, FrameError
 from .files import read_limited
 from .records import record
-from .secoc import FV_MODULO_LOW, Authenticator
+from .secoc import FV_MODULO_LOW, Authenticator, BytesLike
 
 MAX_DBC_BYTES: Final = 1 << 20
 
@@ -86,7 +86,7 @@ _MESSAGE_FIELDS: Final = frozenset(("timestamp", "arbitration_id", "is_extended_
 _DIRECT: Final = set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == _MESSAGE_FIELDS
 
 
-def new_message(arbitration_id: int, data: bytes | bytearray, dlc: int, timestamp: float = 0.0,
+def new_message(arbitration_id: int, data: BytesLike, dlc: int, timestamp: float = 0.0,
                 is_extended_id: bool = False, is_rx: bool = True, channel: Any = None,
                 is_error_frame: bool = False, is_remote_frame: bool = False) -> can.Message:
     """``can.Message(arbitration_id=..., data=..., dlc=..., ..., check=False)``, its fields set
@@ -231,7 +231,7 @@ class Layout:
             word |= (round_half_even((value - f.offset) / f.scale) & f.mask) << f.start
         return word
 
-    def unpack_frame(self, data: bytes) -> tuple[dict, int]:
+    def unpack_frame(self, data: BytesLike) -> tuple[dict, int]:
         """``unpack`` without the protection fields: (the signals' physical values, Counter)."""
         word = int.from_bytes(data, "little")
         values: dict[str, Any] = {}
@@ -254,7 +254,7 @@ class Layout:
                 counter = int(raw * f.scale + f.offset)
         return values, counter
 
-    def unpack(self, data: bytes) -> dict:
+    def unpack(self, data: BytesLike) -> dict:
         """Physical values, typed as cantools gives them (int for an integer conversion)."""
         word = int.from_bytes(data, "little")
         values = {}
@@ -301,7 +301,7 @@ def is_diagnostic(attrs: dict) -> bool:
 class Codec:
     """Encode and decode this project's frames from a DBC file."""
 
-    def __init__(self, dbc_path: str | Path | None = None, key: bytes | None = None) -> None:
+    def __init__(self, dbc_path: str | Path | None = None, key: BytesLike | None = None) -> None:
         path = Path(dbc_path) if dbc_path else DBC_PATH
         raw = read_limited(path, MAX_DBC_BYTES, "DBC file")
         tables = _CONTRACTS.get(raw)
@@ -379,19 +379,19 @@ class Codec:
         if spec.auth:
             m = spec.mac_offset
             pdu = data[:m]
-            data = pdu + self._authenticator().mac(spec.data_id, pdu, counter, spec.dlc - m)
-        else:
-            data = bytearray(data)
-            e2e_p01_protect(data, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
-                            length=spec.dlc, increment_counter=False)
-        return new_message(spec.frame_id, data, spec.dlc, timestamp)
+            return new_message(spec.frame_id, pdu + self._authenticator().mac(spec.data_id, pdu, counter, spec.dlc - m),
+                               spec.dlc, timestamp)
+        protected = bytearray(data)
+        e2e_p01_protect(protected, spec.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
+                        length=spec.dlc, increment_counter=False)
+        return new_message(spec.frame_id, protected, spec.dlc, timestamp)
 
     def spec_of(self, msg: can.Message) -> FrameSpec | None:
         entry = self._by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
         return entry[0] if entry is not None else None
 
     @staticmethod
-    def truncated_fv(spec: FrameSpec, data: bytes) -> int:
+    def truncated_fv(spec: FrameSpec, data: BytesLike) -> int:
         """FV mod ``spec.fv_modulus`` as an authenticated frame carries it."""
         value = data[0] & 0x0F
         if spec.high_bits:
@@ -399,7 +399,7 @@ class Codec:
             value += COUNTER_MODULO * high
         return value
 
-    def authentic(self, spec: FrameSpec, data: bytes, fv: int) -> bool:
+    def authentic(self, spec: FrameSpec, data: BytesLike, fv: int) -> bool:
         """The frame's MAC matches its bytes under data ID and the full freshness ``fv``."""
         m = spec.mac_offset
         return self._authenticator().verify(spec.data_id, data[:m], fv, data[m:])
@@ -418,7 +418,7 @@ class Codec:
         values, counter = self.decode_data(spec, data)
         return Decoded(spec.name, values, self.truncated_fv(spec, data) if spec.auth else counter)
 
-    def decode_data(self, spec: FrameSpec, data: bytes) -> tuple[dict, int]:
+    def decode_data(self, spec: FrameSpec, data: BytesLike) -> tuple[dict, int]:
         """(values, E2E counter) of a frame's ``data`` already known to be ``spec``'s and of
         its length: CRC (E2E frames), guarded decode, range check; the receive gate's path
         (it has checked the ID, the DLC and, for an authenticated frame, the MAC)."""

@@ -34,7 +34,7 @@ import socket
 import stat
 import struct
 from pathlib import Path
-from typing import Final
+from typing import Final, TypeAlias
 
 from cryptography.hazmat.primitives import cmac
 from cryptography.hazmat.primitives.ciphers import algorithms
@@ -48,6 +48,11 @@ NO_AUTH_KEY: Final = bytes(KEY_BYTES)       # --no-auth: public, integrity only
 FV_MODULO_LOW: Final = 15                   # the E2E P01 counter carries FV mod 15
 
 
+# what a frame's bytes may come as: python-can's ``Message.data`` is a bytearray. mypyc (2.x,
+# strict bytes) checks a ``bytes`` argument for exactly bytes, where the interpreter takes any
+# of these: the public functions that take frame data say all three, so both builds do
+BytesLike: TypeAlias = bytes | bytearray | memoryview
+
 # the MAC's input around the PDU: data ID (2 bytes) and full freshness value (8), big-endian
 _DATA_ID_BYTES: Final = struct.Struct(">H").pack
 _FV_BYTES: Final = struct.Struct(">Q").pack
@@ -56,23 +61,23 @@ _FV_BYTES: Final = struct.Struct(">Q").pack
 class Authenticator:
     """AES-128-CMAC with one keyed context copied per frame (about 0.5 us)."""
 
-    def __init__(self, key: bytes) -> None:
+    def __init__(self, key: BytesLike) -> None:
         if len(key) != KEY_BYTES:
             raise ConfigError(f"SecOC key: {len(key)} bytes, AES-128 needs {KEY_BYTES}")
         self._base = cmac.CMAC(algorithms.AES(key))
         self.fingerprint = hashlib.sha256(b"abs-secoc-key" + key).hexdigest()[:16]
         self.public = key == NO_AUTH_KEY
 
-    def cmac(self, message: bytes) -> bytes:
+    def cmac(self, message: BytesLike) -> bytes:
         c = self._base.copy()
-        c.update(message)
+        c.update(message)          # type: ignore[arg-type]  # any buffer, as documented
         return c.finalize()
 
-    def mac(self, data_id: int, pdu: bytes, fv: int, length: int) -> bytes:
+    def mac(self, data_id: int, pdu: BytesLike, fv: int, length: int) -> bytes:
         """The truncated MAC (``length`` bytes) of ``pdu`` under data ID and full FV."""
         return self.cmac(_DATA_ID_BYTES(data_id) + pdu + _FV_BYTES(fv))[:length]
 
-    def verify(self, data_id: int, pdu: bytes, fv: int, tag: bytes) -> bool:
+    def verify(self, data_id: int, pdu: BytesLike, fv: int, tag: BytesLike) -> bool:
         return hmac.compare_digest(self.mac(data_id, pdu, fv, len(tag)), bytes(tag))
 
 

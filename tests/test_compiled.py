@@ -93,6 +93,46 @@ def test_the_compiled_core_gives_the_same_traces_and_results_as_pure_python(tmp_
     assert compare.stdout.strip().endswith("0 differ")
 
 
+MEMORY = """
+import gc, sys, tempfile, tracemalloc
+from pathlib import Path
+from abs_bench import api
+from abs_common import compiled
+print(compiled.describe().split(" ")[0])
+tmp = Path(tempfile.mkdtemp())
+for schedule in ("frame", "clock"):
+    api.run("paper-fig8", "aftsmc", schedule=schedule, out=tmp / (schedule + "0"))
+    gc.collect()
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for i in range(1, 4):
+        api.run("paper-fig8", "aftsmc", schedule=schedule, out=tmp / (schedule + str(i)))
+    gc.collect()
+    print(schedule, (tracemalloc.get_traced_memory()[0] - before) // 3)
+    tracemalloc.stop()
+"""
+
+
+@pytest.mark.process
+def test_a_processs_runs_give_back_the_memory_they_take_pure_and_compiled(tmp_path):
+    """A campaign's worker runs thousands of stops in one process, each of them must give
+    back what it allocated. The compiled build of mypy 1.13's mypyc kept the left operand of
+    every ``bytes + bytes`` (mypyc/mypyc#1192): about 0.8 MB a paper-fig8 stop, 2.4 GB in a
+    worker of the robustness campaign. Pure Python keeps about 2 kB a stop (caches)."""
+    builds = [("pure", {**_env(), "PYTHONPATH": str(ROOT)})]
+    if _installed_compiled(tmp_path):
+        builds.append(("compiled", _env()))
+    for mode, env in builds:
+        done = subprocess.run([sys.executable, "-c", MEMORY], cwd=tmp_path, env=env,
+                              capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        first, *rows = done.stdout.split("\n")
+        assert first == mode, done.stdout
+        for row in filter(None, rows):
+            schedule, kept = row.split()
+            assert int(kept) < 50_000, f"{mode}, {schedule} schedule: {kept} bytes kept a run"
+
+
 # the unit tests of the compiled modules, run again on the compiled build (the nodes' too: the
 # two-process runs start the installed package's nodes); but for those that monkeypatch what a
 # compiled module calls: a method of an instance (a native class refuses it) or a function

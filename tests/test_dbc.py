@@ -207,3 +207,25 @@ def test_a_dbc_without_a_signal_the_nodes_read_is_refused_with_one_line(tmp_path
         ' SG_ CommandApplied : 39|1@1+ (1,0) [0|1] "" ABS_ECU\n', ""))
     with pytest.raises(ConfigError, match=r"signal BrakeFeedback.CommandApplied is missing"):
         Codec(path)
+
+
+@pytest.mark.parametrize("kind", [bytes, bytearray, memoryview])
+def test_a_frames_bytes_are_taken_as_bytes_bytearray_or_memoryview(kind):
+    """python-can hands a frame's data over as a bytearray; a test that forges one slices it.
+    The codec and SecOC take every bytes-like kind, the compiled build as the interpreter
+    (mypyc 2 checks a ``bytes`` argument for exactly bytes)."""
+    spec = CODEC.frames["WheelSpeed"]
+    msg = CODEC.encode("WheelSpeed", SAMPLES["WheelSpeed"], 3)
+    data = bytes(msg.data)
+    given = kind(bytearray(data)) if kind is memoryview else kind(data)
+    m = spec.mac_offset
+    assert CODEC.auth.mac(spec.data_id, given[:m], 3, spec.dlc - m) == data[m:]
+    assert CODEC.auth.verify(spec.data_id, given[:m], 3, given[m:])
+    assert CODEC.auth.cmac(given) == CODEC.auth.cmac(data)
+    assert CODEC.authentic(spec, given, 3) and not CODEC.authentic(spec, given, 4)
+    assert CODEC.truncated_fv(spec, given) == CODEC.truncated_fv(spec, data)
+    assert CODEC.decode_data(spec, given) == CODEC.decode_data(spec, data)
+    layout = CODEC._layouts["WheelSpeed"]
+    assert layout.unpack_frame(given) == layout.unpack_frame(data)
+    assert layout.unpack(given) == layout.unpack(data)
+    assert Codec(key=kind(bytearray(TEST_KEY))).encode("WheelSpeed", SAMPLES["WheelSpeed"], 3).data == msg.data

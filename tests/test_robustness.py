@@ -287,3 +287,44 @@ def test_a_brake_stuck_above_the_tyres_torque_reaches_the_locked_wheel_bound():
     tr, _ = drive("snow", faults=[Fault("hydraulic_actuator", "bias", 0.3, None, 400.0)], duration_s=60.0)
     assert tr["f_ah"][-1] == pytest.approx(400.0, rel=0.1)
     assert tr["ratio"] is not None and tr["ratio"] < 1.9
+
+
+def test_the_limits_peak_search_gives_the_bits_of_the_plain_golden_section():
+    """metrics.peak_mu evaluates both inner points in one pass; every road's mu*(V) and slip
+    are those of the two-pass golden section, bit for bit (runs.csv's distance ratios divide
+    by the limit, and a campaign's numbers must not move with its speed)."""
+    def plain(V, t):
+        def f(lam):
+            return (t.C1 * (1 - np.exp(-t.C2 * lam)) - t.C3 * lam) * np.exp(-t.C4 * lam * V)
+        a, b = np.zeros_like(V), np.ones_like(V)
+        r = (np.sqrt(5) - 1) / 2
+        for _ in range(80):
+            c, d = b - r * (b - a), a + r * (b - a)
+            left = f(c) > f(d)
+            b, a = np.where(left, d, b), np.where(left, a, c)
+        lam = 0.5 * (a + b)
+        return f(lam), lam
+    rng = np.random.default_rng(7)
+    for road, t in physics.ROAD_PRESETS.items():
+        V = np.concatenate((rng.uniform(0.0, 45.0, 301), [0.5, 8.0, 33.0]))
+        for got, want in zip(metrics.peak_mu(V, t), plain(V, t)):
+            assert np.array_equal(got, want), road
+
+
+def test_a_campaign_over_masses_shares_the_tyres_curve_and_keeps_each_cars_limit():
+    """The limit's mu*(V) depends on the speed and the road, not on the car: a second mass at
+    the same speed reuses it, and each car's limit is the one computed afresh."""
+    from dataclasses import replace
+    light, heavy = (replace(physics.PlantParams(), m_kg=m, tyre=physics.ROAD_PRESETS["snow"])
+                    for m in (290.0, 410.0))
+    V0 = 17.123
+    metrics._mu_star.cache_clear()
+    metrics.limit_distance_m.cache_clear()
+    first = metrics.limit_distance_m(V0, light)
+    second = metrics.limit_distance_m(V0, heavy)
+    assert metrics._mu_star.cache_info().hits == 1 and metrics._mu_star.cache_info().misses == 1
+    assert second > first          # the drag's share of the deceleration falls with the mass
+    metrics._mu_star.cache_clear()
+    metrics.limit_distance_m.cache_clear()
+    assert metrics.limit_distance_m(V0, heavy) == second
+    assert metrics.limit_distance_m(V0, light) == first

@@ -73,29 +73,52 @@ def recovery_time(t: np.ndarray, v: np.ndarray, lam: np.ndarray, setpoint,
 
 
 def peak_mu(V: np.ndarray, tyre: TyreParams) -> tuple[np.ndarray, np.ndarray]:
-    """mu*(V) = max over slip of eq (5), and the slip where it peaks (golden section)."""
-    def f(lam):
-        return (tyre.C1 * (1 - np.exp(-tyre.C2 * lam)) - tyre.C3 * lam) * np.exp(-tyre.C4 * lam * V)
+    """mu*(V) = max over slip of eq (5), and the slip where it peaks (golden section).
+
+    Each iteration evaluates eq (5) at both inner points of every speed's bracket in one
+    pass over a buffer twice the grid's length (c in the first half, d in the second): the
+    same arithmetic on each element as two passes, so the same bits, in fewer numpy calls."""
+    n = V.shape[0]
+    VV = np.concatenate((V, V))
+    neg_C2, neg_C4 = -tyre.C2, -tyre.C4
+
+    def f(lam, V_of):
+        return (tyre.C1 * (1 - np.exp(neg_C2 * lam)) - tyre.C3 * lam) * np.exp(neg_C4 * lam * V_of)
     a, b = np.zeros_like(V), np.ones_like(V)
     r = (math.sqrt(5) - 1) / 2
+    cd = np.empty(2 * n)
+    c, d, step_ = cd[:n], cd[n:], np.empty(n)
     for _ in range(80):
-        c, d = b - r * (b - a), a + r * (b - a)
-        left = f(c) > f(d)
+        np.multiply(r, np.subtract(b, a, out=step_), out=step_)
+        np.subtract(b, step_, out=c)               # c = b - r (b - a)
+        np.add(a, step_, out=d)                    # d = a + r (b - a)
+        y = f(cd, VV)
+        left = y[:n] > y[n:]
         b = np.where(left, d, b)
         a = np.where(left, a, c)
     lam = 0.5 * (a + b)
-    return f(lam), lam
+    return f(lam, V), lam
 
 
-@functools.lru_cache(maxsize=1024)      # a campaign's runs share their speeds and cars: 10 ms each
+@functools.lru_cache(maxsize=64)        # a campaign's runs share their speeds and roads: 5 ms each
+def _mu_star(v_stop_mps: float, V0_mps: float, n: int, tyre: TyreParams) -> np.ndarray:
+    """mu*(V) on the limit's speed grid. It does not depend on the car: a campaign over
+    masses (or anything but the speed and the road) computes it once. Read-only."""
+    mu_star = peak_mu(np.linspace(v_stop_mps, V0_mps, n), tyre)[0]
+    mu_star.flags.writeable = False
+    return mu_star
+
+
+@functools.lru_cache(maxsize=1024)
 def limit_distance_m(V0_mps: float, p: PlantParams, v_stop_mps: float = STOP_SPEED_MPS,
                      n: int = 4001) -> float:
     """Shortest distance from V0 to v_stop with the tyre at mu*(V) m g all the way:
     x = integral of V dV / (mu*(V) g + c_a V^2 / m), by Simpson's rule."""
     if V0_mps <= v_stop_mps:
         return 0.0
-    V = np.linspace(v_stop_mps, V0_mps, n if n % 2 else n + 1)
-    mu_star, _ = peak_mu(V, p.tyre)
+    n = n if n % 2 else n + 1
+    V = np.linspace(v_stop_mps, V0_mps, n)
+    mu_star = _mu_star(v_stop_mps, V0_mps, n, p.tyre)
     integrand = V / (mu_star * p.g_mps2 + p.c_a * V ** 2 / p.m_kg)
     h = V[1] - V[0]
     return float(h / 3 * (integrand[0] + integrand[-1] + 4 * integrand[1:-1:2].sum()

@@ -370,13 +370,14 @@ class EcuNode:
             self.step_log.write(kind, start, inputs)
         self.state, out = core.step(self.state, inputs, self.params, self.gains)
         self.last_out = out
-        self._diagnose(out)
         fv = self._next_fv()                 # one freshness value per step, for both frames
-        if fv is None:
-            return True                      # not synchronised: nothing authentic to send
-        self._send("TorqueCommand", frames.command_values(out, self._last_ws_counter), fv)
-        if self.state.k % self.status_every == 1 or self.status_every == 1:
-            self._send_status(out, fv)
+        if fv is not None:                   # else not synchronised: nothing authentic to send
+            self._send("TorqueCommand", frames.command_values(out, self._last_ws_counter), fv)
+            if self.state.k % self.status_every == 1 or self.status_every == 1:
+                self._send_status(out, fv)
+        # then the DTC memory's bookkeeping, which neither frame reads: not in the command's
+        # latency (the plant waits for it in lockstep; on a real bus it is the actuators')
+        self._diagnose(out)
         return True
 
     def _command_split(self) -> float:
